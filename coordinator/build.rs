@@ -1,0 +1,9 @@
+//! The `hugs` binary links MuJoCo (through hugs-hand): set an rpath to the library that
+//! scripts/setup.sh installed, so it runs without `LD_LIBRARY_PATH`.
+
+fn main() {
+    println!("cargo:rerun-if-env-changed=MUJOCO_DYNAMIC_LINK_DIR");
+    if let Ok(dir) = std::env::var("MUJOCO_DYNAMIC_LINK_DIR") {
+        println!("cargo:rustc-link-arg=-Wl,-rpath,{dir}");
+    }
+}

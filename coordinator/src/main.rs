@@ -1,0 +1,63 @@
+//! The `hugs` command: thin glue that parses arguments, sets up logging and calls the libraries.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+
+mod hand_cmd;
+mod scenes_cmd;
+
+/// HUGS dataset factory: dexterous grasps across contact modes and object scales.
+#[derive(Parser, Debug)]
+#[command(name = "hugs", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Scene catalogs: objects × stable poses × scales.
+    #[command(subcommand)]
+    Scenes(ScenesCommand),
+    /// Hand models: dof, joints, fingertips, contact modes, forward kinematics.
+    Hand(hand_cmd::HandArgs),
+}
+
+#[derive(Subcommand, Debug)]
+enum ScenesCommand {
+    /// Build the scene catalog of a set of objects and write it as Parquet.
+    Build(scenes_cmd::BuildArgs),
+    /// Print the summary of an existing catalog.
+    Summary {
+        /// Catalog file written by `hugs scenes build`.
+        catalog: PathBuf,
+    },
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Scenes(ScenesCommand::Build(args)) => scenes_cmd::build(args),
+        Command::Scenes(ScenesCommand::Summary { catalog }) => hugs_scene::read_catalog(&catalog)
+            .with_context(|| format!("reading catalog {}", catalog.display()))
+            .map(|rows| print!("{}", scenes_cmd::summary(&rows, &[]))),
+        Command::Hand(args) => hand_cmd::run(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

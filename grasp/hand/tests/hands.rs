@@ -1,0 +1,209 @@
+//! The shipped configs agree with their models; the bimanual composite equals two single hands;
+//! sphere proxies see hand–hand and self penetration; feasibility projection honours couplings.
+
+mod common;
+
+use hugs_hand::{Bimanual, ContactFrames, ContactMode, Hand};
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+/// (hand, index MCP joint)
+const HANDS: [(&str, &str); 4] = [
+    ("shadow-right", "rh_FFJ3"),
+    ("shadow-left", "lh_FFJ3"),
+    ("leap-right", "if_mcp"),
+    ("leap-left", "if_mcp"),
+];
+
+#[test]
+fn shipped_configs_agree_with_their_models() {
+    for (name, mcp) in HANDS {
+        let hand = Hand::shipped(name).expect("hand");
+        let model = hand.model();
+        let mut st = model.new_state();
+        model.forward(&Isometry3::identity(), hand.open_qpos(), &mut st);
+        // t: the index MCP joint anchor at the open hand.
+        let j = model.joint_index(mcp).expect("mcp joint");
+        let (anchor, _) = model.joint_axis_world(&st, j);
+        let t = hand.index_mcp().translation.vector;
+        assert!((anchor.coords - t).norm() < 1e-4, "{name}: t {t:?} vs anchor {anchor:?}");
+        // r: the palm orientation.
+        let (palm, outward) = hand.palm();
+        let r = hand.index_mcp().rotation;
+        assert!(common::angle_between(&r, &st.link_pose(palm).rotation) < 1e-4, "{name}: r");
+        // Palm outward agrees with the fingers' inward normals at the open hand.
+        let out_w = st.link_pose(palm).rotation * outward.into_inner();
+        let mut frames = ContactFrames::new(hand.fingertips().len(), model.dof());
+        model.contact_frames(&st, hand.fingertips(), &mut frames);
+        for (c, n) in hand.fingertips().iter().zip(&frames.normals) {
+            if c.name != "thumb" {
+                assert!(n.dot(&out_w) > 0.9, "{name} {}: normal {n:?} vs palm {out_w:?}", c.name);
+            }
+        }
+        // Modes of DESIGN §4.
+        let names = |m| -> Vec<&str> {
+            hand.mode_contacts(m).iter().map(|&k| hand.fingertips()[k].name.as_str()).collect()
+        };
+        assert_eq!(names(ContactMode::SingleTwo), ["thumb", "index"]);
+        assert_eq!(names(ContactMode::SingleThree), ["thumb", "index", "middle"]);
+        assert_eq!(names(ContactMode::SingleFull).len(), hand.fingertips().len());
+        // The open hand is collision free under the proxies (pairs touching there are skipped).
+        model.update_spheres(&mut st);
+        let sc = model.self_collision(&mut st);
+        assert_eq!(sc.penetration, 0.0, "{name}");
+        assert!(!model.self_pairs().is_empty());
+        let expected_scale = if name.starts_with("shadow") { 1.0 } else { 1.4 };
+        assert_eq!(hand.scale_ratio(), expected_scale);
+    }
+}
+
+#[test]
+fn closing_the_fist_makes_self_contact_or_penetration() {
+    // Shadow: the thumb folded across the palm while the index curls: the proxies must see
+    // thumb–finger or finger–palm penetration.
+    let hand = Hand::shipped("shadow-right").expect("hand");
+    let model = hand.model();
+    let mut q = hand.open_qpos().to_vec();
+    // Each listed joint at its upper limit (full flexion).
+    for jn in ["rh_FFJ3", "rh_FFJ2", "rh_FFJ1", "rh_THJ5", "rh_THJ4", "rh_THJ2", "rh_THJ1"] {
+        let j = model.joint_index(jn).expect("joint");
+        q[j] = model.joints()[j].limits.expect("limited").1;
+    }
+    let mut st = model.new_state();
+    model.forward(&Isometry3::identity(), &q, &mut st);
+    model.update_spheres(&mut st);
+    let sc = model.self_collision(&mut st);
+    assert!(sc.min_distance < 0.0 && sc.penetration > 0.0, "{sc:?}");
+}
+
+#[test]
+fn bimanual_equals_two_single_hands() {
+    let right = Hand::shipped("leap-right").expect("right");
+    let left = Hand::shipped("leap-left").expect("left");
+    let bi = Bimanual::new(right.clone(), left.clone()).expect("composite");
+    let model = bi.model();
+    assert_eq!(model.dof(), 6 + 16 + 6 + 16);
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let qr = common::random_q(right.model(), &mut rng);
+    let ql = common::random_q(left.model(), &mut rng);
+    let br = [0.1, -0.2, 0.3, 0.4, -0.5, 0.6];
+    let bl = [-0.3, 0.25, 0.1, -1.0, 0.2, 2.0];
+    let q = bi.joint_vector(br, &qr, bl, &ql);
+    let mut st = model.new_state();
+    model.forward(&Isometry3::identity(), &q, &mut st);
+    // Base joints: slide x, y, z then hinge x, y, z about the moving axes.
+    let base = |b: [f64; 6]| {
+        Isometry3::from_parts(Translation3::new(b[0], b[1], b[2]), UnitQuaternion::identity())
+            * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), b[3])
+            * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), b[4])
+            * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), b[5])
+    };
+    for (hand, qh, b, prefix) in [(&right, &qr, br, "right/"), (&left, &ql, bl, "left/")] {
+        let mut sh = hand.model().new_state();
+        hand.model().forward(&base(b), qh, &mut sh);
+        for (i, l) in hand.model().links().iter().enumerate() {
+            let k = model.link_index(&format!("{prefix}{}", l.name)).expect("composite link");
+            let (a, c) = (st.link_pose(k), sh.link_pose(i));
+            assert!((a.translation.vector - c.translation.vector).norm() < 1e-12);
+            assert!(common::angle_between(&a.rotation, &c.rotation) < 1e-12);
+        }
+    }
+    // Mode 5 uses all fingertips of both hands, mode 1 only the right hand's thumb and index.
+    assert_eq!(bi.mode_contacts(ContactMode::BothFull).len(), 8);
+    let m1: Vec<&str> =
+        bi.mode_contacts(ContactMode::SingleTwo).iter().map(|&k| bi.contacts()[k].name.as_str()).collect();
+    assert_eq!(m1, ["right/thumb", "right/index"]);
+}
+
+#[test]
+fn hand_hand_penetration_is_seen() {
+    let right = Hand::shipped("shadow-right").expect("right");
+    let left = Hand::shipped("shadow-left").expect("left");
+    let bi = Bimanual::new(right.clone(), left.clone()).expect("composite");
+    let model = bi.model();
+    let mut st = model.new_state();
+    // Far apart: only each hand's own pairs, collision free at the open hand.
+    let q = bi.joint_vector([0.0; 6], right.open_qpos(), [0.0, 1.0, 0.0, 0.0, 0.0, 0.0], left.open_qpos());
+    model.forward(&Isometry3::identity(), &q, &mut st);
+    model.update_spheres(&mut st);
+    let apart = model.self_collision(&mut st);
+    assert_eq!(apart.penetration, 0.0, "{apart:?}");
+    // Both bases at the origin: the hands overlap.
+    let q = bi.joint_vector([0.0; 6], right.open_qpos(), [0.0; 6], left.open_qpos());
+    model.forward(&Isometry3::identity(), &q, &mut st);
+    model.update_spheres(&mut st);
+    let overlap = model.self_collision(&mut st);
+    assert!(overlap.penetration > 0.01 && overlap.min_distance < -0.005, "{overlap:?}");
+}
+
+#[test]
+fn base_from_index_mcp_puts_the_mcp_at_the_wrist_pose() {
+    for (name, mcp) in HANDS {
+        let hand = Hand::shipped(name).expect("hand");
+        let wrist = Isometry3::from_parts(
+            Translation3::new(0.2, 0.1, 0.3),
+            UnitQuaternion::from_euler_angles(0.2, 0.5, -1.0),
+        );
+        let base = hand.base_from_index_mcp(&wrist);
+        let mut st = hand.model().new_state();
+        hand.model().forward(&base, hand.open_qpos(), &mut st);
+        let (anchor, _) = hand.model().joint_axis_world(&st, hand.model().joint_index(mcp).expect("mcp"));
+        assert!((anchor - Point3::from(wrist.translation.vector)).norm() < 1e-4, "{name}");
+        let (palm, _) = hand.palm();
+        assert!(common::angle_between(&st.link_pose(palm).rotation, &wrist.rotation) < 1e-4);
+    }
+}
+
+#[test]
+fn project_feasible_respects_limits_locks_and_couplings() {
+    let hand = Hand::shipped("shadow-right").expect("hand");
+    let model = hand.model();
+    assert_eq!(model.couplings().len(), 4);
+    let mut q = vec![3.0; model.dof()];
+    hand.project_feasible(&mut q);
+    for (j, joint) in model.joints().iter().enumerate() {
+        if let Some((lo, hi)) = joint.limits {
+            assert!(q[j] >= lo && q[j] <= hi, "{}", joint.name);
+        }
+    }
+    for &j in hand.locked_joints() {
+        assert_eq!(q[j], hand.open_qpos()[j]);
+    }
+    for c in model.couplings() {
+        let s: f64 = c.joints.iter().map(|&(j, k)| k * q[j]).sum();
+        let (lo, hi) = c.range.expect("range");
+        assert!(s >= lo - 1e-12 && s <= hi + 1e-12, "{}: {s}", c.name);
+    }
+}
+
+#[test]
+fn culled_self_collision_equals_brute_force() {
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    for name in ["shadow-right", "leap-left"] {
+        let hand = Hand::shipped(name).expect("hand");
+        let model = hand.model();
+        let mut st = model.new_state();
+        let mut hits = 0;
+        for _ in 0..300 {
+            let q = common::random_q(model, &mut rng);
+            model.forward(&Isometry3::identity(), &q, &mut st);
+            model.update_spheres(&mut st);
+            let fast = model.self_collision(&mut st);
+            let (mut min, mut pen) = (f64::INFINITY, 0.0);
+            let c = st.sphere_centers();
+            for &(a, b) in model.self_pairs() {
+                let (a, b) = (a as usize, b as usize);
+                let d = (c[a] - c[b]).norm() - model.spheres()[a].radius - model.spheres()[b].radius;
+                min = f64::min(min, d);
+                if d < 0.0 {
+                    pen -= d;
+                }
+            }
+            assert!((fast.min_distance - min).abs() < 1e-15, "{name}: {fast:?} vs {min}");
+            assert!((fast.penetration - pen).abs() < 1e-12, "{name}: {fast:?} vs {pen}");
+            hits += usize::from(pen > 0.0);
+        }
+        assert!(hits > 0, "{name}: random configurations never self-collide?");
+    }
+}

@@ -1,0 +1,257 @@
+//! Import of the DGN_2k layout (BODex's processed DexGraspNet objects):
+//!
+//! ```text
+//! <DIR>/processed_data/<obj>/info/simplified.json        scale, obb, gravity_center, mass, density
+//! <DIR>/processed_data/<obj>/mesh/simplified.obj         the object mesh (else the convex pieces)
+//! <DIR>/processed_data/<obj>/urdf/meshes/convex_piece_*.obj
+//! <DIR>/scene_cfg/<obj>/tabletop_ur10e/scaleSSS_poseNNN_K.npy   np.save'd dicts: scene.<obj>.pose
+//! ```
+//!
+//! The scene files' poses (their rotations) become the object's poses; each is re-seated on the
+//! table and crossed with the catalog's scales. Without scene files, stable poses are computed.
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Quaternion, UnitQuaternion};
+use serde_pickle::{HashableValue, Value};
+
+use crate::catalog::{
+    CatalogError, CatalogOptions, ObjectReport, PreparedObject, absolute, sanitize, scenes_of,
+};
+use crate::{Mesh, Real};
+use hugs_schemas::SceneRow;
+
+/// One object directory of a DGN_2k tree.
+#[derive(Debug, Clone)]
+pub struct DgnObject {
+    /// Object id (the directory name, sanitized).
+    pub id: String,
+    /// `processed_data/<obj>`.
+    pub dir: PathBuf,
+    /// Scene files of the object, sorted.
+    pub scene_files: Vec<PathBuf>,
+}
+
+/// Lists the objects of a DGN_2k tree.
+pub fn list(root: &Path) -> Result<Vec<DgnObject>, CatalogError> {
+    let processed = root.join("processed_data");
+    let entries = std::fs::read_dir(&processed).map_err(|e| CatalogError::Dgn {
+        path: root.to_path_buf(),
+        reason: format!("cannot list {}: {e}", processed.display()),
+    })?;
+    let mut dirs: Vec<PathBuf> =
+        entries.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.is_dir()).collect();
+    dirs.sort();
+    if dirs.is_empty() {
+        return Err(CatalogError::Dgn {
+            path: root.to_path_buf(),
+            reason: "processed_data/ has no object folders".into(),
+        });
+    }
+    Ok(dirs
+        .into_iter()
+        .map(|dir| {
+            let name = dir.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+            let cfg = root.join("scene_cfg").join(&name).join("tabletop_ur10e");
+            let mut scene_files: Vec<PathBuf> = std::fs::read_dir(&cfg)
+                .map(|rd| {
+                    rd.filter_map(|e| e.ok().map(|e| e.path()))
+                        .filter(|p| p.extension().is_some_and(|e| e == "npy"))
+                        .collect()
+                })
+                .unwrap_or_default();
+            scene_files.sort();
+            DgnObject { id: sanitize(&name), dir, scene_files }
+        })
+        .collect())
+}
+
+/// Builds the scenes of one DGN_2k object; the error text names the file and the problem.
+pub fn scenes(obj: DgnObject, opts: &CatalogOptions) -> Result<(ObjectReport, Vec<SceneRow>), String> {
+    check_info(&obj.dir.join("info").join("simplified.json"))?;
+    let simplified = obj.dir.join("mesh").join("simplified.obj");
+    let prepared = if simplified.is_file() {
+        PreparedObject::load(&obj.id, &simplified, usize::MAX).map_err(|e| e.to_string())?
+    } else {
+        // Union of the convex pieces (each closed), written out so later stages load the same mesh.
+        let pieces_dir = obj.dir.join("urdf").join("meshes");
+        let mut pieces: Vec<PathBuf> = std::fs::read_dir(&pieces_dir)
+            .map_err(|e| {
+                format!("{}: no mesh/simplified.obj and cannot list convex pieces: {e}", pieces_dir.display())
+            })?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.file_name().is_some_and(|n| n.to_string_lossy().starts_with("convex_piece_")))
+            .collect();
+        pieces.sort();
+        if pieces.is_empty() {
+            return Err(format!("{}: no mesh/simplified.obj and no convex_piece_*.obj", obj.dir.display()));
+        }
+        let mut mesh = Mesh { vertices: Vec::new(), faces: Vec::new() };
+        for p in &pieces {
+            let m = Mesh::load(p).map_err(|e| e.to_string())?;
+            let base = mesh.vertices.len() as u32;
+            mesh.vertices.extend(m.vertices);
+            mesh.faces.extend(m.faces.iter().map(|f| [f[0] + base, f[1] + base, f[2] + base]));
+        }
+        std::fs::create_dir_all(&opts.objects_dir)
+            .map_err(|e| format!("{}: {e}", opts.objects_dir.display()))?;
+        let path = absolute(&opts.objects_dir.join(format!("{}.obj", obj.id)));
+        mesh.write_obj(&path, &format!("union of the convex pieces of {}", obj.dir.display()))
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+        PreparedObject::new(&obj.id, path, mesh, usize::MAX).map_err(|e| e.to_string())?
+    };
+
+    let mut poses: Vec<(u32, Real, UnitQuaternion<Real>)> = Vec::new();
+    for file in &obj.scene_files {
+        let index = pose_index(file)?;
+        if poses.iter().any(|(i, _, _)| *i == index) {
+            continue;
+        }
+        let rot = read_scene_rotation(file, &obj.id)?;
+        // Probability: that of the stable facet this rotation puts down, if any.
+        let prob = prepared.poses.iter().find(|p| (rot * p.normal).z < -0.999).map_or(0.0, |p| p.probability);
+        poses.push((index, prob, rot));
+    }
+    if poses.is_empty() {
+        poses =
+            prepared.poses.iter().enumerate().map(|(i, p)| (i as u32, p.probability, p.rotation)).collect();
+    }
+    poses.sort_by_key(|p| p.0);
+    poses.truncate(opts.max_poses);
+    let report = ObjectReport { id: prepared.id.clone(), poses: poses.len(), repairs: prepared.repairs };
+    Ok((report, scenes_of(&prepared, &poses, opts)))
+}
+
+fn check_info(path: &Path) -> Result<(), String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let v: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| format!("{}: invalid JSON: {e}", path.display()))?;
+    for key in ["scale", "gravity_center", "mass", "density"] {
+        if v.get(key).is_none() {
+            return Err(format!("{}: missing key `{key}`", path.display()));
+        }
+    }
+    Ok(())
+}
+
+fn pose_index(file: &Path) -> Result<u32, String> {
+    let name = file.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_default();
+    name.split('_').find_map(|part| part.strip_prefix("pose").and_then(|n| n.parse().ok())).ok_or_else(|| {
+        format!("{}: file name lacks poseNNN (expected scaleSSS_poseNNN_K.npy)", file.display())
+    })
+}
+
+/// Reads `scene.<obj>.pose` = [x y z qw qx qy qz] from an `np.save`d dict and returns its rotation.
+pub fn read_scene_rotation(file: &Path, object: &str) -> Result<UnitQuaternion<Real>, String> {
+    let err = |m: String| format!("{}: {m}", file.display());
+    let bytes = std::fs::read(file).map_err(|e| err(e.to_string()))?;
+    let value = npy_pickle(&bytes).map_err(err)?;
+    let dict = unwrap_object_array(value);
+    let Value::Dict(top) = dict else { return Err(err("not a pickled dict".into())) };
+    let scene = get(&top, "scene").ok_or_else(|| err("no `scene` key".into()))?;
+    let Value::Dict(entries) = scene else { return Err(err("`scene` is not a dict".into())) };
+    let entry = get(entries, object)
+        .or_else(|| entries.values().find(|v| matches!(v, Value::Dict(d) if get(d, "pose").is_some())))
+        .ok_or_else(|| err(format!("`scene` has no entry for `{object}` with a pose")))?;
+    let Value::Dict(entry) = entry else { return Err(err("scene entry is not a dict".into())) };
+    let pose = get(entry, "pose").ok_or_else(|| err("scene entry lacks `pose`".into()))?;
+    let p = floats(pose).ok_or_else(|| err("`pose` is not a float array".into()))?;
+    if p.len() != 7 || p.iter().any(|x| !x.is_finite()) {
+        return Err(err(format!("`pose` must be 7 finite numbers [x y z qw qx qy qz], got {p:?}")));
+    }
+    let q = Quaternion::new(p[3], p[4], p[5], p[6]);
+    if q.norm() < 1e-9 {
+        return Err(err("`pose` quaternion is zero".into()));
+    }
+    Ok(UnitQuaternion::from_quaternion(q))
+}
+
+fn npy_pickle(bytes: &[u8]) -> Result<Value, String> {
+    // .npy: magic, version, header length, a Python-literal header, then the data — for object
+    // arrays, a pickle. The header tells nothing we need beyond its length.
+    if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
+        return Err("not a .npy file (bad magic)".into());
+    }
+    let (len, start) = match bytes[6] {
+        1 => (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10),
+        2 | 3 if bytes.len() >= 12 => {
+            (u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize, 12)
+        }
+        v => return Err(format!("unsupported .npy version {v}")),
+    };
+    let data = bytes.get(start + len..).ok_or("truncated .npy header")?;
+    let header = String::from_utf8_lossy(&bytes[start..start + len]);
+    if !header.contains("'|O'") {
+        return Err("not an object array (np.save of a dict is expected)".into());
+    }
+    let opts =
+        serde_pickle::DeOptions::new().keep_restore_state().replace_unresolved_globals().decode_strings();
+    serde_pickle::value_from_slice(data, opts).map_err(|e| format!("bad pickle: {e}"))
+}
+
+/// A pickled numpy array arrives (with restore state kept) as its `__setstate__` tuple
+/// `(version, shape, dtype, fortran, data)`; a 0-d object array's data is a one-element list.
+fn unwrap_object_array(v: Value) -> Value {
+    match v {
+        Value::Tuple(mut t) if t.len() == 5 => match t.pop() {
+            Some(Value::List(mut items)) if items.len() == 1 => items.pop().unwrap_or(Value::None),
+            Some(other) => other,
+            None => Value::None,
+        },
+        other => other,
+    }
+}
+
+fn get<'a>(d: &'a std::collections::BTreeMap<HashableValue, Value>, key: &str) -> Option<&'a Value> {
+    d.get(&HashableValue::String(key.to_string()))
+}
+
+/// Floats of a list, tuple, or pickled float64/float32 numpy array.
+fn floats(v: &Value) -> Option<Vec<Real>> {
+    match v {
+        Value::List(items) | Value::Tuple(items)
+            if items.iter().all(|x| matches!(x, Value::F64(_) | Value::I64(_))) =>
+        {
+            Some(
+                items
+                    .iter()
+                    .map(|x| match x {
+                        Value::F64(f) => *f,
+                        Value::I64(i) => *i as Real,
+                        _ => 0.0,
+                    })
+                    .collect(),
+            )
+        }
+        // numpy ndarray state: (1, shape, dtype_state, fortran, raw bytes)
+        Value::Tuple(t) if t.len() == 5 => {
+            let Value::Tuple(shape) = &t[1] else { return None };
+            let n: i64 = shape.iter().map(|s| if let Value::I64(k) = s { *k } else { -1 }).product();
+            let Value::Bytes(raw) = &t[4] else { return floats(&t[4]) };
+            let big =
+                matches!(&t[2], Value::Tuple(d) if matches!(d.get(1), Some(Value::String(s)) if s == ">"));
+            let n = usize::try_from(n).ok()?;
+            let width = raw.len().checked_div(n)?;
+            match width {
+                8 => Some(
+                    raw.chunks_exact(8)
+                        .map(|c| {
+                            let a: [u8; 8] = c.try_into().unwrap_or([0; 8]);
+                            if big { f64::from_be_bytes(a) } else { f64::from_le_bytes(a) }
+                        })
+                        .collect(),
+                ),
+                4 => Some(
+                    raw.chunks_exact(4)
+                        .map(|c| {
+                            let a: [u8; 4] = c.try_into().unwrap_or([0; 4]);
+                            (if big { f32::from_be_bytes(a) } else { f32::from_le_bytes(a) }) as Real
+                        })
+                        .collect(),
+                ),
+                _ => None,
+            }
+        }
+        _ => None,
+    }
+}

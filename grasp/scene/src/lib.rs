@@ -1,0 +1,31 @@
+//! Object meshes in, scene catalog out: mesh import and repair, stable tabletop poses, the 12-scale
+//! grid, surface point clouds and signed-distance grids.
+//!
+//! In: a directory of OBJ/STL/PLY meshes, a DGN_2k tree, or the built-in procedural set.
+//! Out: [`SceneRow`](hugs_schemas::SceneRow)s (object × stable pose × scale, resting on z = 0) written
+//! as `scenes.parquet`, plus per-object [`SdfGrid`]s and point clouds for the later stages.
+
+mod catalog;
+mod dgn;
+mod mesh;
+mod poses;
+mod procedural;
+mod sample;
+mod sdf;
+
+pub use catalog::{
+    Catalog, CatalogError, CatalogOptions, ObjectReport, ObjectSource, PreparedObject, Skipped,
+    build_catalog, density, object_mass, read_catalog, sanitize, scene_id, write_catalog,
+};
+pub use dgn::read_scene_rotation;
+pub use mesh::{MassProperties, Mesh, MeshError, Repairs};
+pub use poses::{Hull, StablePose, rotation_to_down, stable_poses};
+pub use procedural::{
+    BuiltinObject, DEFAULT_BUILTIN_COUNT, builtin_objects, builtin_objects_n, capsule, cone, cuboid,
+    cylinder, ellipsoid, mug, revolve, superquadric, torus,
+};
+pub use sample::{POINT_CLOUD_SIZE, centre, sample_surface};
+pub use sdf::{SdfError, SdfGrid};
+
+/// Floating-point type of all geometry.
+pub use hugs_schemas::Real;

@@ -1,0 +1,254 @@
+//! Catalog building from the built-in set, a mesh directory with bad files, and a DGN_2k fixture.
+
+use std::path::{Path, PathBuf};
+
+use hugs_scene::{
+    CatalogOptions, Mesh, ObjectSource, PreparedObject, build_catalog, cuboid, density, read_catalog,
+    write_catalog,
+};
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+
+fn world_vertices(row: &hugs_schemas::SceneRow) -> Vec<Vector3<f64>> {
+    let mesh = Mesh::load(Path::new(&row.mesh_path)).expect("mesh file of the scene loads");
+    let q = UnitQuaternion::from_quaternion(Quaternion::new(
+        row.quaternion[0],
+        row.quaternion[1],
+        row.quaternion[2],
+        row.quaternion[3],
+    ));
+    let p = Vector3::from(row.position);
+    mesh.vertices.iter().map(|v| q * (v * row.scale_factor) + p).collect()
+}
+
+#[test]
+fn builtin_catalog_scenes_rest_on_the_table_at_exact_scales() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let opts = CatalogOptions::new(dir.path().join("objects"));
+    let cat = build_catalog(&ObjectSource::Builtin(12), &opts).expect("catalog");
+    assert!(cat.skipped.is_empty(), "{:?}", cat.skipped);
+    assert_eq!(cat.objects.len(), 12);
+    let poses: usize = cat.objects.iter().map(|o| o.poses).sum();
+    assert_eq!(cat.scenes.len(), poses * 12);
+    // Ids are unique and the order is deterministic.
+    let again = build_catalog(&ObjectSource::Builtin(12), &opts).expect("catalog");
+    assert_eq!(cat.scenes, again.scenes);
+    let mut ids: Vec<_> = cat.scenes.iter().map(|s| s.scene_id.clone()).collect();
+    ids.dedup();
+    assert_eq!(ids.len(), cat.scenes.len());
+
+    for row in &cat.scenes {
+        let w = world_vertices(row);
+        let lo = w.iter().fold(Vector3::repeat(f64::INFINITY), |a, v| a.inf(v));
+        let hi = w.iter().fold(Vector3::repeat(f64::NEG_INFINITY), |a, v| a.sup(v));
+        let half = 0.5 * (hi - lo).norm();
+        assert!((half - row.half_diagonal).abs() < 1e-9, "{}: half-diagonal {half}", row.scene_id);
+        assert!(lo.z.abs() < 1e-12, "{}: rests at z = {}", row.scene_id, lo.z);
+        let obj = PreparedObject::load(&row.object_id, Path::new(&row.mesh_path), 6).expect("object");
+        let q = UnitQuaternion::from_quaternion(Quaternion::from(nalgebra::Vector4::new(
+            row.quaternion[1],
+            row.quaternion[2],
+            row.quaternion[3],
+            row.quaternion[0],
+        )));
+        let com = q * (obj.com * row.scale_factor) + Vector3::from(row.position);
+        assert!(
+            com.x.abs() < 1e-12 && com.y.abs() < 1e-12,
+            "{}: centre of mass over the origin",
+            row.scene_id
+        );
+        let volume = obj.volume * row.scale_factor.powi(3);
+        let want = (density(row.half_diagonal) * volume).min(0.5);
+        assert!((row.mass - want).abs() < 1e-12, "{}: mass {} vs {want}", row.scene_id, row.mass);
+        assert!(row.pose_probability > 0.0 && row.pose_probability <= 1.0);
+    }
+}
+
+#[test]
+fn density_rule_gives_the_design_masses() {
+    // DESIGN.md §7: d(0.06) = 700 kg/m³, mass grows about linearly with scale.
+    assert!((density(0.06) - 700.0).abs() < 1e-9);
+    assert!((density(0.03) - 2800.0).abs() < 1e-9);
+    assert!((density(0.30) - 28.0).abs() < 1e-9);
+}
+
+fn write(path: &Path, text: &str) {
+    std::fs::create_dir_all(path.parent().expect("parent")).expect("mkdir");
+    std::fs::write(path, text).expect("write");
+}
+
+fn obj_text(m: &Mesh) -> String {
+    let mut s = String::new();
+    for v in &m.vertices {
+        s += &format!("v {} {} {}\n", v.x, v.y, v.z);
+    }
+    for f in &m.faces {
+        s += &format!("f {} {} {}\n", f[0] + 1, f[1] + 1, f[2] + 1);
+    }
+    s
+}
+
+#[test]
+fn a_directory_with_bad_meshes_skips_them_with_reasons_and_keeps_the_rest() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let src = dir.path().join("meshes");
+    let good = cuboid(0.1, 0.05, 0.02);
+    write(&src.join("good_box.obj"), &obj_text(&good));
+    // A cube with one face wound backwards: repaired, kept.
+    let mut flipped = cuboid(0.05, 0.05, 0.05);
+    flipped.faces[4].swap(1, 2);
+    write(&src.join("sub/flipped.obj"), &obj_text(&flipped));
+    // An ASCII STL of the good box.
+    let mut stl = String::from("solid b\n");
+    for f in &good.faces {
+        stl += "facet normal 0 0 0\nouter loop\n";
+        for &i in f {
+            let v = good.vertices[i as usize];
+            stl += &format!("vertex {} {} {}\n", v.x, v.y, v.z);
+        }
+        stl += "endloop\nendfacet\n";
+    }
+    stl += "endsolid b\n";
+    write(&src.join("box_stl.stl"), &stl);
+    // A PLY of the good box.
+    let mut ply = format!(
+        "ply\nformat ascii 1.0\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nelement face {}\nproperty list uchar int vertex_indices\nend_header\n",
+        good.vertices.len(),
+        good.faces.len()
+    );
+    for v in &good.vertices {
+        ply += &format!("{} {} {}\n", v.x, v.y, v.z);
+    }
+    for f in &good.faces {
+        ply += &format!("3 {} {} {}\n", f[0], f[1], f[2]);
+    }
+    write(&src.join("box_ply.ply"), &ply);
+    // Bad ones.
+    write(&src.join("empty.obj"), "");
+    let mut nan = obj_text(&good);
+    nan = nan.replacen("v ", "v NaN 0 0\nv ", 1);
+    write(&src.join("nan.obj"), &nan.replace("f 1 ", "f 9 ").replacen("f 9 ", "f 1 ", 11));
+    let mut open = good.clone();
+    open.faces.truncate(11);
+    write(&src.join("open.obj"), &obj_text(&open));
+    write(&src.join("garbage.stl"), "\u{1}\u{2} this is not an STL file at all");
+
+    let opts = CatalogOptions::new(dir.path().join("objects"));
+    let cat = build_catalog(&ObjectSource::Dir(src.clone()), &opts).expect("catalog");
+    let kept: Vec<_> = cat.objects.iter().map(|o| o.id.as_str()).collect();
+    assert_eq!(kept, ["box_ply", "box_stl", "good_box", "sub_flipped"], "skipped: {:?}", cat.skipped);
+    let flipped_report = cat.objects.iter().find(|o| o.id == "sub_flipped").expect("flipped kept");
+    assert_eq!(flipped_report.repairs.flipped_faces, 1);
+    let reason = |id: &str| {
+        cat.skipped
+            .iter()
+            .find(|s| s.object == id)
+            .map(|s| s.reason.clone())
+            .unwrap_or_else(|| panic!("{id} not skipped"))
+    };
+    assert!(reason("empty").contains("empty mesh"), "{}", reason("empty"));
+    assert!(reason("nan").contains("non-finite"), "{}", reason("nan"));
+    assert!(
+        reason("open").contains("open.obj") || reason("open").contains("not watertight"),
+        "{}",
+        reason("open")
+    );
+    assert!(reason("open").contains("not watertight"), "{}", reason("open"));
+    assert!(reason("garbage").contains("garbage.stl"), "{}", reason("garbage"));
+    // The same box read from OBJ, STL and PLY gives the same scenes.
+    let of = |id: &str| {
+        cat.scenes.iter().filter(|s| s.object_id == id).map(|s| s.scale_factor).collect::<Vec<_>>()
+    };
+    let (a, b) = (of("good_box"), of("box_stl"));
+    assert_eq!(a.len(), b.len());
+    for (x, y) in a.iter().zip(&b) {
+        assert!((x - y).abs() < 1e-6 * x, "{x} vs {y}");
+    }
+}
+
+fn python() -> PathBuf {
+    let p = PathBuf::from(env!("HUGS_DEPS_DIR")).join("venv/bin/python");
+    assert!(p.exists(), "{} missing: run scripts/setup.sh", p.display());
+    p
+}
+
+#[test]
+fn dgn2k_fixture_imports_its_poses_and_reports_broken_objects() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let root = dir.path().join("DGN_2k");
+    let pd = root.join("processed_data");
+    // Object A: simplified mesh + two scene files (pose 0: identity, pose 1: on its side).
+    let a = cuboid(0.1, 0.06, 0.02);
+    write(&pd.join("core-bottle-a/mesh/simplified.obj"), &obj_text(&a));
+    write(
+        &pd.join("core-bottle-a/info/simplified.json"),
+        r#"{"scale": 0.1, "obb": [0.1, 0.06, 0.02], "gravity_center": [0, 0, 0], "mass": 0.1, "density": 1000}"#,
+    );
+    // Object B: only convex pieces, no scene files.
+    write(&pd.join("core-mug-b/urdf/meshes/convex_piece_0.obj"), &obj_text(&cuboid(0.04, 0.04, 0.04)));
+    write(
+        &pd.join("core-mug-b/info/simplified.json"),
+        r#"{"scale": 0.1, "obb": [1, 1, 1], "gravity_center": [0, 0, 0], "mass": 0.1, "density": 1000}"#,
+    );
+    // Object C: info lacks keys.
+    write(&pd.join("core-bad-c/mesh/simplified.obj"), &obj_text(&a));
+    write(&pd.join("core-bad-c/info/simplified.json"), r#"{"scale": 0.1}"#);
+    let cfg = root.join("scene_cfg/core-bottle-a/tabletop_ur10e");
+    std::fs::create_dir_all(&cfg).expect("mkdir");
+    let script = format!(
+        r#"
+import numpy as np
+s = 0.5 ** 0.5
+for i, pose in enumerate([[0, 0, 0.01, 1, 0, 0, 0], [0, 0, 0.03, s, s, 0, 0]]):
+    d = {{"scene": {{"core-bottle-a": {{"type": "rigid_object", "name": "core-bottle-a",
+          "pose": np.array(pose, dtype=np.float64), "scale": np.array([0.1]),
+          "file_path": "processed_data/core-bottle-a/mesh/simplified.obj"}},
+          "table": {{"type": "plane"}}}}, "task": {{}}}}
+    np.save("{cfg}/scale010_pose{{:03d}}_0.npy".format(i), d, allow_pickle=True)
+"#,
+        cfg = cfg.display()
+    );
+    let out = std::process::Command::new(python()).arg("-c").arg(&script).output().expect("python runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+
+    let opts = CatalogOptions::new(dir.path().join("objects"));
+    let cat = build_catalog(&ObjectSource::Dgn2k(root.clone()), &opts).expect("catalog");
+    let ids: Vec<_> = cat.objects.iter().map(|o| o.id.as_str()).collect();
+    assert_eq!(ids, ["core-bottle-a", "core-mug-b"], "{:?}", cat.skipped);
+    assert_eq!(cat.skipped.len(), 1);
+    assert!(
+        cat.skipped[0].reason.contains("simplified.json") && cat.skipped[0].reason.contains("gravity_center")
+    );
+    let a_rows: Vec<_> = cat.scenes.iter().filter(|s| s.object_id == "core-bottle-a").collect();
+    assert_eq!(a_rows.len(), 2 * 12);
+    // Pose 1 is a quarter turn about x: the quaternion comes from the file.
+    let r = a_rows.iter().find(|s| s.pose_index == 1).expect("pose 1");
+    let s = 0.5f64.sqrt();
+    assert!((r.quaternion[0] - s).abs() < 1e-12 && (r.quaternion[1] - s).abs() < 1e-12, "{:?}", r.quaternion);
+    // Pose 0 rests on the big face, a stable pose with its probability.
+    let r0 = a_rows.iter().find(|s| s.pose_index == 0).expect("pose 0");
+    assert!(r0.pose_probability > 0.3, "{}", r0.pose_probability);
+    // Object B was written out as the union of its pieces.
+    let b = cat.scenes.iter().find(|s| s.object_id == "core-mug-b").expect("b");
+    assert!(b.mesh_path.ends_with("objects/core-mug-b.obj"), "{}", b.mesh_path);
+}
+
+#[test]
+fn catalog_parquet_round_trips_and_has_the_schema() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let opts = CatalogOptions::new(dir.path().join("objects"));
+    let cat = build_catalog(&ObjectSource::Builtin(3), &opts).expect("catalog");
+    let path = dir.path().join("scenes.parquet");
+    write_catalog(&cat.scenes, &path).expect("write");
+    let file = std::fs::File::open(&path).expect("open");
+    let reader =
+        parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file).expect("parquet");
+    let schema = reader.schema().clone();
+    let want = hugs_schemas::scene_schema();
+    assert_eq!(schema.fields(), want.fields());
+    assert_eq!(read_catalog(&path).expect("read"), cat.scenes);
+    // A truncated file is an error that names it, not a panic.
+    let bytes = std::fs::read(&path).expect("read");
+    std::fs::write(&path, &bytes[..bytes.len() / 2]).expect("truncate");
+    let err = read_catalog(&path).expect_err("truncated");
+    assert!(err.to_string().contains("scenes.parquet"), "{err}");
+}

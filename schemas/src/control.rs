@@ -1,0 +1,204 @@
+use serde::{Deserialize, Serialize};
+
+use crate::{ContactMode, SCHEMA_VERSION, StatsRow};
+
+/// Every control-plane message travels in an envelope that names its schema version.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Envelope<T> {
+    /// [`SCHEMA_VERSION`] of the sender.
+    pub schema_version: u32,
+    /// The message.
+    pub body: T,
+}
+
+impl<T> Envelope<T> {
+    /// Wraps a message with this build's schema version.
+    pub fn new(body: T) -> Self {
+        Envelope { schema_version: SCHEMA_VERSION, body }
+    }
+}
+
+/// Why a control message was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum ControlError {
+    /// The bytes are not a JSON envelope of the expected message.
+    #[error("malformed {what} message: {source}")]
+    Malformed {
+        /// Which message was expected.
+        what: &'static str,
+        /// The JSON error.
+        source: serde_json::Error,
+    },
+    /// The peer speaks another schema version.
+    #[error(
+        "schema version mismatch in {what} message: peer sent v{peer}, this build speaks v{ours}; run the same hugs release on every host"
+    )]
+    Version {
+        /// Which message.
+        what: &'static str,
+        /// The peer's version.
+        peer: u32,
+        /// This build's version.
+        ours: u32,
+    },
+}
+
+/// Decodes a control message, checking the schema version before the body so that a peer of
+/// another version gets a version error, not a parse error.
+pub fn decode_envelope<T: for<'de> Deserialize<'de>>(
+    bytes: &[u8],
+    what: &'static str,
+) -> Result<T, ControlError> {
+    #[derive(Deserialize)]
+    struct VersionOnly {
+        schema_version: u32,
+    }
+    let v: VersionOnly =
+        serde_json::from_slice(bytes).map_err(|source| ControlError::Malformed { what, source })?;
+    if v.schema_version != SCHEMA_VERSION {
+        return Err(ControlError::Version { what, peer: v.schema_version, ours: SCHEMA_VERSION });
+    }
+    let env: Envelope<T> =
+        serde_json::from_slice(bytes).map_err(|source| ControlError::Malformed { what, source })?;
+    Ok(env.body)
+}
+
+/// A unit of work: a contiguous group of scenes of one run, with the attempt budget per scene.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Job {
+    /// Run id.
+    pub run_id: String,
+    /// Stable job id within the run, e.g. `job-000042`.
+    pub job_id: String,
+    /// Scene ids of the catalog, in catalog order.
+    pub scene_ids: Vec<String>,
+    /// Hand family.
+    pub hand: String,
+    /// Modes the run synthesizes.
+    pub modes: Vec<ContactMode>,
+    /// Attempts per scene (B).
+    pub budget_per_scene: u32,
+    /// Run seed; each attempt's seed derives from (run seed, scene id, attempt index).
+    pub run_seed: u64,
+}
+
+/// Worker → coordinator: give me a job.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ClaimRequest {
+    /// Worker id (unique per worker process).
+    pub worker_id: String,
+}
+
+/// Coordinator → worker: the answer to a claim.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum ClaimReply {
+    /// A leased job.
+    Job {
+        /// The job.
+        job: Job,
+        /// Lease id to quote in the commit.
+        lease_id: u64,
+        /// Lease deadline, Unix milliseconds; heartbeats extend it.
+        deadline_unix_ms: u64,
+    },
+    /// Nothing to do right now (all pending jobs are leased); ask again later.
+    NoneYet,
+    /// The run is complete.
+    Finished,
+    /// The request was refused.
+    Refused {
+        /// Why.
+        reason: String,
+    },
+}
+
+/// Worker → coordinator: a job's shard is on disk.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CommitRequest {
+    /// Worker id.
+    pub worker_id: String,
+    /// Job id.
+    pub job_id: String,
+    /// Lease id from the claim.
+    pub lease_id: u64,
+    /// Shard path, relative to the run's output location.
+    pub shard_path: String,
+    /// sha256 of the shard file, hex.
+    pub shard_sha256: String,
+    /// Rows in the shard.
+    pub rows: u64,
+    /// Per (mode, scale bin) statistics of the job.
+    pub stats: Vec<StatsRow>,
+}
+
+/// Coordinator → worker: the commit's outcome (sent only after the ledger recorded it).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum CommitReply {
+    /// Recorded (or already recorded: commits are idempotent).
+    Committed,
+    /// Refused; the job stays or goes back in the queue.
+    Refused {
+        /// Why.
+        reason: String,
+    },
+}
+
+/// Coordinator → anyone: progress of the run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StatusReply {
+    /// Run id.
+    pub run_id: String,
+    /// Jobs in the run.
+    pub jobs_total: u64,
+    /// Jobs pending.
+    pub jobs_pending: u64,
+    /// Jobs leased.
+    pub jobs_leased: u64,
+    /// Jobs committed.
+    pub jobs_committed: u64,
+    /// Aggregated statistics per (hand, mode, scale bin).
+    pub stats: Vec<StatsRow>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn envelopes_round_trip() {
+        let msg = Envelope::new(ClaimRequest { worker_id: "w1".into() });
+        let bytes = serde_json::to_vec(&msg).expect("serialize");
+        let back: ClaimRequest = decode_envelope(&bytes, "claim").expect("decode");
+        assert_eq!(back.worker_id, "w1");
+        let reply = Envelope::new(ClaimReply::NoneYet);
+        let text = serde_json::to_string(&reply).expect("serialize");
+        assert_eq!(text, r#"{"schema_version":1,"body":{"kind":"none-yet"}}"#);
+    }
+
+    #[test]
+    fn another_version_is_refused_with_both_versions_named() {
+        let bytes = br#"{"schema_version":99,"body":{"worker_id":"w"}}"#;
+        let err = decode_envelope::<ClaimRequest>(bytes, "claim").expect_err("v99");
+        let text = err.to_string();
+        assert!(text.contains("v99") && text.contains(&format!("v{SCHEMA_VERSION}")), "{text}");
+    }
+
+    #[test]
+    fn garbage_and_unknown_fields_are_malformed() {
+        for bytes in [
+            &b"\xff\x00garbage"[..],
+            br#"{"schema_version":1}"#,
+            br#"{"schema_version":1,"body":{"worker_id":"w","extra":1}}"#,
+        ] {
+            let err = decode_envelope::<ClaimRequest>(bytes, "claim").expect_err("bad input");
+            assert!(matches!(err, ControlError::Malformed { .. }), "{err}");
+        }
+    }
+}

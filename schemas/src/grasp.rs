@@ -1,0 +1,374 @@
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use arrow::array::{
+    ArrayRef, BooleanArray, Float64Array, Float64Builder, ListBuilder, RecordBatch, StringArray, UInt32Array,
+    UInt64Array,
+};
+use arrow::datatypes::{DataType, Field, Schema};
+use serde::{Deserialize, Serialize};
+
+use crate::{ContactMode, PriorMethod, Real, SCHEMA_VERSION};
+
+/// Why a grasp failed the MuJoCo lift test (DESIGN.md §7).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FailureReason {
+    /// Hand–object or hand–hand penetration over 1 cm at the start.
+    InitialPenetration,
+    /// The hand collided with itself at some time.
+    SelfCollision,
+    /// The object did not rise with the hand.
+    Dropped,
+    /// The object rose but moved more than 5 cm relative to the hand.
+    Slipped,
+    /// The object rose but turned more than 15° relative to the hand.
+    Rotated,
+    /// The simulation diverged (non-finite or exploding state, MuJoCo warnings).
+    Unstable,
+    /// The grasp row itself was unusable (non-finite values, wrong joint count).
+    InvalidInput,
+}
+
+impl FailureReason {
+    /// The kebab-case name stored in Parquet.
+    pub fn name(self) -> &'static str {
+        match self {
+            FailureReason::InitialPenetration => "initial-penetration",
+            FailureReason::SelfCollision => "self-collision",
+            FailureReason::Dropped => "dropped",
+            FailureReason::Slipped => "slipped",
+            FailureReason::Rotated => "rotated",
+            FailureReason::Unstable => "unstable",
+            FailureReason::InvalidInput => "invalid-input",
+        }
+    }
+}
+
+/// The three poses of one hand in one grasp. Wrist poses are `[x, y, z, qw, qx, qy, qz]` of the hand's
+/// base body in the world (table) frame; joint vectors are MuJoCo qpos of the hand's own description
+/// file, free joint excluded, in that file's joint order (names in the Parquet metadata).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HandPose {
+    /// Wrist pose before closing (about 1 cm further out).
+    pub pregrasp_wrist: [Real; 7],
+    /// Wrist pose in contact.
+    pub grasp_wrist: [Real; 7],
+    /// Wrist pose while squeezing (the grasp wrist).
+    pub squeeze_wrist: [Real; 7],
+    /// Joints before closing.
+    pub pregrasp_qpos: Vec<Real>,
+    /// Joints in contact.
+    pub grasp_qpos: Vec<Real>,
+    /// Joints while squeezing, 2·q_grasp − q_pregrasp.
+    pub squeeze_qpos: Vec<Real>,
+}
+
+/// One optimization attempt and, once filtered, its lift-test outcome. Single-hand grasps fill
+/// `right` (or `left` for a left hand); bimanual grasps fill both.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GraspRow {
+    /// Run that produced the row.
+    pub run_id: String,
+    /// Job of the run.
+    pub job_id: String,
+    /// Worker that ran the attempt.
+    pub worker_id: String,
+    /// Scene id of the catalog.
+    pub scene_id: String,
+    /// Attempt index within the scene's budget.
+    pub attempt_index: u32,
+    /// Seed the attempt was derived from (run seed, scene id, attempt index).
+    pub seed: u64,
+    /// Hand family, e.g. `shadow`, `leap`.
+    pub hand: String,
+    /// Contact mode.
+    pub mode: ContactMode,
+    /// Prior that initialized the attempt.
+    pub prior_method: PriorMethod,
+    /// Right hand, if used.
+    pub right: Option<HandPose>,
+    /// Left hand, if used.
+    pub left: Option<HandPose>,
+    /// Total energy at the end.
+    pub energy_total: Real,
+    /// Force-closure energy Φ.
+    pub energy_force_closure: Real,
+    /// Active-fingertip distance energy.
+    pub energy_contact_distance: Real,
+    /// Hand–object penetration energy.
+    pub energy_penetration: Real,
+    /// Self and hand–hand penetration energy.
+    pub energy_self_penetration: Real,
+    /// Table penetration energy.
+    pub energy_table: Real,
+    /// Joint-limit energy.
+    pub energy_joint_limits: Real,
+    /// Final force-closure residual.
+    pub fc_residual: Real,
+    /// Largest penetration depth of any hand part into the object, metres.
+    pub max_penetration_m: Real,
+    /// Largest distance of an active fingertip from the surface, metres.
+    pub max_contact_distance_m: Real,
+    /// Outer iterations run.
+    pub iterations: u32,
+    /// Optimization wall time, seconds.
+    pub optimize_time_s: Real,
+    /// Whether the lift test ran.
+    pub simulated: bool,
+    /// Lift-test outcome (None until simulated).
+    pub success: Option<bool>,
+    /// Failure reason of a failed lift test.
+    pub failure_reason: Option<FailureReason>,
+    /// Height the object rose, metres.
+    pub lift_height_m: Option<Real>,
+    /// Position deviation of the object relative to the hand, metres.
+    pub position_deviation_m: Option<Real>,
+    /// Rotation deviation of the object relative to the hand, degrees.
+    pub rotation_deviation_deg: Option<Real>,
+    /// Largest initial hand–object penetration found by MuJoCo, metres.
+    pub initial_penetration_m: Option<Real>,
+    /// Simulated time, seconds.
+    pub sim_time_s: Option<Real>,
+}
+
+const PHASES: [&str; 3] = ["pregrasp", "grasp", "squeeze"];
+const SIDES: [&str; 2] = ["right", "left"];
+
+fn item() -> Arc<Field> {
+    Arc::new(Field::new("item", DataType::Float64, false))
+}
+
+/// Arrow schema of `grasps/part-*.parquet`. `joint_names_right` / `joint_names_left` metadata keys
+/// (JSON arrays) are added by the writer for the hand in use.
+pub fn grasp_schema() -> Schema {
+    let mut fields = vec![
+        Field::new("run_id", DataType::Utf8, false),
+        Field::new("job_id", DataType::Utf8, false),
+        Field::new("worker_id", DataType::Utf8, false),
+        Field::new("scene_id", DataType::Utf8, false),
+        Field::new("attempt_index", DataType::UInt32, false),
+        Field::new("seed", DataType::UInt64, false),
+        Field::new("hand", DataType::Utf8, false),
+        Field::new("mode", DataType::Utf8, false),
+        Field::new("prior_method", DataType::Utf8, false),
+    ];
+    for side in SIDES {
+        for phase in PHASES {
+            fields.push(Field::new(
+                format!("{side}_{phase}_wrist"),
+                DataType::FixedSizeList(item(), 7),
+                true,
+            ));
+        }
+        for phase in PHASES {
+            fields.push(Field::new(format!("{side}_{phase}_qpos"), DataType::List(item()), true));
+        }
+    }
+    for name in [
+        "energy_total",
+        "energy_force_closure",
+        "energy_contact_distance",
+        "energy_penetration",
+        "energy_self_penetration",
+        "energy_table",
+        "energy_joint_limits",
+        "fc_residual",
+        "max_penetration_m",
+        "max_contact_distance_m",
+    ] {
+        fields.push(Field::new(name, DataType::Float64, false));
+    }
+    fields.push(Field::new("iterations", DataType::UInt32, false));
+    fields.push(Field::new("optimize_time_s", DataType::Float64, false));
+    fields.push(Field::new("simulated", DataType::Boolean, false));
+    fields.push(Field::new("success", DataType::Boolean, true));
+    fields.push(Field::new("failure_reason", DataType::Utf8, true));
+    for name in [
+        "lift_height_m",
+        "position_deviation_m",
+        "rotation_deviation_deg",
+        "initial_penetration_m",
+        "sim_time_s",
+    ] {
+        fields.push(Field::new(name, DataType::Float64, true));
+    }
+    Schema::new(fields).with_metadata(HashMap::from([
+        ("hugs.schema_version".to_string(), SCHEMA_VERSION.to_string()),
+        ("hugs.table".to_string(), "grasps".to_string()),
+        ("hugs.wrist_layout".to_string(), "x,y,z,qw,qx,qy,qz".to_string()),
+    ]))
+}
+
+impl GraspRow {
+    /// Converts rows to one record batch of [`grasp_schema`].
+    pub fn to_batch(rows: &[GraspRow]) -> RecordBatch {
+        let s = |f: &dyn Fn(&GraspRow) -> &str| -> ArrayRef {
+            Arc::new(StringArray::from_iter_values(rows.iter().map(f)))
+        };
+        let x = |f: &dyn Fn(&GraspRow) -> Real| -> ArrayRef {
+            Arc::new(Float64Array::from_iter_values(rows.iter().map(f)))
+        };
+        let ox = |f: &dyn Fn(&GraspRow) -> Option<Real>| -> ArrayRef {
+            Arc::new(rows.iter().map(f).collect::<Float64Array>())
+        };
+        let mut cols: Vec<ArrayRef> = vec![
+            s(&|r| &r.run_id),
+            s(&|r| &r.job_id),
+            s(&|r| &r.worker_id),
+            s(&|r| &r.scene_id),
+            Arc::new(UInt32Array::from_iter_values(rows.iter().map(|r| r.attempt_index))),
+            Arc::new(UInt64Array::from_iter_values(rows.iter().map(|r| r.seed))),
+            s(&|r| &r.hand),
+            s(&|r| r.mode.name()),
+            s(&|r| r.prior_method.name()),
+        ];
+        for side in 0..2 {
+            let hand = |r: &GraspRow| if side == 0 { r.right.clone() } else { r.left.clone() };
+            for phase in 0..3 {
+                let mut b =
+                    arrow::array::FixedSizeListBuilder::new(Float64Builder::new(), 7).with_field(item());
+                for r in rows {
+                    match hand(r) {
+                        Some(h) => {
+                            let w = [h.pregrasp_wrist, h.grasp_wrist, h.squeeze_wrist][phase];
+                            b.values().append_slice(&w);
+                            b.append(true);
+                        }
+                        None => {
+                            b.values().append_slice(&[0.0; 7]);
+                            b.append(false);
+                        }
+                    }
+                }
+                cols.push(Arc::new(b.finish()));
+            }
+            for phase in 0..3 {
+                let mut b = ListBuilder::new(Float64Builder::new()).with_field(item());
+                for r in rows {
+                    match hand(r) {
+                        Some(h) => {
+                            let q = [&h.pregrasp_qpos, &h.grasp_qpos, &h.squeeze_qpos][phase];
+                            b.values().append_slice(q);
+                            b.append(true);
+                        }
+                        None => b.append(false),
+                    }
+                }
+                cols.push(Arc::new(b.finish()));
+            }
+        }
+        cols.extend([
+            x(&|r| r.energy_total),
+            x(&|r| r.energy_force_closure),
+            x(&|r| r.energy_contact_distance),
+            x(&|r| r.energy_penetration),
+            x(&|r| r.energy_self_penetration),
+            x(&|r| r.energy_table),
+            x(&|r| r.energy_joint_limits),
+            x(&|r| r.fc_residual),
+            x(&|r| r.max_penetration_m),
+            x(&|r| r.max_contact_distance_m),
+        ]);
+        cols.push(Arc::new(UInt32Array::from_iter_values(rows.iter().map(|r| r.iterations))));
+        cols.push(x(&|r| r.optimize_time_s));
+        cols.push(Arc::new(BooleanArray::from_iter(rows.iter().map(|r| Some(r.simulated)))));
+        cols.push(Arc::new(BooleanArray::from_iter(rows.iter().map(|r| r.success))));
+        cols.push(Arc::new(
+            rows.iter().map(|r| r.failure_reason.map(FailureReason::name)).collect::<StringArray>(),
+        ));
+        cols.extend([
+            ox(&|r| r.lift_height_m),
+            ox(&|r| r.position_deviation_m),
+            ox(&|r| r.rotation_deviation_deg),
+            ox(&|r| r.initial_penetration_m),
+            ox(&|r| r.sim_time_s),
+        ]);
+        RecordBatch::try_new(Arc::new(grasp_schema()), cols).expect("columns are built to match grasp_schema")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use arrow::array::{Array, ListArray};
+
+    fn pose(n: usize, v: Real) -> HandPose {
+        HandPose {
+            pregrasp_wrist: [0.0, 0.0, 0.1, 1.0, 0.0, 0.0, 0.0],
+            grasp_wrist: [0.0, 0.0, 0.09, 1.0, 0.0, 0.0, 0.0],
+            squeeze_wrist: [0.0, 0.0, 0.09, 1.0, 0.0, 0.0, 0.0],
+            pregrasp_qpos: vec![v; n],
+            grasp_qpos: vec![2.0 * v; n],
+            squeeze_qpos: vec![3.0 * v; n],
+        }
+    }
+
+    #[test]
+    fn single_hand_and_bimanual_rows_of_different_hands_share_one_batch() {
+        let base = GraspRow {
+            run_id: "r".into(),
+            job_id: "j0".into(),
+            worker_id: "w".into(),
+            scene_id: "box/pose000/scale060".into(),
+            attempt_index: 0,
+            seed: 7,
+            hand: "shadow".into(),
+            mode: ContactMode::SingleFull,
+            prior_method: PriorMethod::HeurMulti,
+            right: Some(pose(22, 0.1)),
+            left: None,
+            energy_total: 1.0,
+            energy_force_closure: 0.5,
+            energy_contact_distance: 0.1,
+            energy_penetration: 0.0,
+            energy_self_penetration: 0.0,
+            energy_table: 0.0,
+            energy_joint_limits: 0.0,
+            fc_residual: 0.01,
+            max_penetration_m: 0.0005,
+            max_contact_distance_m: 0.001,
+            iterations: 300,
+            optimize_time_s: 0.1,
+            simulated: false,
+            success: None,
+            failure_reason: None,
+            lift_height_m: None,
+            position_deviation_m: None,
+            rotation_deviation_deg: None,
+            initial_penetration_m: None,
+            sim_time_s: None,
+        };
+        let bimanual = GraspRow {
+            attempt_index: 1,
+            hand: "leap".into(),
+            mode: ContactMode::BothFull,
+            right: Some(pose(16, 0.2)),
+            left: Some(pose(16, -0.2)),
+            simulated: true,
+            success: Some(false),
+            failure_reason: Some(FailureReason::Slipped),
+            lift_height_m: Some(0.02),
+            ..base.clone()
+        };
+        let batch = GraspRow::to_batch(&[base, bimanual]);
+        assert_eq!(batch.num_rows(), 2);
+        let left = batch
+            .column_by_name("left_grasp_qpos")
+            .and_then(|c| c.as_any().downcast_ref::<ListArray>())
+            .expect("left_grasp_qpos is a list");
+        assert!(left.is_null(0));
+        assert_eq!(left.value(1).len(), 16);
+        let right = batch
+            .column_by_name("right_squeeze_qpos")
+            .and_then(|c| c.as_any().downcast_ref::<ListArray>())
+            .expect("right_squeeze_qpos is a list");
+        assert_eq!(right.value(0).len(), 22);
+        let reason = batch
+            .column_by_name("failure_reason")
+            .and_then(|c| c.as_any().downcast_ref::<StringArray>())
+            .expect("failure_reason");
+        assert!(reason.is_null(0));
+        assert_eq!(reason.value(1), "slipped");
+    }
+}

@@ -1,0 +1,52 @@
+//! Every type that crosses a process or file boundary in the HUGS factory: scenes, jobs, grasp and
+//! stats rows, control messages, shared-memory payloads, and their Arrow schemas.
+//!
+//! This crate holds no science and no I/O. A change to any type here is a change to a file format or
+//! a wire protocol: the Arrow schemas are pinned by snapshot tests (`schemas/snapshots/`), and the
+//! control plane carries [`SCHEMA_VERSION`].
+
+mod control;
+mod grasp;
+mod mode;
+mod scene;
+mod shm;
+mod stats;
+
+pub use control::{
+    ClaimReply, ClaimRequest, CommitReply, CommitRequest, ControlError, Envelope, Job, StatusReply,
+    decode_envelope,
+};
+pub use grasp::{FailureReason, GraspRow, HandPose, grasp_schema};
+pub use mode::{ContactMode, PriorMethod};
+pub use scene::{
+    SCALE_HALF_DIAGONALS, SceneRow, SceneSchemaError, scene_schema, scenes_from_batch, scenes_to_batch,
+};
+pub use shm::{AttemptSeed, GraspPayload, MAX_ATTEMPTS_PER_BATCH, MAX_JOINTS, ShmBatch};
+pub use stats::{StatsRow, stats_schema};
+
+/// Version of every file layout and wire message defined here. Bump it on any incompatible change;
+/// peers with another version are refused with both versions named.
+pub const SCHEMA_VERSION: u32 = 1;
+
+/// Floating-point type of all geometry, poses and energies.
+pub type Real = f64;
+
+/// Renders an Arrow schema as stable text, one field per line (used by the snapshot tests and
+/// handy for humans comparing files).
+pub fn schema_to_text(schema: &arrow::datatypes::Schema) -> String {
+    let mut out = String::new();
+    for f in schema.fields() {
+        out.push_str(&format!(
+            "{}: {}{}\n",
+            f.name(),
+            f.data_type(),
+            if f.is_nullable() { " (nullable)" } else { "" }
+        ));
+    }
+    let mut meta: Vec<_> = schema.metadata().iter().collect();
+    meta.sort();
+    for (k, v) in meta {
+        out.push_str(&format!("# {k} = {v}\n"));
+    }
+    out
+}

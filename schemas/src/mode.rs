@@ -1,0 +1,107 @@
+use serde::{Deserialize, Serialize};
+
+/// Contact mode of a grasp (DESIGN.md §4): which fingertips of which hands must touch the object.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ContactMode {
+    /// Thumb and index of one hand (id 1).
+    SingleTwo,
+    /// Thumb, index and middle of one hand (id 2).
+    SingleThree,
+    /// All fingertips of one hand (id 3).
+    SingleFull,
+    /// Thumb, index and middle of both hands (id 4, rare).
+    BothThree,
+    /// All fingertips of both hands (id 5).
+    BothFull,
+}
+
+impl ContactMode {
+    /// All modes in id order.
+    pub const ALL: [ContactMode; 5] = [
+        ContactMode::SingleTwo,
+        ContactMode::SingleThree,
+        ContactMode::SingleFull,
+        ContactMode::BothThree,
+        ContactMode::BothFull,
+    ];
+
+    /// The paper's numeric id (1..=5).
+    pub fn id(self) -> u8 {
+        self as u8 + 1
+    }
+
+    /// The kebab-case name used in files and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            ContactMode::SingleTwo => "single-two",
+            ContactMode::SingleThree => "single-three",
+            ContactMode::SingleFull => "single-full",
+            ContactMode::BothThree => "both-three",
+            ContactMode::BothFull => "both-full",
+        }
+    }
+
+    /// Parses a kebab-case name.
+    pub fn from_name(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|m| m.name() == s)
+    }
+
+    /// Whether the mode uses two hands.
+    pub fn is_bimanual(self) -> bool {
+        matches!(self, ContactMode::BothThree | ContactMode::BothFull)
+    }
+}
+
+impl std::fmt::Display for ContactMode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// How the initial wrist poses and the per-mode budget of a scene were chosen (DESIGN.md §5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PriorMethod {
+    /// Single-Full for every scene.
+    HeurFix,
+    /// One mode per scale bin.
+    HeurSingle,
+    /// Every mode above a threshold per scale bin, equal budget.
+    HeurMulti,
+    /// Learned mode prior, single best mode.
+    HugsSingle,
+    /// Learned mode and wrist prior (the full method).
+    Hugs,
+}
+
+impl PriorMethod {
+    /// The kebab-case name used in files and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            PriorMethod::HeurFix => "heur-fix",
+            PriorMethod::HeurSingle => "heur-single",
+            PriorMethod::HeurMulti => "heur-multi",
+            PriorMethod::HugsSingle => "hugs-single",
+            PriorMethod::Hugs => "hugs",
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mode_names_round_trip_and_ids_follow_the_paper() {
+        for m in ContactMode::ALL {
+            assert_eq!(ContactMode::from_name(m.name()), Some(m));
+            let json = serde_json::to_string(&m).expect("serialize");
+            assert_eq!(json, format!("\"{}\"", m.name()));
+        }
+        assert_eq!(ContactMode::SingleTwo.id(), 1);
+        assert_eq!(ContactMode::BothFull.id(), 5);
+        assert!(ContactMode::BothThree.is_bimanual());
+        assert!(!ContactMode::SingleFull.is_bimanual());
+    }
+}

@@ -1,0 +1,88 @@
+//! `hugs scenes build` as a user runs it; the catalog read back by pyarrow and DuckDB.
+
+use std::process::Command;
+
+use hugs_e2e::{bin, python};
+
+#[test]
+fn builtin_catalog_builds_and_reads_in_pyarrow_and_duckdb() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("run/scenes.parquet");
+    let res = Command::new(bin("hugs"))
+        .args(["scenes", "build", "--objects", "builtin", "--out"])
+        .arg(&out)
+        .output()
+        .expect("hugs runs");
+    let stdout = String::from_utf8_lossy(&res.stdout);
+    assert!(res.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&res.stderr));
+    assert!(stdout.contains("objects: 48\n"), "{stdout}");
+    assert!(stdout.contains("skipped objects: 0\n"), "{stdout}");
+    let scenes: usize = stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("scenes: "))
+        .and_then(|n| n.trim().parse().ok())
+        .expect("summary has a scene count");
+    assert!(scenes >= 48 * 12, "{scenes}");
+    // The built-in objects were written next to the catalog.
+    let objs = std::fs::read_dir(dir.path().join("run/objects")).expect("objects dir").count();
+    assert_eq!(objs, 48);
+
+    let script = r#"
+import sys, pyarrow.parquet as pq, duckdb
+path = sys.argv[1]
+t = pq.read_table(path)
+names = t.schema.names
+assert names == ["scene_id", "object_id", "mesh_path", "pose_index", "pose_probability", "position",
+                 "quaternion_wxyz", "half_diagonal_m", "scale_factor", "mass_kg"], names
+assert t.schema.metadata[b"hugs.schema_version"] == b"1"
+con = duckdb.connect()
+n, ids, scales, zmin, maxmass = con.execute(
+    f"select count(*), count(distinct scene_id), count(distinct half_diagonal_m), "
+    f"min(position[3]), max(mass_kg) from '{path}'").fetchone()
+assert n == ids, (n, ids)
+assert scales == 12, scales
+assert maxmass <= 0.5 + 1e-12, maxmass
+print(n)
+"#;
+    let py = Command::new(python()).arg("-c").arg(script).arg(&out).output().expect("python runs");
+    assert!(py.status.success(), "{}", String::from_utf8_lossy(&py.stderr));
+    let rows: usize = String::from_utf8_lossy(&py.stdout).trim().parse().expect("row count");
+    assert_eq!(rows, scenes);
+}
+
+#[test]
+fn bad_object_sources_fail_with_a_message_that_names_them() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let missing = dir.path().join("no-such-dir");
+    let res = Command::new(bin("hugs"))
+        .args(["scenes", "build", "--objects"])
+        .arg(&missing)
+        .arg("--out")
+        .arg(dir.path().join("s.parquet"))
+        .output()
+        .expect("hugs runs");
+    assert!(!res.status.success());
+    let err = String::from_utf8_lossy(&res.stderr);
+    assert!(err.contains("no-such-dir"), "{err}");
+
+    // A directory of only broken meshes: an error listing each with its reason, no catalog written.
+    let meshes = dir.path().join("meshes");
+    std::fs::create_dir_all(&meshes).expect("mkdir");
+    std::fs::write(meshes.join("empty.obj"), "").expect("write");
+    std::fs::write(meshes.join("tri.obj"), "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").expect("write");
+    let out = dir.path().join("s.parquet");
+    let res = Command::new(bin("hugs"))
+        .args(["scenes", "build", "--objects"])
+        .arg(&meshes)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .expect("hugs runs");
+    assert!(!res.status.success());
+    let err = String::from_utf8_lossy(&res.stderr);
+    assert!(
+        err.contains("empty: empty mesh") && err.contains("tri: ") && err.contains("not watertight"),
+        "{err}"
+    );
+    assert!(!out.exists());
+}
