@@ -7,6 +7,7 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 
 mod hand_cmd;
+mod optimize_cmd;
 mod scenes_cmd;
 
 /// HUGS dataset factory: dexterous grasps across contact modes and object scales.
@@ -24,6 +25,8 @@ enum Command {
     Scenes(ScenesCommand),
     /// Hand models: dof, joints, fingertips, contact modes, forward kinematics.
     Hand(hand_cmd::HandArgs),
+    /// Optimize force-closure grasps of one scene (heuristic initialization).
+    Optimize(optimize_cmd::OptimizeArgs),
 }
 
 #[derive(Subcommand, Debug)]
@@ -52,6 +55,7 @@ fn main() -> ExitCode {
             .with_context(|| format!("reading catalog {}", catalog.display()))
             .map(|rows| print!("{}", scenes_cmd::summary(&rows, &[]))),
         Command::Hand(args) => hand_cmd::run(args),
+        Command::Optimize(args) => optimize_cmd::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

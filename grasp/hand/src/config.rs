@@ -35,6 +35,10 @@ pub struct HandConfig {
     /// Open-hand joint values by joint name; joints not listed are 0 clamped into their limits.
     #[serde(default)]
     pub open_qpos: BTreeMap<String, Real>,
+    /// Grasp-ready joint values by joint name (thumb opposed, fingers slightly flexed) that the
+    /// optimizer starts from; joints not listed take their open value.
+    #[serde(default)]
+    pub preshape_qpos: BTreeMap<String, Real>,
     /// Optional joint-limit overrides `[lower, upper]` by joint name (radians or metres).
     #[serde(default)]
     pub joint_limits: BTreeMap<String, [Real; 2]>,

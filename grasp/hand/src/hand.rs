@@ -110,6 +110,7 @@ pub struct Hand {
     fingertips: Vec<ContactPoint>,
     modes: [Vec<usize>; 5],
     open: Vec<Real>,
+    preshape: Vec<Real>,
     locked: Vec<usize>,
     palm_link: usize,
     palm_outward: Unit<Vector3<Real>>,
@@ -219,6 +220,17 @@ impl Hand {
                 *q = q.clamp(lo, hi);
             }
         }
+        let mut preshape = open.clone();
+        for (name, v) in &config.preshape_qpos {
+            let j = find_joint(&model, &hand, "preshape_qpos".to_owned(), name)?;
+            if !v.is_finite() {
+                return Err(invalid(format!("preshape_qpos.{name} is not finite")));
+            }
+            preshape[j] = match model.joints()[j].limits {
+                Some((lo, hi)) => v.clamp(lo, hi),
+                None => *v,
+            };
+        }
         let locked = config
             .locked_joints
             .iter()
@@ -251,6 +263,7 @@ impl Hand {
             fingertips,
             modes,
             open,
+            preshape,
             locked,
             palm_link,
             palm_outward,
@@ -296,6 +309,12 @@ impl Hand {
     /// The open-hand joint vector.
     pub fn open_qpos(&self) -> &[Real] {
         &self.open
+    }
+
+    /// The grasp-ready joint vector the optimizer starts from (the open hand where the config
+    /// gives no `preshape_qpos`).
+    pub fn preshape_qpos(&self) -> &[Real] {
+        &self.preshape
     }
 
     /// Joints held at their open value.

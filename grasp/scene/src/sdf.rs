@@ -140,6 +140,22 @@ impl SdfGrid {
         (value, g, h)
     }
 
+    /// World position of the first grid node.
+    pub fn origin(&self) -> Vector3<Real> {
+        self.origin
+    }
+
+    /// Index of the cell holding `p` (clamped to the grid): where the interpolant's gradient is
+    /// continuous, i.e. within one cell.
+    pub fn cell_of(&self, p: &Vector3<Real>) -> [usize; 3] {
+        let mut idx = [0usize; 3];
+        for (k, i) in idx.iter_mut().enumerate() {
+            let u = ((p[k] - self.origin[k]) / self.cell).clamp(0.0, (self.dims[k] - 1) as Real);
+            *i = (u.floor() as usize).min(self.dims[k] - 2);
+        }
+        idx
+    }
+
     /// Grid cell size.
     pub fn cell(&self) -> Real {
         self.cell

@@ -1,0 +1,193 @@
+//! Optimizer settings with documented defaults (TOML/JSON via serde; every field optional).
+
+use serde::{Deserialize, Serialize};
+
+use crate::Real;
+use crate::fc::FcParams;
+use crate::geometry::GridParams;
+
+/// Weights of the energy terms. Distances enter divided by [`OptimConfig::length_scale`], so a
+/// weight is "energy per (length scale)²".
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Weights {
+    /// Force-closure Φ.
+    pub force_closure: Real,
+    /// Active-fingertip distance to the surface (minus the stage target).
+    pub contact_distance: Real,
+    /// Hand spheres inside the object (SDF) and object surface points inside hand spheres.
+    pub penetration: Real,
+    /// Self and hand–hand sphere penetration.
+    pub self_penetration: Real,
+    /// Hand spheres below the table plane z = 0.
+    pub table: Real,
+}
+
+impl Default for Weights {
+    fn default() -> Self {
+        Weights {
+            force_closure: 3.0,
+            contact_distance: 1.0,
+            penetration: 20.0,
+            self_penetration: 20.0,
+            table: 20.0,
+        }
+    }
+}
+
+/// Learning rates of Adam per variable group, at the start; they decay geometrically to
+/// `final_fraction` of themselves at the last iteration.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Rates {
+    /// Wrist translation, metres per step.
+    pub translation: Real,
+    /// Wrist rotation, radians per step.
+    pub rotation: Real,
+    /// Finger joints, radians (or metres) per step.
+    pub joints: Real,
+    /// Rate at the end relative to the start.
+    pub final_fraction: Real,
+}
+
+impl Default for Rates {
+    fn default() -> Self {
+        Rates { translation: 0.004, rotation: 0.04, joints: 0.06, final_fraction: 0.2 }
+    }
+}
+
+/// Convex-hull wrist sampling (DESIGN.md §5).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct InitParams {
+    /// How far the hull is expanded along its vertex normals, metres.
+    pub distance: Real,
+    /// Where on the hand the sampled point goes: 0 = palm centre, 1 = centroid of the mode's
+    /// fingertip pads (open hand).
+    pub anchor_to_fingertips: Real,
+    /// Candidate points on the expanded hull.
+    pub candidates: usize,
+    /// Translation jitter (σ per axis), metres.
+    pub jitter_translation: Real,
+    /// Rotation jitter (σ per axis), radians.
+    pub jitter_rotation: Real,
+    /// Joint jitter (uniform ±), radians.
+    pub jitter_joints: Real,
+}
+
+impl Default for InitParams {
+    fn default() -> Self {
+        InitParams {
+            distance: 0.04,
+            anchor_to_fingertips: 0.3,
+            candidates: 64,
+            jitter_translation: 0.003,
+            jitter_rotation: 0.08,
+            jitter_joints: 0.05,
+        }
+    }
+}
+
+/// Thresholds that call an optimized grasp converged.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Thresholds {
+    /// Force-closure residual Φ (sum over the 6 disturbances).
+    pub force_closure: Real,
+    /// Largest penetration of a hand sphere into the object, metres.
+    pub penetration: Real,
+    /// Largest distance of an active fingertip from the surface, metres.
+    pub contact_distance: Real,
+}
+
+impl Default for Thresholds {
+    fn default() -> Self {
+        Thresholds { force_closure: 0.5, penetration: 0.001, contact_distance: 0.002 }
+    }
+}
+
+/// One stage of the schedule: contact-distance target and weight multipliers until a fraction
+/// of the iterations.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Stage {
+    /// Contact-distance target, metres.
+    pub target: Real,
+    /// The stage ends at this fraction of the iterations.
+    pub until: Real,
+    /// Multiplier of the contact-distance weight.
+    #[serde(default = "one")]
+    pub contact_weight: Real,
+    /// Multiplier of the force-closure weight.
+    #[serde(default = "one")]
+    pub fc_weight: Real,
+    /// Multiplier of the wrist learning rates.
+    #[serde(default = "one")]
+    pub wrist_rate: Real,
+}
+
+fn one() -> Real {
+    1.0
+}
+
+impl Stage {
+    /// A stage with unit multipliers.
+    pub fn new(target: Real, until: Real) -> Self {
+        Stage { target, until, contact_weight: 1.0, fc_weight: 1.0, wrist_rate: 1.0 }
+    }
+}
+
+/// Everything the optimizer can be told.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OptimConfig {
+    /// Outer iterations.
+    pub iterations: u32,
+    /// The QP is re-solved every this many iterations; in between, Φ and its gradient use the
+    /// last optimal forces (see `benches/optim_bench.rs` for the cadence trade-off).
+    pub qp_every: u32,
+    /// Force-closure QP.
+    pub fc: FcParams,
+    /// SDF grid.
+    pub grid: GridParams,
+    /// Energy weights.
+    pub weights: Weights,
+    /// Length scale of the distance terms, metres.
+    pub length_scale: Real,
+    /// The schedule; the pregrasp is captured at the end of the second-to-last stage, the grasp
+    /// at the end of the last.
+    pub stages: Vec<Stage>,
+    /// Learning rates.
+    pub rates: Rates,
+    /// Initialization.
+    pub init: InitParams,
+    /// Convergence thresholds reported per attempt.
+    pub thresholds: Thresholds,
+    /// Bimanual: iterations of the pregrasp pass after the grasp, as a fraction of `iterations`.
+    pub bimanual_pregrasp_fraction: Real,
+    /// Pregrasp contact-distance target, metres.
+    pub pregrasp_distance: Real,
+}
+
+impl Default for OptimConfig {
+    fn default() -> Self {
+        OptimConfig {
+            iterations: 300,
+            qp_every: 4,
+            fc: FcParams::default(),
+            grid: GridParams::default(),
+            weights: Weights::default(),
+            length_scale: 0.01,
+            stages: vec![
+                Stage::new(0.02, 0.3),
+                Stage { contact_weight: 3.0, ..Stage::new(0.01, 0.75) },
+                Stage { contact_weight: 10.0, wrist_rate: 0.5, ..Stage::new(0.0, 1.0) },
+            ],
+            rates: Rates::default(),
+            init: InitParams::default(),
+            thresholds: Thresholds::default(),
+            bimanual_pregrasp_fraction: 0.2,
+            pregrasp_distance: 0.01,
+        }
+    }
+}

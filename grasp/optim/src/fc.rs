@@ -1,0 +1,285 @@
+//! Force-closure energy Φ = Σ_j Φ_j (DESIGN.md §6), each Φ_j the optimum of a second-order cone
+//! program solved with clarabel, and its gradient with respect to the contact positions and
+//! normals by the envelope theorem (the derivative of the Lagrangian at the optimum).
+//!
+//! For disturbance wrench w_j = β t_j and contacts i with position p_i (relative to the centre of
+//! mass, divided by the half-diagonal) and inward unit normal n_i:
+//!
+//! ```text
+//! Φ_j = min_f ‖w_j − Σ_i G_i f_i‖²   G_i = [I; [p_i]×]
+//!       s.t. ‖(I − n_i n_iᵀ) f_i‖ ≤ μ n_iᵀ f_i     (friction cone, one 4-d second-order cone)
+//!            Σ_i n_iᵀ f_i ≥ γ                       (the fingers must press)
+//! ```
+//!
+//! In clarabel's form `min ½xᵀPx + qᵀx, Ax + s = b, s ∈ K`: P = 2GᵀG, q = −2Gᵀw, and the cone rows
+//! s_i = [μ nᵀf; (I − nnᵀ)f] (A = −[μ nᵀ; I − nnᵀ], b = 0), s_0 = Σ nᵀf − γ (A = −[nᵀ…], b = −γ).
+//! With the optimal primal f* and dual z*, dΦ/dθ = ∂(‖w − Gf*‖²)/∂θ + z*ᵀ(∂A/∂θ) f*.
+
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{
+    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
+};
+use nalgebra::{Vector3, Vector6};
+
+use crate::Real;
+
+/// Parameters of the force-closure QP.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FcParams {
+    /// Coulomb friction coefficient μ of the cones.
+    pub mu: Real,
+    /// Lower bound γ on the summed normal force.
+    pub gamma: Real,
+    /// Magnitude β of the disturbance wrench.
+    pub beta: Real,
+}
+
+impl Default for FcParams {
+    fn default() -> Self {
+        // μ a little below the simulator's sliding friction (0.8), so an optimized grasp keeps a
+        // margin in MuJoCo; β = γ = 1 as in BODex.
+        FcParams { mu: 0.6, gamma: 1.0, beta: 1.0 }
+    }
+}
+
+/// The six pure-force disturbances ±x, ±y, ±z (the default set).
+pub fn pure_forces() -> Vec<Vector6<Real>> {
+    let mut v = Vec::with_capacity(6);
+    for k in 0..3 {
+        for s in [1.0, -1.0] {
+            let mut w = Vector6::zeros();
+            w[k] = s;
+            v.push(w);
+        }
+    }
+    v
+}
+
+/// One contact of the QP: normalized position and inward unit normal.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FcContact {
+    /// Position relative to the centre of mass, divided by the half-diagonal.
+    pub p: Vector3<Real>,
+    /// Unit normal pointing into the object (the direction fingers push).
+    pub n: Vector3<Real>,
+}
+
+/// Optimal forces and duals of one disturbance, kept to evaluate the surrogate between solves.
+#[derive(Debug, Clone, Default)]
+pub struct FcSolution {
+    /// Per contact, the optimal force.
+    pub forces: Vec<Vector3<Real>>,
+    /// Per contact, the cone dual (z0, z_t).
+    pub cone_duals: Vec<(Real, Vector3<Real>)>,
+    /// Dual of the summed-normal-force row.
+    pub sum_dual: Real,
+}
+
+/// Φ, its gradients and the per-disturbance solutions.
+#[derive(Debug, Clone, Default)]
+pub struct FcEval {
+    /// Σ_j Φ_j.
+    pub value: Real,
+    /// dΦ/dp_i (normalized positions).
+    pub grad_p: Vec<Vector3<Real>>,
+    /// dΦ/dn_i.
+    pub grad_n: Vec<Vector3<Real>>,
+    /// One solution per disturbance.
+    pub solutions: Vec<FcSolution>,
+    /// Disturbances whose QP did not reach `Solved`/`AlmostSolved` (their last solution is kept).
+    pub failed: usize,
+}
+
+/// Solves the force-closure QPs. Reuses its buffers; one per thread.
+#[derive(Debug, Clone)]
+pub struct ForceClosure {
+    params: FcParams,
+    disturbances: Vec<Vector6<Real>>,
+    /// Solves run so far (for profiling).
+    pub solves: u64,
+}
+
+fn settings() -> DefaultSettings<Real> {
+    DefaultSettingsBuilder::default()
+        .verbose(false)
+        .presolve_enable(false)
+        .max_iter(60)
+        .tol_gap_abs(1e-10)
+        .tol_gap_rel(1e-10)
+        .tol_feas(1e-10)
+        .build()
+        .expect("static clarabel settings are valid")
+}
+
+impl ForceClosure {
+    /// A solver for `params` and the disturbance wrenches (unit directions, scaled by β).
+    pub fn new(params: FcParams, disturbances: Vec<Vector6<Real>>) -> Self {
+        ForceClosure { params, disturbances, solves: 0 }
+    }
+
+    /// The parameters.
+    pub fn params(&self) -> &FcParams {
+        &self.params
+    }
+
+    /// Solves every disturbance's QP for `contacts` and returns Φ with its exact gradients.
+    /// `previous` (same contact count) supplies the solution kept for a disturbance whose solve
+    /// fails.
+    pub fn solve(&mut self, contacts: &[FcContact], previous: Option<&FcEval>) -> FcEval {
+        let k = contacts.len();
+        let nv = 3 * k;
+        // G (6 × 3k) and P = 2 GᵀG, upper triangle in CSC.
+        let mut g = vec![[0.0; 6]; nv];
+        for (i, c) in contacts.iter().enumerate() {
+            for a in 0..3 {
+                let mut e = Vector3::zeros();
+                e[a] = 1.0;
+                let t = c.p.cross(&e);
+                g[3 * i + a] = [e.x, e.y, e.z, t.x, t.y, t.z];
+            }
+        }
+        let dot6 = |a: &[Real; 6], b: &[Real; 6]| a.iter().zip(b).map(|(x, y)| x * y).sum::<Real>();
+        let mut colptr = Vec::with_capacity(nv + 1);
+        let mut rowval = Vec::new();
+        let mut nzval = Vec::new();
+        colptr.push(0);
+        for col in 0..nv {
+            for row in 0..=col {
+                rowval.push(row);
+                nzval.push(2.0 * dot6(&g[row], &g[col]));
+            }
+            colptr.push(rowval.len());
+        }
+        let p_mat = CscMatrix::new(nv, nv, colptr, rowval, nzval);
+        // A: row 0 the summed normal force, then 4 rows per contact.
+        let m = 1 + 4 * k;
+        let mut colptr = Vec::with_capacity(nv + 1);
+        let mut rowval = Vec::new();
+        let mut nzval = Vec::new();
+        colptr.push(0);
+        for (i, c) in contacts.iter().enumerate() {
+            let n = c.n;
+            for a in 0..3 {
+                rowval.push(0);
+                nzval.push(-n[a]);
+                rowval.push(1 + 4 * i);
+                nzval.push(-self.params.mu * n[a]);
+                for r in 0..3 {
+                    let proj = if r == a { 1.0 } else { 0.0 } - n[r] * n[a];
+                    rowval.push(2 + 4 * i + r);
+                    nzval.push(-proj);
+                }
+                colptr.push(rowval.len());
+            }
+        }
+        let a_mat = CscMatrix::new(m, nv, colptr, rowval, nzval);
+        let mut b = vec![0.0; m];
+        b[0] = -self.params.gamma;
+        let mut cones = vec![SupportedConeT::NonnegativeConeT(1)];
+        cones.extend((0..k).map(|_| SupportedConeT::SecondOrderConeT(4)));
+
+        let mut out = FcEval {
+            value: 0.0,
+            grad_p: vec![Vector3::zeros(); k],
+            grad_n: vec![Vector3::zeros(); k],
+            solutions: Vec::with_capacity(self.disturbances.len()),
+            failed: 0,
+        };
+        let mut solver: Option<DefaultSolver<Real>> = None;
+        for (j, t) in self.disturbances.iter().enumerate() {
+            let w = t * self.params.beta;
+            let q: Vec<Real> =
+                g.iter().map(|col| -2.0 * (0..6).map(|r| col[r] * w[r]).sum::<Real>()).collect();
+            let fresh = |q: &[Real]| DefaultSolver::new(&p_mat, q, &a_mat, &b, &cones, settings()).ok();
+            let solved = |s: &DefaultSolver<Real>| {
+                matches!(s.solution.status, SolverStatus::Solved | SolverStatus::AlmostSolved)
+            };
+            let mut ok = false;
+            if let Some(s) = solver.as_mut()
+                && s.update_q(&q).is_ok()
+            {
+                s.solve();
+                self.solves += 1;
+                ok = solved(s);
+            }
+            if !ok {
+                solver = fresh(&q);
+                if let Some(s) = solver.as_mut() {
+                    s.solve();
+                    self.solves += 1;
+                    ok = solved(s);
+                }
+            }
+            let sol = match (&solver, ok) {
+                (Some(s), true) => {
+                    let x = &s.solution.x;
+                    let z = &s.solution.z;
+                    FcSolution {
+                        forces: (0..k).map(|i| Vector3::new(x[3 * i], x[3 * i + 1], x[3 * i + 2])).collect(),
+                        cone_duals: (0..k)
+                            .map(|i| {
+                                let o = 1 + 4 * i;
+                                (z[o], Vector3::new(z[o + 1], z[o + 2], z[o + 3]))
+                            })
+                            .collect(),
+                        sum_dual: z[0],
+                    }
+                }
+                _ => {
+                    out.failed += 1;
+                    previous
+                        .and_then(|p| p.solutions.get(j))
+                        .filter(|s| s.forces.len() == k)
+                        .cloned()
+                        .unwrap_or_else(|| FcSolution {
+                            forces: contacts.iter().map(|c| c.n * (self.params.gamma / k as Real)).collect(),
+                            cone_duals: vec![(0.0, Vector3::zeros()); k],
+                            sum_dual: 0.0,
+                        })
+                }
+            };
+            self.accumulate(contacts, &w, &sol, &mut out);
+            out.solutions.push(sol);
+        }
+        out
+    }
+
+    /// Φ and its gradients for fixed forces and duals (the surrogate used between solves; equal
+    /// to [`ForceClosure::solve`]'s value and gradient where the solutions are optimal).
+    pub fn evaluate_fixed(&self, contacts: &[FcContact], solutions: &[FcSolution]) -> FcEval {
+        let k = contacts.len();
+        let mut out = FcEval {
+            value: 0.0,
+            grad_p: vec![Vector3::zeros(); k],
+            grad_n: vec![Vector3::zeros(); k],
+            solutions: Vec::new(),
+            failed: 0,
+        };
+        for (t, sol) in self.disturbances.iter().zip(solutions) {
+            let w = t * self.params.beta;
+            self.accumulate(contacts, &w, sol, &mut out);
+        }
+        out
+    }
+
+    fn accumulate(&self, contacts: &[FcContact], w: &Vector6<Real>, sol: &FcSolution, out: &mut FcEval) {
+        // Residual r = w − Σ G_i f_i.
+        let mut rf = Vector3::new(w[0], w[1], w[2]);
+        let mut rt = Vector3::new(w[3], w[4], w[5]);
+        for (c, f) in contacts.iter().zip(&sol.forces) {
+            rf -= f;
+            rt -= c.p.cross(f);
+        }
+        out.value += rf.norm_squared() + rt.norm_squared();
+        let mu = self.params.mu;
+        for (i, (c, f)) in contacts.iter().zip(&sol.forces).enumerate() {
+            // d‖r‖²/dp_i = −2 d(r_τ · (p_i × f_i))/dp_i = −2 f_i × r_τ.
+            out.grad_p[i] -= 2.0 * f.cross(&rt);
+            // Lagrangian terms zᵀ A(n) f.
+            let (z0, zt) = sol.cone_duals[i];
+            let nf = c.n.dot(f);
+            out.grad_n[i] += -mu * z0 * f + nf * zt + zt.dot(&c.n) * f - sol.sum_dual * f;
+        }
+    }
+}

@@ -1,0 +1,675 @@
+//! The bi-level optimizer: energies with analytic gradients through the hand Jacobians, Adam on
+//! wrist poses and joints, staged contact targets, pregrasp / grasp / squeeze.
+
+use std::time::Instant;
+
+use hugs_hand::{Hand, KinematicState};
+use hugs_schemas::{ContactMode, GraspRow, HandPose, PriorMethod};
+use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::config::{OptimConfig, Stage};
+use crate::fc::{FcContact, FcEval, ForceClosure, pure_forces};
+use crate::geometry::{SceneGeometry, stable_hash};
+use crate::init::{HandPlacement, sample_initial};
+use crate::{OptimError, Real};
+
+/// The hands of an attempt: one (single-hand modes) or a right and a left (bimanual).
+#[derive(Debug, Clone, Copy)]
+pub enum Hands<'a> {
+    /// One hand (right or left, as its config says).
+    Single(&'a Hand),
+    /// Right and left.
+    Both(&'a Hand, &'a Hand),
+}
+
+impl<'a> Hands<'a> {
+    /// The hands as a list, right first.
+    pub fn list(&self) -> Vec<&'a Hand> {
+        match *self {
+            Hands::Single(h) => vec![h],
+            Hands::Both(r, l) => vec![r, l],
+        }
+    }
+}
+
+/// Identifies one attempt; together with the config it determines the output bit for bit.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct AttemptKey {
+    /// Run seed.
+    pub run_seed: u64,
+    /// Scene id.
+    pub scene_id: String,
+    /// Attempt index within the scene.
+    pub attempt: u32,
+}
+
+impl AttemptKey {
+    /// The attempt's own seed, a stable hash of (run seed, scene id, attempt index).
+    pub fn seed(&self) -> u64 {
+        stable_hash(&[&self.run_seed.to_le_bytes(), self.scene_id.as_bytes(), &self.attempt.to_le_bytes()])
+    }
+}
+
+/// Energy terms at one configuration (weighted, as optimized).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Terms {
+    /// Weighted force-closure Φ.
+    pub force_closure: Real,
+    /// Weighted contact-distance energy.
+    pub contact_distance: Real,
+    /// Weighted hand–object penetration energy.
+    pub penetration: Real,
+    /// Weighted self and hand–hand penetration energy.
+    pub self_penetration: Real,
+    /// Weighted table energy.
+    pub table: Real,
+    /// Joint-limit violation (sum of squares, radians²; 0 after projection).
+    pub joint_limits: Real,
+    /// Unweighted Φ.
+    pub phi: Real,
+}
+
+impl Terms {
+    /// Sum of the weighted terms.
+    pub fn total(&self) -> Real {
+        self.force_closure + self.contact_distance + self.penetration + self.self_penetration + self.table
+    }
+}
+
+/// One hand's variables and buffers.
+#[derive(Debug, Clone)]
+pub struct Slot<'a> {
+    /// The hand.
+    pub hand: &'a Hand,
+    /// Wrist (base) pose.
+    pub base: Isometry3<Real>,
+    /// Joint vector.
+    pub q: Vec<Real>,
+    /// Active fingertips (indices into `hand.fingertips()`).
+    pub contacts: Vec<usize>,
+    /// Gradient: [translation 3, rotation 3 (left perturbation), joints].
+    pub grad: Vec<Real>,
+    state: KinematicState,
+}
+
+impl<'a> Slot<'a> {
+    /// A slot at `base` with joints `q` and the contacts of `mode`.
+    pub fn new(hand: &'a Hand, mode: ContactMode, base: Isometry3<Real>, q: Vec<Real>) -> Self {
+        let dof = hand.model().dof();
+        Slot {
+            hand,
+            base,
+            q,
+            contacts: hand.mode_contacts(mode).to_vec(),
+            grad: vec![0.0; 6 + dof],
+            state: hand.model().new_state(),
+        }
+    }
+
+    /// Kinematic state after the last evaluation.
+    pub fn state(&self) -> &KinematicState {
+        &self.state
+    }
+
+    /// Adds the gradient `g` of a world point `x` on link `link`.
+    fn add_point_grad(&mut self, link: usize, x: &Vector3<Real>, g: &Vector3<Real>) {
+        let t = self.base.translation.vector;
+        self.grad[0] += g.x;
+        self.grad[1] += g.y;
+        self.grad[2] += g.z;
+        let r = (x - t).cross(g);
+        self.grad[3] += r.x;
+        self.grad[4] += r.y;
+        self.grad[5] += r.z;
+        let model = self.hand.model();
+        for j in model.chain(link) {
+            let (o, a) = model.joint_axis_world(&self.state, j);
+            let col = match model.joints()[j].kind {
+                hugs_hand::JointKind::Hinge => a.cross(&(x - o.coords)),
+                hugs_hand::JointKind::Slide => a,
+            };
+            self.grad[6 + j] += col.dot(g);
+        }
+    }
+}
+
+/// Reusable evaluator of the energy (one per thread).
+#[derive(Debug)]
+pub struct Energy {
+    fc: ForceClosure,
+    /// Cached QP solutions per force-closure group (bimanual: global, right, left).
+    cache: Vec<Option<FcEval>>,
+    /// Wall time spent per part, seconds: [QP, SDF+contacts, FK, collisions].
+    pub profile: [f64; 4],
+}
+
+/// Width of the quadratic core of the contact-distance energy, metres.
+const HUBER: Real = 0.0005;
+
+/// Contact data gathered in one evaluation.
+struct ContactData {
+    slot: usize,
+    link: usize,
+    x: Vector3<Real>,
+    d: Real,
+    g: Vector3<Real>,
+    h: Matrix3<Real>,
+}
+
+impl Energy {
+    /// An evaluator for `config`.
+    pub fn new(config: &OptimConfig) -> Self {
+        Energy { fc: ForceClosure::new(config.fc, pure_forces()), cache: Vec::new(), profile: [0.0; 4] }
+    }
+
+    /// QP solves so far.
+    pub fn qp_solves(&self) -> u64 {
+        self.fc.solves
+    }
+
+    /// Forgets cached QP solutions (a new attempt).
+    pub fn reset(&mut self) {
+        self.cache.clear();
+    }
+
+    /// Evaluates the energy at the slots' current variables and fills their gradients.
+    /// `stage` gives the contact-distance target and the weight multipliers; `solve_qp`
+    /// re-solves the QPs (otherwise the cached optimal forces are reused).
+    pub fn evaluate(
+        &mut self,
+        slots: &mut [Slot<'_>],
+        geo: &SceneGeometry,
+        config: &OptimConfig,
+        stage: &Stage,
+        solve_qp: bool,
+    ) -> Terms {
+        let target = stage.target;
+        let fc_weight = stage.fc_weight;
+        let w = &config.weights;
+        let inv_l2 = 1.0 / (config.length_scale * config.length_scale);
+        let mut terms = Terms::default();
+        let t0 = Instant::now();
+        for s in slots.iter_mut() {
+            s.grad.iter_mut().for_each(|g| *g = 0.0);
+            let model = s.hand.model();
+            model.forward(&s.base, &s.q, &mut s.state);
+            model.update_spheres(&mut s.state);
+        }
+        let t1 = Instant::now();
+        self.profile[2] += (t1 - t0).as_secs_f64();
+
+        // Active contacts.
+        let mut contacts = Vec::new();
+        for (si, s) in slots.iter().enumerate() {
+            for &k in &s.contacts {
+                let tip = &s.hand.fingertips()[k];
+                let x = (s.state.link_pose(tip.link) * tip.point).coords;
+                let (d, g, h) = geo.sdf(&x);
+                contacts.push(ContactData { slot: si, link: tip.link, x, d, g, h });
+            }
+        }
+        // Contact distance.
+        let mut grad_x: Vec<Vector3<Real>> = vec![Vector3::zeros(); contacts.len()];
+        for (c, gx) in contacts.iter().zip(grad_x.iter_mut()) {
+            let e = c.d - target;
+            // Pseudo-Huber: linear in the distance beyond 0.5 mm, so the pull does not fade
+            // as a fingertip approaches the surface.
+            let wd = w.contact_distance * stage.contact_weight / config.length_scale;
+            let root = (e * e + HUBER * HUBER).sqrt();
+            terms.contact_distance += wd * (root - HUBER);
+            *gx += wd * e / root * c.g;
+        }
+        let t2 = Instant::now();
+        self.profile[1] += (t2 - t1).as_secs_f64();
+
+        // Force closure: groups of contact indices.
+        if fc_weight > 0.0 && !contacts.is_empty() {
+            let groups: Vec<Vec<usize>> = if slots.len() == 2 {
+                let all: Vec<usize> = (0..contacts.len()).collect();
+                let r: Vec<usize> = (0..contacts.len()).filter(|&i| contacts[i].slot == 0).collect();
+                let l: Vec<usize> = (0..contacts.len()).filter(|&i| contacts[i].slot == 1).collect();
+                vec![all, r, l]
+            } else {
+                vec![(0..contacts.len()).collect()]
+            };
+            if self.cache.len() != groups.len() {
+                self.cache = vec![None; groups.len()];
+            }
+            let s = geo.half_diagonal;
+            for (gi, group) in groups.iter().enumerate() {
+                let fcc: Vec<FcContact> = group
+                    .iter()
+                    .map(|&i| {
+                        let c = &contacts[i];
+                        let gn = c.g.norm().max(1e-12);
+                        FcContact { p: (c.x - geo.com) / s, n: -c.g / gn }
+                    })
+                    .collect();
+                let eval = match (&self.cache[gi], solve_qp) {
+                    (Some(prev), false)
+                        if prev.solutions.first().is_some_and(|x| x.forces.len() == fcc.len()) =>
+                    {
+                        self.fc.evaluate_fixed(&fcc, &prev.solutions)
+                    }
+                    _ => {
+                        let e = self.fc.solve(&fcc, self.cache[gi].as_ref());
+                        self.cache[gi] = Some(e.clone());
+                        e
+                    }
+                };
+                terms.phi += eval.value;
+                let wf = w.force_closure * fc_weight;
+                terms.force_closure += wf * eval.value;
+                for (slot_i, &i) in group.iter().enumerate() {
+                    let c = &contacts[i];
+                    let gn = c.g.norm().max(1e-12);
+                    let nhat = c.g / gn;
+                    let proj = Matrix3::identity() - nhat * nhat.transpose();
+                    // n = −∇d/‖∇d‖ ⇒ dn/dx = −(I − n̂n̂ᵀ)H/‖∇d‖; (dn/dx)ᵀ v = −H(I − n̂n̂ᵀ)v/‖∇d‖.
+                    let via_n = -(c.h * (proj * eval.grad_n[slot_i])) / gn;
+                    grad_x[i] += wf * (eval.grad_p[slot_i] / s + via_n);
+                }
+            }
+        }
+        let t3 = Instant::now();
+        self.profile[0] += (t3 - t2).as_secs_f64();
+        for (c, g) in contacts.iter().zip(&grad_x) {
+            slots[c.slot].add_point_grad(c.link, &c.x, g);
+        }
+
+        // Spheres: object (SDF and surface points), table.
+        for s in slots.iter_mut() {
+            let model = s.hand.model();
+            for (k, sphere) in model.spheres().iter().enumerate() {
+                let c = s.state.sphere_centers()[k].coords;
+                let r = sphere.radius;
+                let (d, g, _) = geo.sdf(&c);
+                let mut gc = Vector3::zeros();
+                if d < r {
+                    let pen = r - d;
+                    terms.penetration += w.penetration * pen * pen * inv_l2;
+                    gc -= 2.0 * w.penetration * pen * inv_l2 * g;
+                    // Object surface points inside this sphere (thin parts the grid smooths out).
+                    for o in &geo.points {
+                        let v = o - c;
+                        let dist2 = v.norm_squared();
+                        if dist2 < r * r {
+                            let dist = dist2.sqrt().max(1e-12);
+                            let pen = r - dist;
+                            terms.penetration +=
+                                w.penetration * pen * pen * inv_l2 / geo.points.len() as Real;
+                            gc += 2.0 * w.penetration * pen * inv_l2 / geo.points.len() as Real * v / dist;
+                        }
+                    }
+                }
+                if c.z < r {
+                    let pen = r - c.z;
+                    terms.table += w.table * pen * pen * inv_l2;
+                    gc.z -= 2.0 * w.table * pen * inv_l2;
+                }
+                if gc != Vector3::zeros() {
+                    s.add_point_grad(sphere.link, &c, &gc);
+                }
+            }
+        }
+        // Self penetration per hand.
+        for s in slots.iter_mut() {
+            let model = s.hand.model();
+            let margin = s.hand.config().self_collision_margin;
+            let sc = model.self_collision(&mut s.state);
+            if sc.min_distance >= margin {
+                continue;
+            }
+            let spheres = model.spheres();
+            for &(a, b) in model.self_pairs() {
+                let (a, b) = (a as usize, b as usize);
+                let ca = s.state.sphere_centers()[a].coords;
+                let cb = s.state.sphere_centers()[b].coords;
+                let v = ca - cb;
+                let dist = v.norm().max(1e-12);
+                let pen = margin - (dist - spheres[a].radius - spheres[b].radius);
+                if pen > 0.0 {
+                    terms.self_penetration += w.self_penetration * pen * pen * inv_l2;
+                    let u = v / dist;
+                    let ga = -2.0 * w.self_penetration * pen * inv_l2 * u;
+                    s.add_point_grad(spheres[a].link, &ca, &ga);
+                    s.add_point_grad(spheres[b].link, &cb, &(-ga));
+                }
+            }
+        }
+        // Hand–hand penetration.
+        if slots.len() == 2 {
+            let (left, right) = slots.split_at_mut(1);
+            let (a, b) = (&mut left[0], &mut right[0]);
+            let sa = a.hand.model().spheres();
+            let sb = b.hand.model().spheres();
+            let mut pairs = Vec::new();
+            for (i, si) in sa.iter().enumerate() {
+                let ci = a.state.sphere_centers()[i].coords;
+                for (j, sj) in sb.iter().enumerate() {
+                    let cj = b.state.sphere_centers()[j].coords;
+                    let v = ci - cj;
+                    let reach = si.radius + sj.radius;
+                    if v.norm_squared() < reach * reach {
+                        pairs.push((i, j));
+                    }
+                }
+            }
+            for (i, j) in pairs {
+                let ci = a.state.sphere_centers()[i].coords;
+                let cj = b.state.sphere_centers()[j].coords;
+                let v = ci - cj;
+                let dist = v.norm().max(1e-12);
+                let pen = sa[i].radius + sb[j].radius - dist;
+                terms.self_penetration += w.self_penetration * pen * pen * inv_l2;
+                let g = -2.0 * w.self_penetration * pen * inv_l2 * v / dist;
+                a.add_point_grad(sa[i].link, &ci, &g);
+                b.add_point_grad(sb[j].link, &cj, &(-g));
+            }
+        }
+        self.profile[3] += t3.elapsed().as_secs_f64();
+        terms
+    }
+}
+
+/// Measured quality of a configuration (exact distances to the mesh).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Quality {
+    /// Φ from a fresh QP solve.
+    pub fc_residual: Real,
+    /// Largest penetration of a hand sphere into the object, metres (0 if none).
+    pub max_penetration: Real,
+    /// Largest |distance| of an active fingertip pad point from the surface, metres.
+    pub max_contact_distance: Real,
+}
+
+/// Result of one attempt.
+#[derive(Debug, Clone)]
+pub struct Attempt {
+    /// The grasp row (simulation columns empty).
+    pub row: GraspRow,
+    /// Measured quality at the grasp.
+    pub quality: Quality,
+    /// Whether the grasp meets the config's thresholds.
+    pub converged: bool,
+    /// QP solves used.
+    pub qp_solves: u64,
+    /// Total energy (grasp stage weights, contact target 0) at the initialization.
+    pub initial_energy: Real,
+}
+
+fn wrist7(b: &Isometry3<Real>) -> [Real; 7] {
+    let t = b.translation.vector;
+    let q = b.rotation.quaternion();
+    [t.x, t.y, t.z, q.w, q.i, q.j, q.k]
+}
+
+struct Adam {
+    m: Vec<Real>,
+    v: Vec<Real>,
+    t: i32,
+}
+
+impl Adam {
+    fn new(n: usize) -> Self {
+        Adam { m: vec![0.0; n], v: vec![0.0; n], t: 0 }
+    }
+
+    /// Returns the step for gradient `g` and per-coordinate rates `lr`.
+    fn step(&mut self, g: &[Real], lr: &[Real], out: &mut [Real]) {
+        const B1: Real = 0.9;
+        const B2: Real = 0.999;
+        self.t += 1;
+        let c1 = 1.0 - B1.powi(self.t);
+        let c2 = 1.0 - B2.powi(self.t);
+        for i in 0..g.len() {
+            self.m[i] = B1 * self.m[i] + (1.0 - B1) * g[i];
+            self.v[i] = B2 * self.v[i] + (1.0 - B2) * g[i] * g[i];
+            out[i] = -lr[i] * (self.m[i] / c1) / ((self.v[i] / c2).sqrt() + 1e-12);
+        }
+    }
+}
+
+/// Runs `iters` Adam iterations on `slots`.
+#[allow(clippy::too_many_arguments)]
+fn run_stage(
+    energy: &mut Energy,
+    slots: &mut [Slot<'_>],
+    adams: &mut [Adam],
+    geo: &SceneGeometry,
+    config: &OptimConfig,
+    stage: &Stage,
+    range: std::ops::Range<u32>,
+    total: u32,
+) {
+    let wrist_scale = stage.wrist_rate;
+    let r = &config.rates;
+    let mut step = Vec::new();
+    let mut lr = Vec::new();
+    for it in range {
+        let solve = it % config.qp_every.max(1) == 0;
+        let terms = energy.evaluate(slots, geo, config, stage, solve);
+        if it % 25 == 0 {
+            tracing::trace!(
+                it,
+                target = stage.target,
+                phi = terms.phi,
+                dist = terms.contact_distance,
+                pen = terms.penetration,
+                selfp = terms.self_penetration,
+                table = terms.table,
+                "iteration"
+            );
+        }
+        let decay = r.final_fraction.powf(it as Real / total.max(1) as Real);
+        for (s, adam) in slots.iter_mut().zip(adams.iter_mut()) {
+            let n = s.grad.len();
+            lr.clear();
+            lr.extend([r.translation * wrist_scale * decay; 3]);
+            lr.extend([r.rotation * wrist_scale * decay; 3]);
+            lr.extend(std::iter::repeat_n(r.joints * decay, n - 6));
+            for &j in s.hand.locked_joints() {
+                s.grad[6 + j] = 0.0;
+            }
+            step.resize(n, 0.0);
+            adam.step(&s.grad, &lr, &mut step);
+            s.base.translation.vector += Vector3::new(step[0], step[1], step[2]);
+            let dr = UnitQuaternion::from_scaled_axis(Vector3::new(step[3], step[4], step[5]));
+            s.base.rotation = dr * s.base.rotation;
+            s.base.rotation.renormalize();
+            for (q, d) in s.q.iter_mut().zip(&step[6..]) {
+                *q += d;
+            }
+            s.hand.project_feasible(&mut s.q);
+        }
+    }
+}
+
+/// Exact quality of the slots' configuration.
+pub fn measure(
+    energy: &mut Energy,
+    slots: &mut [Slot<'_>],
+    geo: &SceneGeometry,
+    config: &OptimConfig,
+) -> Quality {
+    energy.reset();
+    let terms = energy.evaluate(slots, geo, config, &Stage::new(0.0, 1.0), true);
+    let mut q = Quality { fc_residual: terms.phi, ..Quality::default() };
+    for s in slots.iter() {
+        for (k, sphere) in s.hand.model().spheres().iter().enumerate() {
+            let c = s.state.sphere_centers()[k].coords;
+            let (d, _, _) = geo.sdf(&c);
+            // Only spheres near the surface need the exact distance.
+            if d < sphere.radius + 0.01 {
+                q.max_penetration = q.max_penetration.max(sphere.radius - geo.exact_distance(&c));
+            }
+        }
+        for &k in &s.contacts {
+            let tip = &s.hand.fingertips()[k];
+            let x = (s.state.link_pose(tip.link) * tip.point).coords;
+            tracing::trace!(tip = tip.name, d = geo.exact_distance(&x), "contact");
+            q.max_contact_distance = q.max_contact_distance.max(geo.exact_distance(&x).abs());
+        }
+    }
+    q
+}
+
+/// Runs one attempt: heuristic initialization, optimization, pregrasp/grasp/squeeze.
+pub fn optimize_attempt(
+    hands: Hands<'_>,
+    mode: ContactMode,
+    geo: &SceneGeometry,
+    config: &OptimConfig,
+    key: &AttemptKey,
+    energy: &mut Energy,
+) -> Result<Attempt, OptimError> {
+    let start = Instant::now();
+    let list = hands.list();
+    if mode.is_bimanual() != (list.len() == 2) {
+        return Err(OptimError::Input(format!(
+            "mode {mode} needs {} hand(s), got {}",
+            if mode.is_bimanual() { 2 } else { 1 },
+            list.len()
+        )));
+    }
+    let seed = key.seed();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let placements: Vec<HandPlacement> = sample_initial(&list, mode, geo, &config.init, &mut rng);
+    let mut slots: Vec<Slot<'_>> = list
+        .iter()
+        .zip(placements)
+        .map(|(h, p)| {
+            let mut q = p.q;
+            for (j, v) in q.iter_mut().enumerate() {
+                if !h.locked_joints().contains(&j) {
+                    *v += rng.random_range(-config.init.jitter_joints..=config.init.jitter_joints);
+                }
+            }
+            h.project_feasible(&mut q);
+            Slot::new(h, mode, p.base, q)
+        })
+        .collect();
+    energy.reset();
+    let solves0 = energy.qp_solves();
+    let initial_energy = energy.evaluate(&mut slots, geo, config, &Stage::new(0.0, 1.0), true).total();
+    energy.reset();
+    let mut adams: Vec<Adam> = slots.iter().map(|s| Adam::new(s.grad.len())).collect();
+    let n = config.iterations.max(1);
+    let snapshot = |slots: &[Slot<'_>]| -> Vec<(Isometry3<Real>, Vec<Real>)> {
+        slots.iter().map(|s| (s.base, s.q.clone())).collect()
+    };
+    let (pregrasp, grasp);
+    let mut iterations = n;
+    if !mode.is_bimanual() {
+        let mut begin = 0;
+        let mut pre = None;
+        let stages = &config.stages;
+        for (si, stage) in stages.iter().enumerate() {
+            let end = ((stage.until * n as Real).round() as u32).clamp(begin, n);
+            run_stage(energy, &mut slots, &mut adams, geo, config, stage, begin..end, n);
+            if si + 2 == stages.len() {
+                pre = Some(snapshot(&slots));
+            }
+            begin = end;
+        }
+        grasp = snapshot(&slots);
+        pregrasp = pre.unwrap_or_else(|| grasp.clone());
+    } else {
+        // Bimanual: the in-contact grasp first, then the pregrasp from it.
+        let grasp_stage = config.stages.last().copied().unwrap_or_else(|| Stage::new(0.0, 1.0));
+        run_stage(
+            energy,
+            &mut slots,
+            &mut adams,
+            geo,
+            config,
+            &Stage { wrist_rate: 1.0, ..grasp_stage },
+            0..n,
+            n,
+        );
+        grasp = snapshot(&slots);
+        let extra = ((config.bimanual_pregrasp_fraction * n as Real).round() as u32).max(1);
+        let mut adams2: Vec<Adam> = slots.iter().map(|s| Adam::new(s.grad.len())).collect();
+        let pre_stage =
+            Stage { fc_weight: 0.0, wrist_rate: 0.0, ..Stage::new(config.pregrasp_distance, 1.0) };
+        run_stage(energy, &mut slots, &mut adams2, geo, config, &pre_stage, 0..extra, extra);
+        pregrasp = snapshot(&slots);
+        iterations += extra;
+        for (s, (b, q)) in slots.iter_mut().zip(&grasp) {
+            s.base = *b;
+            s.q.clone_from(q);
+        }
+    }
+    // Final energies and exact quality at the grasp.
+    energy.reset();
+    let terms = energy.evaluate(&mut slots, geo, config, &Stage::new(0.0, 1.0), true);
+    let quality = measure(energy, &mut slots, geo, config);
+    let converged = quality.fc_residual <= config.thresholds.force_closure
+        && quality.max_penetration <= config.thresholds.penetration
+        && quality.max_contact_distance <= config.thresholds.contact_distance;
+    let mut poses = Vec::new();
+    for (i, s) in slots.iter().enumerate() {
+        let (pb, pq) = &pregrasp[i];
+        let (gb, gq) = &grasp[i];
+        let mut sq: Vec<Real> = gq.iter().zip(pq).map(|(g, p)| 2.0 * g - p).collect();
+        s.hand.project_feasible(&mut sq);
+        poses.push(HandPose {
+            pregrasp_wrist: wrist7(pb),
+            grasp_wrist: wrist7(gb),
+            squeeze_wrist: wrist7(gb),
+            pregrasp_qpos: pq.clone(),
+            grasp_qpos: gq.clone(),
+            squeeze_qpos: sq,
+        });
+    }
+    let (right, left) = match (hands, poses.len()) {
+        (Hands::Both(..), 2) => {
+            let l = poses.pop();
+            (poses.pop(), l)
+        }
+        (Hands::Single(h), _) if h.side() == hugs_hand::Side::Left => (None, poses.pop()),
+        _ => (poses.pop(), None),
+    };
+    let family = list[0].name().split('-').next().unwrap_or(list[0].name()).to_string();
+    let row = GraspRow {
+        run_id: String::new(),
+        job_id: String::new(),
+        worker_id: String::new(),
+        scene_id: key.scene_id.clone(),
+        attempt_index: key.attempt,
+        seed,
+        hand: family,
+        mode,
+        prior_method: PriorMethod::HeurFix,
+        right,
+        left,
+        energy_total: terms.total(),
+        energy_force_closure: terms.force_closure,
+        energy_contact_distance: terms.contact_distance,
+        energy_penetration: terms.penetration,
+        energy_self_penetration: terms.self_penetration,
+        energy_table: terms.table,
+        energy_joint_limits: terms.joint_limits,
+        fc_residual: quality.fc_residual,
+        max_penetration_m: quality.max_penetration,
+        max_contact_distance_m: quality.max_contact_distance,
+        iterations,
+        optimize_time_s: start.elapsed().as_secs_f64(),
+        simulated: false,
+        success: None,
+        failure_reason: None,
+        lift_height_m: None,
+        position_deviation_m: None,
+        rotation_deviation_deg: None,
+        initial_penetration_m: None,
+        sim_time_s: None,
+    };
+    Ok(Attempt { row, quality, converged, qp_solves: energy.qp_solves() - solves0, initial_energy })
+}
+
+/// Turns a translation and rotation into an isometry (helper for callers and tests).
+pub fn isometry(t: Vector3<Real>, r: UnitQuaternion<Real>) -> Isometry3<Real> {
+    Isometry3::from_parts(Translation3::from(t), r)
+}
