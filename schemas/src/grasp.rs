@@ -94,7 +94,7 @@ pub struct GraspRow {
     pub energy_total: Real,
     /// Force-closure energy Φ.
     pub energy_force_closure: Real,
-    /// Active-fingertip distance energy.
+    /// Active-fingertip distance and pad-alignment energy.
     pub energy_contact_distance: Real,
     /// Hand–object penetration energy.
     pub energy_penetration: Real,

@@ -14,8 +14,8 @@ const MAX_PER_AXIS: usize = 4;
 pub(crate) const MAX_PER_LINK: usize = 8;
 
 /// Spheres of all geoms, reduced per link: spheres inside another sphere of the same link are
-/// dropped, then the closest pair is merged into its enclosing sphere until at most
-/// [`MAX_PER_LINK`] remain. Keeps link order.
+/// dropped, then the closest pair is merged into one sphere between them (the larger radius)
+/// until at most [`MAX_PER_LINK`] remain. Keeps link order.
 pub(crate) fn fit_links(geoms: &[CollisionGeom], n_links: usize) -> Vec<Sphere> {
     let mut out = Vec::new();
     for link in 0..n_links {
@@ -35,13 +35,15 @@ pub(crate) fn fit_links(geoms: &[CollisionGeom], n_links: usize) -> Vec<Sphere> 
             }
         }
         while s.len() > MAX_PER_LINK {
-            // Merge the pair whose enclosing sphere grows least over the larger one.
+            // Merge the closest pair (relative to their size) into one sphere between them with
+            // the larger radius. An enclosing sphere would bulge out of thin links (the LEAP
+            // fingertips grew spheres reaching 1 cm beyond their pads); this one stays close to
+            // the union, at the price of slightly less coverage between the two.
             let mut best = (Real::INFINITY, 0, 1);
             for a in 0..s.len() {
                 for b in a + 1..s.len() {
                     let d = (s[a].center - s[b].center).norm();
-                    let r = 0.5 * (d + s[a].radius + s[b].radius);
-                    let cost = r - s[a].radius.max(s[b].radius);
+                    let cost = d / s[a].radius.max(s[b].radius).max(1e-9);
                     if cost < best.0 {
                         best = (cost, a, b);
                     }
@@ -49,17 +51,9 @@ pub(crate) fn fit_links(geoms: &[CollisionGeom], n_links: usize) -> Vec<Sphere> 
             }
             let (_, a, b) = best;
             let (sa, sb) = (s[a], s[b]);
-            let d = (sb.center - sa.center).norm();
-            let merged = if d + sb.radius <= sa.radius {
-                sa
-            } else if d + sa.radius <= sb.radius {
-                sb
-            } else {
-                let r = 0.5 * (d + sa.radius + sb.radius);
-                let dir = (sb.center - sa.center) / d;
-                Sphere { link, center: sa.center + dir * (r - sa.radius), radius: r }
-            };
-            s[a] = merged;
+            let w = sa.radius / (sa.radius + sb.radius).max(1e-12);
+            let center = Point3::from(sa.center.coords * w + sb.center.coords * (1.0 - w));
+            s[a] = Sphere { link, center, radius: sa.radius.max(sb.radius) };
             s.swap_remove(b);
         }
         out.extend(s);

@@ -3,7 +3,7 @@
 
 mod common;
 
-use hugs_hand::{Bimanual, ContactFrames, ContactMode, Hand};
+use hugs_hand::{Bimanual, ContactFrames, ContactMode, Hand, shipped_hand_names};
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -205,5 +205,24 @@ fn culled_self_collision_equals_brute_force() {
             hits += usize::from(pen > 0.0);
         }
         assert!(hits > 0, "{name}: random configurations never self-collide?");
+    }
+}
+
+#[test]
+fn fingertip_pads_are_outermost_along_their_normals() {
+    // The optimizer drives each pad onto the object surface; a proxy sphere of the same link
+    // reaching beyond the pad along the inward normal would then read as penetration.
+    for name in shipped_hand_names() {
+        let hand = Hand::shipped(name).expect("shipped hand");
+        for tip in hand.fingertips() {
+            let reach = hand
+                .model()
+                .spheres()
+                .iter()
+                .filter(|s| s.link == tip.link)
+                .map(|s| (s.center - tip.point).dot(&tip.normal) + s.radius)
+                .fold(f64::NEG_INFINITY, f64::max);
+            assert!(reach <= 0.0015, "{name} {}: a proxy sphere reaches {reach} m beyond the pad", tip.name);
+        }
     }
 }

@@ -15,6 +15,8 @@ pub struct Weights {
     pub force_closure: Real,
     /// Active-fingertip distance to the surface (minus the stage target).
     pub contact_distance: Real,
+    /// Pad alignment, 1 − n_pad · n_surface (dimensionless).
+    pub contact_alignment: Real,
     /// Hand spheres inside the object (SDF) and object surface points inside hand spheres.
     pub penetration: Real,
     /// Self and hand–hand sphere penetration.
@@ -28,7 +30,8 @@ impl Default for Weights {
         Weights {
             force_closure: 3.0,
             contact_distance: 1.0,
-            penetration: 20.0,
+            contact_alignment: 3.0,
+            penetration: 50.0,
             self_penetration: 20.0,
             table: 20.0,
         }
@@ -73,6 +76,13 @@ pub struct InitParams {
     pub jitter_rotation: Real,
     /// Joint jitter (uniform ±), radians.
     pub jitter_joints: Real,
+    /// Initializations tried per attempt; each runs `probe_iterations` of the first stage and
+    /// the attempt continues from the lowest energy.
+    pub probes: usize,
+    /// Iterations of each probe.
+    pub probe_iterations: u32,
+    /// Probes of a bimanual attempt (each costs about twice a single-hand one).
+    pub bimanual_probes: usize,
 }
 
 impl Default for InitParams {
@@ -84,6 +94,9 @@ impl Default for InitParams {
             jitter_translation: 0.003,
             jitter_rotation: 0.08,
             jitter_joints: 0.05,
+            probes: 8,
+            probe_iterations: 30,
+            bimanual_probes: 4,
         }
     }
 }
@@ -146,6 +159,11 @@ pub struct OptimConfig {
     /// The QP is re-solved every this many iterations; in between, Φ and its gradient use the
     /// last optimal forces (see `benches/optim_bench.rs` for the cadence trade-off).
     pub qp_every: u32,
+    /// Between solves the cached forces are reused only while every contact stays within this
+    /// distance (metres) of where the QP was solved ...
+    pub qp_trust_distance: Real,
+    /// ... and its normal within this distance (unit vectors).
+    pub qp_trust_normal: Real,
     /// Force-closure QP.
     pub fc: FcParams,
     /// SDF grid.
@@ -163,6 +181,8 @@ pub struct OptimConfig {
     pub init: InitParams,
     /// Convergence thresholds reported per attempt.
     pub thresholds: Thresholds,
+    /// Bimanual: the grasp is optimized in one stage with these settings (contact target 0).
+    pub bimanual_grasp: Stage,
     /// Bimanual: iterations of the pregrasp pass after the grasp, as a fraction of `iterations`.
     pub bimanual_pregrasp_fraction: Real,
     /// Pregrasp contact-distance target, metres.
@@ -173,7 +193,9 @@ impl Default for OptimConfig {
     fn default() -> Self {
         OptimConfig {
             iterations: 300,
-            qp_every: 4,
+            qp_every: 8,
+            qp_trust_distance: 0.05,
+            qp_trust_normal: 1.0,
             fc: FcParams::default(),
             grid: GridParams::default(),
             weights: Weights::default(),
@@ -186,6 +208,7 @@ impl Default for OptimConfig {
             rates: Rates::default(),
             init: InitParams::default(),
             thresholds: Thresholds::default(),
+            bimanual_grasp: Stage { contact_weight: 30.0, ..Stage::new(0.0, 1.0) },
             bimanual_pregrasp_fraction: 0.2,
             pregrasp_distance: 0.01,
         }

@@ -6,12 +6,12 @@
 //! mass, divided by the half-diagonal) and inward unit normal n_i:
 //!
 //! ```text
-//! Φ_j = min_f ‖w_j − Σ_i G_i f_i‖²   G_i = [I; [p_i]×]
+//! Φ_j = min_f ‖w_j − Σ_i G_i f_i‖² + ε‖f‖²   G_i = [I; [p_i]×]
 //!       s.t. ‖(I − n_i n_iᵀ) f_i‖ ≤ μ n_iᵀ f_i     (friction cone, one 4-d second-order cone)
 //!            Σ_i n_iᵀ f_i ≥ γ                       (the fingers must press)
 //! ```
 //!
-//! In clarabel's form `min ½xᵀPx + qᵀx, Ax + s = b, s ∈ K`: P = 2GᵀG, q = −2Gᵀw, and the cone rows
+//! In clarabel's form `min ½xᵀPx + qᵀx, Ax + s = b, s ∈ K`: P = 2(GᵀG + εI), q = −2Gᵀw, and the cone rows
 //! s_i = [μ nᵀf; (I − nnᵀ)f] (A = −[μ nᵀ; I − nnᵀ], b = 0), s_0 = Σ nᵀf − γ (A = −[nᵀ…], b = −γ).
 //! With the optimal primal f* and dual z*, dΦ/dθ = ∂(‖w − Gf*‖²)/∂θ + z*ᵀ(∂A/∂θ) f*.
 
@@ -33,13 +33,17 @@ pub struct FcParams {
     pub gamma: Real,
     /// Magnitude β of the disturbance wrench.
     pub beta: Real,
+    /// Tikhonov term ε‖f‖² added to each Φ_j: makes the optimal forces unique and bounded
+    /// (without it the optimum can carry large cancelling forces, which makes Φ jump as soon as
+    /// the contacts move between two solves).
+    pub regularization: Real,
 }
 
 impl Default for FcParams {
     fn default() -> Self {
         // μ a little below the simulator's sliding friction (0.8), so an optimized grasp keeps a
         // margin in MuJoCo; β = γ = 1 as in BODex.
-        FcParams { mu: 0.6, gamma: 1.0, beta: 1.0 }
+        FcParams { mu: 0.6, gamma: 1.0, beta: 1.0, regularization: 1e-3 }
     }
 }
 
@@ -147,7 +151,8 @@ impl ForceClosure {
         for col in 0..nv {
             for row in 0..=col {
                 rowval.push(row);
-                nzval.push(2.0 * dot6(&g[row], &g[col]));
+                let reg = if row == col { self.params.regularization } else { 0.0 };
+                nzval.push(2.0 * (dot6(&g[row], &g[col]) + reg));
             }
             colptr.push(rowval.len());
         }
@@ -271,7 +276,9 @@ impl ForceClosure {
             rf -= f;
             rt -= c.p.cross(f);
         }
-        out.value += rf.norm_squared() + rt.norm_squared();
+        out.value += rf.norm_squared()
+            + rt.norm_squared()
+            + self.params.regularization * sol.forces.iter().map(|f| f.norm_squared()).sum::<Real>();
         let mu = self.params.mu;
         for (i, (c, f)) in contacts.iter().zip(&sol.forces).enumerate() {
             // d‖r‖²/dp_i = −2 d(r_τ · (p_i × f_i))/dp_i = −2 f_i × r_τ.

@@ -4,6 +4,7 @@
 use hugs_hand::Hand;
 use hugs_optim::{Attempt, AttemptKey, Energy, Hands, OptimConfig, SceneGeometry, optimize_attempt};
 use hugs_schemas::ContactMode;
+use rayon::prelude::*;
 
 fn scene(object: &str, scale: f64) -> SceneGeometry {
     SceneGeometry::builtin(object, 0, scale, &OptimConfig::default().grid).expect("built-in scene")
@@ -43,19 +44,37 @@ fn serde_json_bits(r: &hugs_schemas::GraspRow) -> String {
     format!("{r:?}")
 }
 
-/// Optimizes 2 attempts × 4 objects per (hand, mode, scale) and prints the share that meets the
-/// thresholds (Φ ≤ 0.5, penetration ≤ 1 mm, contact distance ≤ 2 mm). Asserted: the optimizer
-/// lowers the energy from its initialization in at least 80 % of the attempts. The issue's
-/// target, "most attempts converge", is not met yet; the printed table is the measurement.
+/// The scales each mode is meant for (HUGS: pinches for small objects, bimanual for large).
+fn scales(mode: ContactMode) -> [f64; 3] {
+    match mode {
+        ContactMode::SingleTwo => [0.02, 0.03, 0.05],
+        ContactMode::SingleThree => [0.03, 0.05, 0.08],
+        ContactMode::SingleFull => [0.06, 0.08, 0.10],
+        ContactMode::BothThree | ContactMode::BothFull => [0.15, 0.20, 0.30],
+    }
+}
+
+/// Optimizes 2 attempts × 8 built-in objects at each of a mode's 3 scales, for Shadow (all
+/// modes) and LEAP (single-hand modes), prints the share that meets the thresholds (Φ ≤ 0.5,
+/// penetration ≤ 1 mm, contact distance ≤ 2 mm) per mode and scale, and asserts that most
+/// attempts of every mode do. Deterministic: the same code gives the same table.
 #[test]
-fn optimization_lowers_the_energy_and_reports_convergence() {
-    let objects = ["box_90x60x30mm", "cylinder_r30_h100mm", "sphere_r30mm", "mug_r35_h80mm"];
-    let scales = [0.04, 0.08, 0.15];
+fn most_attempts_converge_per_mode() {
+    let objects = [
+        "box_90x60x30mm",
+        "sphere_r30mm",
+        "cylinder_r30_h100mm",
+        "mug_r35_h80mm",
+        "box_120x40x40mm",
+        "ellipsoid_60x40x30mm",
+        "capsule_r20_l80mm",
+        "cone_r40_h100mm",
+    ];
     let sr = Hand::shipped("shadow-right").expect("hand");
     let sl = Hand::shipped("shadow-left").expect("hand");
     let lr = Hand::shipped("leap-right").expect("hand");
     let mut report = String::new();
-    let (mut lowered, mut total) = (0, 0);
+    let mut failing = Vec::new();
     for (family, right, left) in [("shadow", &sr, &sl), ("leap", &lr, &lr)] {
         for mode in
             [ContactMode::SingleTwo, ContactMode::SingleThree, ContactMode::SingleFull, ContactMode::BothFull]
@@ -63,29 +82,33 @@ fn optimization_lowers_the_energy_and_reports_convergence() {
             if mode.is_bimanual() && family == "leap" {
                 continue;
             }
-            let mut mode_ok = 0;
-            for &scale in &scales {
-                let (mut ok, mut n) = (0, 0);
-                for object in objects {
-                    let geo = scene(object, scale);
-                    for attempt in 0..2 {
-                        let hands =
-                            if mode.is_bimanual() { Hands::Both(right, left) } else { Hands::Single(right) };
-                        let a = run(hands, mode, &geo, attempt);
-                        ok += a.converged as usize;
-                        n += 1;
-                        total += 1;
-                        lowered += (a.row.energy_total < a.initial_energy) as usize;
-                    }
-                }
+            let (mut mode_ok, mut mode_n) = (0, 0);
+            for scale in scales(mode) {
+                let hands = if mode.is_bimanual() { Hands::Both(right, left) } else { Hands::Single(right) };
+                let outcomes: Vec<bool> = objects
+                    .par_iter()
+                    .flat_map(|object| {
+                        let geo = scene(object, scale);
+                        (0..2)
+                            .map(|attempt| {
+                                let a = run(hands, mode, &geo, attempt);
+                                assert!(a.row.energy_total.is_finite(), "{family} {mode}: non-finite energy");
+                                a.converged
+                            })
+                            .collect::<Vec<_>>()
+                    })
+                    .collect();
+                let (ok, n) = (outcomes.iter().filter(|&&c| c).count(), outcomes.len());
                 mode_ok += ok;
+                mode_n += n;
                 report.push_str(&format!("{family} {mode} s={scale}: {ok}/{n} converged\n"));
             }
-            report.push_str(&format!("{family} {mode}: {mode_ok} converged in all\n"));
+            report.push_str(&format!("{family} {mode}: {mode_ok}/{mode_n}\n"));
+            if 2 * mode_ok <= mode_n {
+                failing.push(format!("{family} {mode}"));
+            }
         }
     }
     println!("{report}");
-    // Measured 142/168 on 2026-12-14: the staged schedule trades terms against each other and
-    // about one attempt in six ends above its start (see the issue notes).
-    assert!(lowered * 5 >= total * 4, "only {lowered}/{total} attempts lowered their energy\n{report}");
+    assert!(failing.is_empty(), "fewer than half converged for {failing:?}:\n{report}");
 }

@@ -17,28 +17,31 @@ fn c(p: [f64; 3], n: [f64; 3]) -> FcContact {
     FcContact { p: Vector3::from(p), n: Vector3::from(n).normalize() }
 }
 
+/// The textbook Φ, without the product's small regularization.
+fn exact() -> FcParams {
+    FcParams { regularization: 0.0, ..FcParams::default() }
+}
+
 #[test]
 fn antipodal_contacts_with_friction_resist_all_pure_forces() {
-    let v = phi(
-        FcParams::default(),
-        &[c([1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]), c([-1.0, 0.0, 0.0], [1.0, 0.0, 0.0])],
-    );
+    let contacts = [c([1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]), c([-1.0, 0.0, 0.0], [1.0, 0.0, 0.0])];
+    let v = phi(exact(), &contacts);
     assert!(v < 1e-6, "Φ = {v}");
+    // With the default regularization ε‖f‖² (ε = 1e-3) the value is the small force cost only.
+    let v = phi(FcParams::default(), &contacts);
+    assert!(v < 0.02, "regularized Φ = {v}");
 }
 
 #[test]
 fn two_contacts_on_the_same_side_do_not() {
-    let v = phi(
-        FcParams::default(),
-        &[c([1.0, 0.0, 0.2], [-1.0, 0.0, 0.0]), c([1.0, 0.0, -0.2], [-1.0, 0.0, 0.0])],
-    );
+    let v = phi(exact(), &[c([1.0, 0.0, 0.2], [-1.0, 0.0, 0.0]), c([1.0, 0.0, -0.2], [-1.0, 0.0, 0.0])]);
     // They can only push towards −x: the +x disturbance is not resisted at all (Φ_j = 1).
     assert!(v > 0.99, "Φ = {v}");
 }
 
 #[test]
 fn frictionless_antipodal_contacts_fail_the_tangential_directions() {
-    let params = FcParams { mu: 0.0, ..FcParams::default() };
+    let params = FcParams { mu: 0.0, ..exact() };
     let v = phi(params, &[c([1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]), c([-1.0, 0.0, 0.0], [1.0, 0.0, 0.0])]);
     // ±x are resisted; ±y and ±z (four directions) not at all.
     assert!((v - 4.0).abs() < 1e-5, "Φ = {v}");
@@ -53,10 +56,10 @@ fn three_contacts_at_120_degrees_on_a_cylinder_hold() {
             c(p, [-p[0], -p[1], 0.0])
         })
         .collect();
-    let v = phi(FcParams::default(), &contacts);
+    let v = phi(exact(), &contacts);
     assert!(v < 1e-6, "Φ = {v}");
     // Without friction three coplanar contacts cannot resist ±z.
-    let v0 = phi(FcParams { mu: 0.0, ..FcParams::default() }, &contacts);
+    let v0 = phi(FcParams { mu: 0.0, ..exact() }, &contacts);
     assert!((v0 - 2.0).abs() < 1e-5, "frictionless Φ = {v0}");
 }
 
@@ -87,7 +90,7 @@ fn gradients_match_central_differences() {
     let params = FcParams::default();
     let mut fc = ForceClosure::new(params, pure_forces());
     let mut checked = 0;
-    for trial in 0..60 {
+    for trial in 0..100 {
         let k = 2 + trial % 4;
         let contacts = random_contacts(&mut rng, k);
         let e = fc.solve(&contacts, None);
@@ -184,14 +187,19 @@ fn pgd_phi(params: FcParams, contacts: &[FcContact]) -> f64 {
         let w = t * params.beta;
         let (wf, wt) = (Vector3::new(w[0], w[1], w[2]), Vector3::new(w[3], w[4], w[5]));
         // Lipschitz constant of ∇‖w − Gf‖² = 2‖G‖²; bound ‖G‖² by the Frobenius norm.
-        let l = 2.0 * contacts.iter().map(|c| 3.0 + 2.0 * c.p.norm_squared()).sum::<f64>();
+        let l = 2.0 * contacts.iter().map(|c| 3.0 + 2.0 * c.p.norm_squared()).sum::<f64>()
+            + 2.0 * params.regularization;
         let mut f: Vec<Vector3<f64>> = contacts.iter().map(|c| c.n * (params.gamma / k as f64)).collect();
         let mut yv = f.clone();
         let mut tk: f64 = 1.0;
         for _ in 0..3000 {
             let (force, torque) = wrench(&yv);
             let (rf, rt) = (wf - force, wt - torque);
-            let grad: Vec<Vector3<f64>> = contacts.iter().map(|c| -2.0 * (rf + rt.cross(&c.p))).collect();
+            let grad: Vec<Vector3<f64>> = contacts
+                .iter()
+                .zip(&yv)
+                .map(|(c, fi)| -2.0 * (rf + rt.cross(&c.p)) + 2.0 * params.regularization * fi)
+                .collect();
             let step: Vec<Vector3<f64>> = (0..k).map(|i| yv[i] - grad[i] / l).collect();
             let next = project(&step);
             let tn = (1.0 + (1.0 + 4.0 * tk * tk).sqrt()) / 2.0;
@@ -200,7 +208,9 @@ fn pgd_phi(params: FcParams, contacts: &[FcContact]) -> f64 {
             tk = tn;
         }
         let (force, torque) = wrench(&f);
-        total += (wf - force).norm_squared() + (wt - torque).norm_squared();
+        total += (wf - force).norm_squared()
+            + (wt - torque).norm_squared()
+            + params.regularization * f.iter().map(|x| x.norm_squared()).sum::<f64>();
     }
     total
 }

@@ -109,6 +109,7 @@ fn only(w: &str) -> Weights {
     let mut x = Weights {
         force_closure: 0.0,
         contact_distance: 0.0,
+        contact_alignment: 0.0,
         penetration: 0.0,
         self_penetration: 0.0,
         table: 0.0,
@@ -116,6 +117,7 @@ fn only(w: &str) -> Weights {
     match w {
         "force_closure" => x.force_closure = 1.0,
         "contact_distance" => x.contact_distance = 1.0,
+        "contact_alignment" => x.contact_alignment = 1.0,
         "penetration" => x.penetration = 1.0,
         "self_penetration" => x.self_penetration = 1.0,
         "table" => x.table = 1.0,
@@ -124,7 +126,8 @@ fn only(w: &str) -> Weights {
     x
 }
 
-const TERMS: [&str; 5] = ["force_closure", "contact_distance", "penetration", "self_penetration", "table"];
+const TERMS: [&str; 6] =
+    ["force_closure", "contact_distance", "contact_alignment", "penetration", "self_penetration", "table"];
 
 #[test]
 fn single_hand_gradients_match_finite_differences() {
