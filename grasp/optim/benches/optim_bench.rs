@@ -76,8 +76,8 @@ fn main() {
     let lr = Hand::shipped("leap-right").expect("hand");
     let ll = Hand::shipped("leap-left").expect("hand");
     println!(
-        "optimization attempts/s ({} iterations, QP every {}), {n} attempts over 4 scenes",
-        cfg.iterations, cfg.qp_every
+        "optimization attempts/s ({} iterations, QP every {}, bimanual every {}), {n} attempts over 4 scenes",
+        cfg.iterations, cfg.qp_every, cfg.bimanual_qp_every
     );
     println!(
         "{:<8} {:<13} {:>9} {:>9} {:>10}   time share: QP / SDF+contacts / FK / collisions",

@@ -159,6 +159,9 @@ pub struct OptimConfig {
     /// The QP is re-solved every this many iterations; in between, Φ and its gradient use the
     /// last optimal forces (see `benches/optim_bench.rs` for the cadence trade-off).
     pub qp_every: u32,
+    /// The same for bimanual attempts (three QP groups per evaluation; 16 took Shadow Both-Full
+    /// from 3.2 to 4.5 attempts/s on two threads in `benches/optim_bench.rs`).
+    pub bimanual_qp_every: u32,
     /// Between solves the cached forces are reused only while every contact stays within this
     /// distance (metres) of where the QP was solved ...
     pub qp_trust_distance: Real,
@@ -194,6 +197,7 @@ impl Default for OptimConfig {
         OptimConfig {
             iterations: 300,
             qp_every: 8,
+            bimanual_qp_every: 16,
             qp_trust_distance: 0.05,
             qp_trust_normal: 1.0,
             fc: FcParams::default(),

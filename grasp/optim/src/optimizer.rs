@@ -508,7 +508,8 @@ fn run_stage(
     let mut step = Vec::new();
     let mut lr = Vec::new();
     for it in range {
-        let solve = it % config.qp_every.max(1) == 0;
+        let every = if slots.len() == 2 { config.bimanual_qp_every } else { config.qp_every };
+        let solve = it % every.max(1) == 0;
         let terms = energy.evaluate(slots, geo, config, stage, solve);
         if it % 25 == 0 {
             tracing::trace!(
