@@ -68,6 +68,9 @@ pub struct ContactFrames {
     pub point_jacobians: Vec<Matrix3xX<Real>>,
     /// d normal / d q (3 × dof) per contact.
     pub normal_jacobians: Vec<Matrix3xX<Real>>,
+    /// Link each contact's Jacobians were last computed for: columns outside that link's chain
+    /// are already zero and need no clearing while the link stays the same.
+    last_link: Vec<Option<usize>>,
 }
 
 impl ContactFrames {
@@ -78,6 +81,7 @@ impl ContactFrames {
             normals: vec![Vector3::zeros(); n],
             point_jacobians: vec![Matrix3xX::zeros(dof); n],
             normal_jacobians: vec![Matrix3xX::zeros(dof); n],
+            last_link: vec![None; n],
         }
     }
 }
@@ -95,8 +99,21 @@ impl KinematicModel {
             let n = pose.rotation * c.normal.into_inner();
             out.points[k] = p;
             out.normals[k] = n;
-            self.point_jacobian(state, c.link, &p, &mut out.point_jacobians[k]);
-            self.direction_jacobian(state, c.link, &n, &mut out.normal_jacobians[k]);
+            if out.last_link[k] != Some(c.link) {
+                out.point_jacobians[k].fill(0.0);
+                out.normal_jacobians[k].fill(0.0);
+                out.last_link[k] = Some(c.link);
+            }
+            let (jp, jn) = (&mut out.point_jacobians[k], &mut out.normal_jacobians[k]);
+            for j in self.chain(c.link) {
+                let (o, a) = self.joint_axis_world(state, j);
+                let (cp, cn) = match self.joints()[j].kind {
+                    crate::JointKind::Hinge => (a.cross(&(p - o)), a.cross(&n)),
+                    crate::JointKind::Slide => (a, Vector3::zeros()),
+                };
+                jp.fixed_view_mut::<3, 1>(0, j).copy_from(&cp);
+                jn.fixed_view_mut::<3, 1>(0, j).copy_from(&cn);
+            }
         }
     }
 }

@@ -102,3 +102,21 @@ fn bimanual_jacobians_match_finite_differences() {
         check(model, &Isometry3::identity(), bi.contacts(), &q);
     }
 }
+
+#[test]
+fn reused_frames_equal_fresh_ones_when_the_contacts_change() {
+    // ContactFrames skips clearing columns while a slot's link stays the same; a slot that moves
+    // to another link must not keep the old link's columns.
+    let hand = Hand::shipped("shadow-right").expect("hand");
+    let model = hand.model();
+    let tips = hand.fingertips();
+    let mut st = model.new_state();
+    model.forward(&Isometry3::identity(), hand.open_qpos(), &mut st);
+    let mut reused = ContactFrames::new(2, model.dof());
+    model.contact_frames(&st, &tips[0..2], &mut reused);
+    model.contact_frames(&st, &tips[3..5], &mut reused);
+    let mut fresh = ContactFrames::new(2, model.dof());
+    model.contact_frames(&st, &tips[3..5], &mut fresh);
+    assert_eq!(reused.point_jacobians, fresh.point_jacobians);
+    assert_eq!(reused.normal_jacobians, fresh.normal_jacobians);
+}
