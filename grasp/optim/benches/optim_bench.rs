@@ -70,7 +70,13 @@ fn main() {
     let quick = std::env::args().any(|a| a == "quick");
     let n = if quick { 16 } else { 48 };
     let cfg = OptimConfig::default();
+    let t = Instant::now();
     let geos = scenes(&cfg);
+    println!(
+        "scene geometry (posed mesh, {}³ SDF grid, 1,024 points, hull): {:.0} ms per scene on 2 threads",
+        cfg.grid.resolution,
+        1000.0 * t.elapsed().as_secs_f64() / geos.len() as f64
+    );
     let sr = Hand::shipped("shadow-right").expect("hand");
     let sl = Hand::shipped("shadow-left").expect("hand");
     let lr = Hand::shipped("leap-right").expect("hand");

@@ -31,16 +31,17 @@ fn the_same_attempt_is_bit_identical_twice() {
         // Wall time is the only field allowed to differ.
         a.optimize_time_s = 0.0;
         b.optimize_time_s = 0.0;
-        let ja = serde_json_bits(&a);
-        let jb = serde_json_bits(&b);
+        let ja = exact_text(&a);
+        let jb = exact_text(&b);
         assert_eq!(ja, jb, "{mode}: two runs of one attempt differ");
         let c = run(hands, mode, &geo, 4).row;
         assert_ne!(a.right, c.right, "{mode}: another attempt index gives another grasp");
     }
 }
 
-/// Every float as its bit pattern, so equality is exact.
-fn serde_json_bits(r: &hugs_schemas::GraspRow) -> String {
+/// The row as text; `Debug` prints every float in its shortest round-trip form, so equal text
+/// means equal bits.
+fn exact_text(r: &hugs_schemas::GraspRow) -> String {
     format!("{r:?}")
 }
 
