@@ -113,3 +113,48 @@ fn most_attempts_converge_per_mode() {
     println!("{report}");
     assert!(failing.is_empty(), "fewer than half converged for {failing:?}:\n{report}");
 }
+
+/// Mean exact distance of the mode's fingertip pads from the surface at a wrist pose and joints.
+fn pad_distance(hand: &Hand, mode: ContactMode, geo: &SceneGeometry, wrist: &[f64; 7], q: &[f64]) -> f64 {
+    use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+    let base = Isometry3::from_parts(
+        Translation3::new(wrist[0], wrist[1], wrist[2]),
+        UnitQuaternion::from_quaternion(Quaternion::new(wrist[3], wrist[4], wrist[5], wrist[6])),
+    );
+    let model = hand.model();
+    let mut st = model.new_state();
+    model.forward(&base, q, &mut st);
+    let tips = hand.mode_contacts(mode);
+    tips.iter()
+        .map(|&k| {
+            let tip = &hand.fingertips()[k];
+            geo.exact_distance(&(st.link_pose(tip.link) * tip.point).coords)
+        })
+        .sum::<f64>()
+        / tips.len() as f64
+}
+
+#[test]
+fn pregrasp_is_about_a_centimetre_out_and_squeeze_closes_further() {
+    let hand = Hand::shipped("shadow-right").expect("hand");
+    let mode = ContactMode::SingleThree;
+    let mut checked = 0;
+    for (object, scale) in [("box_90x60x30mm", 0.05), ("cylinder_r30_h100mm", 0.05), ("sphere_r30mm", 0.03)] {
+        let geo = scene(object, scale);
+        for attempt in 0..3 {
+            let a = run(Hands::Single(&hand), mode, &geo, attempt);
+            if !a.converged {
+                continue;
+            }
+            let p = a.row.right.as_ref().expect("right hand");
+            let pre = pad_distance(&hand, mode, &geo, &p.pregrasp_wrist, &p.pregrasp_qpos);
+            let grasp = pad_distance(&hand, mode, &geo, &p.grasp_wrist, &p.grasp_qpos);
+            let squeeze = pad_distance(&hand, mode, &geo, &p.squeeze_wrist, &p.squeeze_qpos);
+            assert!((0.004..0.02).contains(&pre), "{object} #{attempt}: pregrasp pads {pre} m out");
+            assert!(grasp.abs() < 0.002, "{object} #{attempt}: grasp pads {grasp} m");
+            assert!(squeeze < grasp, "{object} #{attempt}: squeeze {squeeze} not inside grasp {grasp}");
+            checked += 1;
+        }
+    }
+    assert!(checked >= 4, "only {checked} converged attempts to check");
+}
