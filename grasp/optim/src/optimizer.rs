@@ -223,6 +223,14 @@ impl Energy {
         for s in slots.iter_mut() {
             s.grad.iter_mut().for_each(|g| *g = 0.0);
             let model = s.hand.model();
+            // Joint limits are kept by projection after every step; this measures what is left
+            // (it is 0 unless the caller set joints outside their limits).
+            for (j, q) in s.q.iter().enumerate() {
+                if let Some((lo, hi)) = model.joints()[j].limits {
+                    let v = (lo - q).max(q - hi).max(0.0);
+                    terms.joint_limits += v * v;
+                }
+            }
             model.forward(&s.base, &s.q, &mut s.state);
             model.update_spheres(&mut s.state);
         }

@@ -167,3 +167,18 @@ fn bimanual_gradients_match_finite_differences() {
         check(&mut slots, &geo, &cfg, &format!("bimanual {term}"));
     }
 }
+
+#[test]
+fn joint_limit_violation_is_measured() {
+    let geo = scene("box_90x60x30mm", 0.06);
+    let hand = Hand::shipped("shadow-right").expect("hand");
+    let cfg = OptimConfig::default();
+    let mut energy = Energy::new(&cfg);
+    let mut slots = vec![slot(&hand, ContactMode::SingleTwo, &geo, 1, Vector3::new(0.0, 0.0, 0.05))];
+    let j = hand.model().joint_index("rh_FFJ3").expect("joint");
+    let (_, hi) = hand.model().joints()[j].limits.expect("limited");
+    assert_eq!(energy.evaluate(&mut slots, &geo, &cfg, &Stage::new(0.0, 1.0), true).joint_limits, 0.0);
+    slots[0].q[j] = hi + 0.1;
+    let v = energy.evaluate(&mut slots, &geo, &cfg, &Stage::new(0.0, 1.0), true).joint_limits;
+    assert!((v - 0.01).abs() < 1e-12, "{v}");
+}
