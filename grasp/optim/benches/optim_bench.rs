@@ -96,7 +96,6 @@ fn main() {
             let hands = if mode.is_bimanual() { Hands::Both(r, l) } else { Hands::Single(r) };
             let one = run(hands, mode, &geos, &cfg, n, 1);
             let two = run(hands, mode, &geos, &cfg, n, 2);
-            let tot: f64 = one.profile.iter().sum::<f64>().max(1e-12);
             println!(
                 "{family:<8} {:<13} {:>9.1} {:>9.1} {:>9.0}%   {:.0}% / {:.0}% / {:.0}% / {:.0}%  (rest: Adam, projection; wall {:.2} s)",
                 mode.name(),
@@ -109,7 +108,6 @@ fn main() {
                 100.0 * one.profile[3] / one.wall,
                 one.wall,
             );
-            let _ = tot;
         }
     }
     println!("\nQP cadence (shadow single-three, 1 thread): attempts/s and converged share");

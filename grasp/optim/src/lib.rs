@@ -22,9 +22,7 @@ pub use config::{InitParams, OptimConfig, Rates, Stage, Thresholds, Weights};
 pub use fc::{FcContact, FcEval, FcParams, ForceClosure, pure_forces};
 pub use geometry::{GridParams, SceneGeometry, stable_hash};
 pub use io::write_grasps;
-pub use optimizer::{
-    Attempt, AttemptKey, Energy, Hands, Quality, Slot, Terms, isometry, measure, optimize_attempt,
-};
+pub use optimizer::{Attempt, AttemptKey, Energy, Hands, Quality, Slot, Terms, measure, optimize_attempt};
 
 /// Scalar type.
 pub type Real = f64;

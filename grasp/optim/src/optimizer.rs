@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use hugs_hand::{Hand, KinematicState};
 use hugs_schemas::{ContactMode, GraspRow, HandPose, PriorMethod};
-use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Matrix3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -185,6 +185,19 @@ struct ContactData {
     d: Real,
     g: Vector3<Real>,
     h: Matrix3<Real>,
+    /// ‖∇d‖ (floored) and the surface's inward unit normal n = −∇d/‖∇d‖.
+    gn: Real,
+    n_in: Vector3<Real>,
+}
+
+impl ContactData {
+    /// (dn/dx)ᵀ v for the inward normal n = −∇d/‖∇d‖: dn/dx = −(I − n̂n̂ᵀ)H/‖∇d‖ with
+    /// n̂ = ∇d/‖∇d‖, so (dn/dx)ᵀ v = −H(I − n̂n̂ᵀ)v/‖∇d‖.
+    fn normal_pullback(&self, v: &Vector3<Real>) -> Vector3<Real> {
+        let nhat = -self.n_in;
+        let proj = Matrix3::identity() - nhat * nhat.transpose();
+        -(self.h * (proj * v)) / self.gn
+    }
 }
 
 impl Energy {
@@ -246,7 +259,8 @@ impl Energy {
                 let x = (pose * tip.point).coords;
                 let n_tip = pose.rotation * tip.normal.into_inner();
                 let (d, g, h) = geo.sdf(&x);
-                contacts.push(ContactData { slot: si, link: tip.link, x, n_tip, d, g, h });
+                let gn = g.norm().max(1e-12);
+                contacts.push(ContactData { slot: si, link: tip.link, x, n_tip, d, g, h, gn, n_in: -g / gn });
             }
         }
         // Contact distance.
@@ -256,13 +270,9 @@ impl Energy {
             // Pad alignment: the pad normal along the surface's inward normal, so the pad, not
             // the finger's tip or side, meets the object: w (1 − n_tip · n_in).
             if w.contact_alignment > 0.0 {
-                let gn = c.g.norm().max(1e-12);
-                let n_in = -c.g / gn;
-                terms.contact_alignment += w.contact_alignment * (1.0 - c.n_tip.dot(&n_in));
-                *gn_tip -= w.contact_alignment * n_in;
-                let nhat = -n_in;
-                let proj = Matrix3::identity() - nhat * nhat.transpose();
-                *gx -= c.h * (proj * (-w.contact_alignment * c.n_tip)) / gn;
+                terms.contact_alignment += w.contact_alignment * (1.0 - c.n_tip.dot(&c.n_in));
+                *gn_tip -= w.contact_alignment * c.n_in;
+                *gx += c.normal_pullback(&(-w.contact_alignment * c.n_tip));
             }
             let e = c.d - target;
             // Pseudo-Huber: linear in the distance beyond 0.5 mm, so the pull does not fade
@@ -292,11 +302,7 @@ impl Energy {
             for (gi, group) in groups.iter().enumerate() {
                 let fcc: Vec<FcContact> = group
                     .iter()
-                    .map(|&i| {
-                        let c = &contacts[i];
-                        let gn = c.g.norm().max(1e-12);
-                        FcContact { p: (c.x - geo.com) / s, n: -c.g / gn }
-                    })
+                    .map(|&i| FcContact { p: (contacts[i].x - geo.com) / s, n: contacts[i].n_in })
                     .collect();
                 // Reuse the cached optimal forces only while the contacts stay close to where
                 // they were solved for (a trust region); otherwise re-solve.
@@ -324,12 +330,7 @@ impl Energy {
                 let wf = w.force_closure * fc_weight;
                 terms.force_closure += wf * eval.value;
                 for (slot_i, &i) in group.iter().enumerate() {
-                    let c = &contacts[i];
-                    let gn = c.g.norm().max(1e-12);
-                    let nhat = c.g / gn;
-                    let proj = Matrix3::identity() - nhat * nhat.transpose();
-                    // n = −∇d/‖∇d‖ ⇒ dn/dx = −(I − n̂n̂ᵀ)H/‖∇d‖; (dn/dx)ᵀ v = −H(I − n̂n̂ᵀ)v/‖∇d‖.
-                    let via_n = -(c.h * (proj * eval.grad_n[slot_i])) / gn;
+                    let via_n = contacts[i].normal_pullback(&eval.grad_n[slot_i]);
                     grad_x[i] += wf * (eval.grad_p[slot_i] / s + via_n);
                 }
             }
@@ -555,7 +556,7 @@ fn run_stage(
     }
 }
 
-/// Exact quality of the slots' configuration.
+/// Exact quality of the slots' configuration (a fresh evaluation at contact target 0).
 pub fn measure(
     energy: &mut Energy,
     slots: &mut [Slot<'_>],
@@ -564,6 +565,11 @@ pub fn measure(
 ) -> Quality {
     energy.reset();
     let terms = energy.evaluate(slots, geo, config, &Stage::new(0.0, 1.0), true);
+    quality(&terms, slots, geo)
+}
+
+/// Exact penetration and contact distances of the slots as last evaluated into `terms`.
+fn quality(terms: &Terms, slots: &[Slot<'_>], geo: &SceneGeometry) -> Quality {
     let mut q = Quality { fc_residual: terms.phi_global, ..Quality::default() };
     for s in slots.iter() {
         for (k, sphere) in s.hand.model().spheres().iter().enumerate() {
@@ -581,8 +587,9 @@ pub fn measure(
         for &k in &s.contacts {
             let tip = &s.hand.fingertips()[k];
             let x = (s.state.link_pose(tip.link) * tip.point).coords;
-            tracing::trace!(tip = tip.name, d = geo.exact_distance(&x), "contact");
-            q.max_contact_distance = q.max_contact_distance.max(geo.exact_distance(&x).abs());
+            let d = geo.exact_distance(&x);
+            tracing::trace!(tip = tip.name, d, "contact");
+            q.max_contact_distance = q.max_contact_distance.max(d.abs());
         }
     }
     q
@@ -692,7 +699,7 @@ pub fn optimize_attempt(
     // Final energies and exact quality at the grasp.
     energy.reset();
     let terms = energy.evaluate(&mut slots, geo, config, &Stage::new(0.0, 1.0), true);
-    let quality = measure(energy, &mut slots, geo, config);
+    let quality = quality(&terms, &slots, geo);
     let converged = quality.fc_residual <= config.thresholds.force_closure
         && quality.max_penetration <= config.thresholds.penetration
         && quality.max_contact_distance <= config.thresholds.contact_distance;
@@ -754,9 +761,4 @@ pub fn optimize_attempt(
         sim_time_s: None,
     };
     Ok(Attempt { row, quality, converged, qp_solves: energy.qp_solves() - solves0, initial_energy })
-}
-
-/// Turns a translation and rotation into an isometry (helper for callers and tests).
-pub fn isometry(t: Vector3<Real>, r: UnitQuaternion<Real>) -> Isometry3<Real> {
-    Isometry3::from_parts(Translation3::from(t), r)
 }
