@@ -120,4 +120,14 @@ fn main() {
             100.0 * r.converged
         );
     }
+    println!("\nbimanual QP cadence (shadow both-full, 2 threads): attempts/s and converged share");
+    for every in [8, 16] {
+        let c = OptimConfig { bimanual_qp_every: every, ..cfg.clone() };
+        let r = run(Hands::Both(&sr, &sl), ContactMode::BothFull, &geos, &c, n, 2);
+        println!(
+            "  bimanual_qp_every {every:>2}: {:>6.1} attempts/s, {:>4.0}% converged",
+            r.rate,
+            100.0 * r.converged
+        );
+    }
 }

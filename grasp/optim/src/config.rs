@@ -159,8 +159,8 @@ pub struct OptimConfig {
     /// The QP is re-solved every this many iterations; in between, Φ and its gradient use the
     /// last optimal forces (see `benches/optim_bench.rs` for the cadence trade-off).
     pub qp_every: u32,
-    /// The same for bimanual attempts (three QP groups per evaluation; 16 took Shadow Both-Full
-    /// from 3.2 to 4.5 attempts/s on two threads in `benches/optim_bench.rs`).
+    /// The same for bimanual attempts (three QP groups per evaluation; `benches/optim_bench.rs`
+    /// compares 8 and 16).
     pub bimanual_qp_every: u32,
     /// Between solves the cached forces are reused only while every contact stays within this
     /// distance (metres) of where the QP was solved ...
