@@ -9,6 +9,7 @@ use clap::{Parser, Subcommand};
 mod hand_cmd;
 mod optimize_cmd;
 mod scenes_cmd;
+mod sim_cmd;
 
 /// HUGS dataset factory: dexterous grasps across contact modes and object scales.
 #[derive(Parser, Debug)]
@@ -27,6 +28,18 @@ enum Command {
     Hand(hand_cmd::HandArgs),
     /// Optimize force-closure grasps of one scene (heuristic initialization).
     Optimize(optimize_cmd::OptimizeArgs),
+    /// MuJoCo lift test of every grasp in a grasp file; writes the file with the simulation
+    /// columns filled.
+    Filter(sim_cmd::FilterArgs),
+    /// Simulation utilities.
+    #[command(subcommand)]
+    Sim(SimCommand),
+}
+
+#[derive(Subcommand, Debug)]
+enum SimCommand {
+    /// Write one grasp as a standalone MJCF scene with pregrasp/grasp/squeeze keyframes.
+    Export(sim_cmd::ExportArgs),
 }
 
 #[derive(Subcommand, Debug)]
@@ -48,6 +61,8 @@ fn main() -> ExitCode {
         )
         .with_writer(std::io::stderr)
         .init();
+    // Before any thread touches MuJoCo: its messages go to the log, not to stdout.
+    hugs_hand::route_mujoco_log_to_tracing();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Scenes(ScenesCommand::Build(args)) => scenes_cmd::build(args),
@@ -56,6 +71,8 @@ fn main() -> ExitCode {
             .map(|rows| print!("{}", scenes_cmd::summary(&rows, &[]))),
         Command::Hand(args) => hand_cmd::run(args),
         Command::Optimize(args) => optimize_cmd::run(args),
+        Command::Filter(args) => sim_cmd::filter(args),
+        Command::Sim(SimCommand::Export(args)) => sim_cmd::export(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -6,7 +6,9 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
 use hugs_hand::Hand;
-use hugs_optim::{AttemptKey, Energy, Hands, OptimConfig, SceneGeometry, optimize_attempt, write_grasps};
+use hugs_optim::{
+    AttemptKey, Energy, GraspFileMeta, Hands, OptimConfig, SceneGeometry, optimize_attempt, write_grasps,
+};
 use hugs_scene::{CatalogOptions, ObjectSource, PreparedObject};
 use hugs_schemas::{ContactMode, SceneRow};
 use nalgebra::{Quaternion, UnitQuaternion};
@@ -82,6 +84,26 @@ pub fn load_hand(spec: &str, side: SideArg) -> anyhow::Result<Hand> {
     }
     let name = format!("{spec}-{}", if side == SideArg::Right { "right" } else { "left" });
     Hand::shipped(&name).with_context(|| format!("loading hand {name}"))
+}
+
+/// How a grasp file names a hand: the config file's absolute path for a custom hand, the shipped
+/// name otherwise.
+pub fn hand_reference(spec: &str, hand: &Hand) -> String {
+    if spec.ends_with(".toml") {
+        std::fs::canonicalize(spec).map(|p| p.display().to_string()).unwrap_or_else(|_| spec.to_string())
+    } else {
+        hand.name().to_string()
+    }
+}
+
+/// Loads a hand as a grasp file names it ([`hand_reference`]).
+pub fn load_hand_reference(reference: &str) -> anyhow::Result<Hand> {
+    if reference.ends_with(".toml") {
+        Hand::from_config_file(Path::new(reference))
+            .with_context(|| format!("loading hand config {reference}"))
+    } else {
+        Hand::shipped(reference).with_context(|| format!("loading hand {reference}"))
+    }
 }
 
 /// The scene of `object` in stable pose `pose` at half-diagonal `scale`, from the catalog of
@@ -168,14 +190,15 @@ pub fn run(args: OptimizeArgs) -> anyhow::Result<()> {
         }
     }
     if let Some(out) = &args.out {
-        let mut names = Vec::new();
+        let mut meta = GraspFileMeta { scenes: vec![scene.clone()], ..Default::default() };
         for (side, h) in match hands {
             Hands::Single(h) => vec![(if h.side() == hugs_hand::Side::Left { "left" } else { "right" }, h)],
             Hands::Both(r, l) => vec![("right", r), ("left", l)],
         } {
-            names.push((side, h.model().joints().iter().map(|j| j.name.clone()).collect()));
+            meta.joint_names.insert(side.into(), h.model().joints().iter().map(|j| j.name.clone()).collect());
+            meta.hands.insert(side.into(), hand_reference(&args.hand, h));
         }
-        write_grasps(out, &rows, &names).with_context(|| format!("writing {}", out.display()))?;
+        write_grasps(out, &rows, &meta).with_context(|| format!("writing {}", out.display()))?;
         eprintln!(
             "{}: {} attempts, {} converged (Φ ≤ {}, penetration ≤ {} m, contact distance ≤ {} m), {:.2} s",
             out.display(),

@@ -2,8 +2,8 @@ use std::collections::HashMap;
 use std::sync::Arc;
 
 use arrow::array::{
-    ArrayRef, BooleanArray, Float64Array, Float64Builder, ListBuilder, RecordBatch, StringArray, UInt32Array,
-    UInt64Array,
+    Array, ArrayRef, BooleanArray, FixedSizeListArray, Float64Array, Float64Builder, ListArray, ListBuilder,
+    RecordBatch, StringArray, UInt32Array, UInt64Array,
 };
 use arrow::datatypes::{DataType, Field, Schema};
 use serde::{Deserialize, Serialize};
@@ -43,6 +43,42 @@ impl FailureReason {
             FailureReason::InvalidInput => "invalid-input",
         }
     }
+
+    /// Every reason.
+    pub const ALL: [FailureReason; 7] = [
+        FailureReason::InitialPenetration,
+        FailureReason::SelfCollision,
+        FailureReason::Dropped,
+        FailureReason::Slipped,
+        FailureReason::Rotated,
+        FailureReason::Unstable,
+        FailureReason::InvalidInput,
+    ];
+
+    /// Parses [`FailureReason::name`].
+    pub fn from_name(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|r| r.name() == s)
+    }
+}
+
+/// Error reading grasp rows from a record batch.
+#[derive(Debug, thiserror::Error)]
+pub enum GraspSchemaError {
+    /// A column is missing or has another type than [`grasp_schema`] says.
+    #[error(
+        "grasp column `{0}` is missing or has the wrong type (expected the layout of hugs-schemas v{SCHEMA_VERSION})"
+    )]
+    Column(String),
+    /// A value that may not be null is null, or a value is not one the schema allows.
+    #[error("grasp column `{column}`, row {row}: {message}")]
+    Value {
+        /// Column name.
+        column: String,
+        /// Row index in the batch.
+        row: usize,
+        /// What was wrong.
+        message: String,
+    },
 }
 
 /// The three poses of one hand in one grasp. Wrist poses are `[x, y, z, qw, qx, qy, qz]` of the hand's
@@ -60,7 +96,8 @@ pub struct HandPose {
     pub pregrasp_qpos: Vec<Real>,
     /// Joints in contact.
     pub grasp_qpos: Vec<Real>,
-    /// Joints while squeezing, 2·q_grasp − q_pregrasp.
+    /// Joints while squeezing: q_grasp + Σ Jᵀ(F n)/kp, the targets at which the finger actuators
+    /// press each active fingertip into the object with force F (the optimizer's `squeeze_force`).
     pub squeeze_qpos: Vec<Real>,
 }
 
@@ -133,6 +170,20 @@ pub struct GraspRow {
 }
 
 const PHASES: [&str; 3] = ["pregrasp", "grasp", "squeeze"];
+
+/// The non-null float columns of the optimizer's energies and quality, in schema order.
+const ENERGY_COLUMNS: [&str; 10] = [
+    "energy_total",
+    "energy_force_closure",
+    "energy_contact_distance",
+    "energy_penetration",
+    "energy_self_penetration",
+    "energy_table",
+    "energy_joint_limits",
+    "fc_residual",
+    "max_penetration_m",
+    "max_contact_distance_m",
+];
 const SIDES: [&str; 2] = ["right", "left"];
 
 fn item() -> Arc<Field> {
@@ -165,18 +216,7 @@ pub fn grasp_schema() -> Schema {
             fields.push(Field::new(format!("{side}_{phase}_qpos"), DataType::List(item()), true));
         }
     }
-    for name in [
-        "energy_total",
-        "energy_force_closure",
-        "energy_contact_distance",
-        "energy_penetration",
-        "energy_self_penetration",
-        "energy_table",
-        "energy_joint_limits",
-        "fc_residual",
-        "max_penetration_m",
-        "max_contact_distance_m",
-    ] {
+    for name in ENERGY_COLUMNS {
         fields.push(Field::new(name, DataType::Float64, false));
     }
     fields.push(Field::new("iterations", DataType::UInt32, false));
@@ -288,6 +328,192 @@ impl GraspRow {
     }
 }
 
+fn column<'a, T: 'static>(batch: &'a RecordBatch, name: &str) -> Result<&'a T, GraspSchemaError> {
+    batch
+        .column_by_name(name)
+        .and_then(|c| c.as_any().downcast_ref::<T>())
+        .ok_or_else(|| GraspSchemaError::Column(name.to_string()))
+}
+
+fn required<A: Array>(a: &A, name: &str) -> Result<(), GraspSchemaError> {
+    match (0..a.len()).find(|&i| a.is_null(i)) {
+        Some(row) => Err(GraspSchemaError::Value { column: name.into(), row, message: "null".into() }),
+        None => Ok(()),
+    }
+}
+
+fn opt_f64(a: &Float64Array, i: usize) -> Option<Real> {
+    (!a.is_null(i)).then(|| a.value(i))
+}
+
+impl GraspRow {
+    /// Reads rows back from a record batch of [`grasp_schema`] (the inverse of
+    /// [`GraspRow::to_batch`]). A column of the wrong type, a null where the schema forbids one,
+    /// an unknown mode, prior or failure reason, or a hand with only some of its columns is an
+    /// error that names the column and row.
+    pub fn from_batch(batch: &RecordBatch) -> Result<Vec<GraspRow>, GraspSchemaError> {
+        let string = |name: &'static str| -> Result<&StringArray, GraspSchemaError> {
+            let a: &StringArray = column(batch, name)?;
+            required(a, name)?;
+            Ok(a)
+        };
+        let float = |name: &'static str| -> Result<&Float64Array, GraspSchemaError> { column(batch, name) };
+        let run_id = string("run_id")?;
+        let job_id = string("job_id")?;
+        let worker_id = string("worker_id")?;
+        let scene_id = string("scene_id")?;
+        let hand = string("hand")?;
+        let mode = string("mode")?;
+        let prior = string("prior_method")?;
+        let attempt: &UInt32Array = column(batch, "attempt_index")?;
+        required(attempt, "attempt_index")?;
+        let seed: &UInt64Array = column(batch, "seed")?;
+        required(seed, "seed")?;
+        let iterations: &UInt32Array = column(batch, "iterations")?;
+        required(iterations, "iterations")?;
+        let simulated: &BooleanArray = column(batch, "simulated")?;
+        required(simulated, "simulated")?;
+        let success: &BooleanArray = column(batch, "success")?;
+        let reason: &StringArray = column(batch, "failure_reason")?;
+        let mut e = Vec::new();
+        for name in ENERGY_COLUMNS.into_iter().chain(["optimize_time_s"]) {
+            let a = float(name)?;
+            required(a, name)?;
+            e.push(a);
+        }
+        let sims = [
+            "lift_height_m",
+            "position_deviation_m",
+            "rotation_deviation_deg",
+            "initial_penetration_m",
+            "sim_time_s",
+        ];
+        let mut sim = Vec::new();
+        for name in sims {
+            sim.push(float(name)?);
+        }
+        let mut wrists: Vec<[(&FixedSizeListArray, &Float64Array); 3]> = Vec::new();
+        let mut qpos: Vec<[(&ListArray, String); 3]> = Vec::new();
+        for side in SIDES {
+            let mut w = Vec::new();
+            let mut q = Vec::new();
+            for phase in PHASES {
+                let name = format!("{side}_{phase}_wrist");
+                let list: &FixedSizeListArray = column(batch, &name)?;
+                let values = list.values().as_any().downcast_ref::<Float64Array>();
+                match values {
+                    Some(v) if list.value_length() == 7 => w.push((list, v)),
+                    _ => return Err(GraspSchemaError::Column(name)),
+                }
+                let name = format!("{side}_{phase}_qpos");
+                let list: &ListArray = column(batch, &name)?;
+                if list.values().as_any().downcast_ref::<Float64Array>().is_none() {
+                    return Err(GraspSchemaError::Column(name));
+                }
+                q.push((list, name));
+            }
+            wrists.push([w[0], w[1], w[2]]);
+            let [a, b, c]: [(&ListArray, String); 3] =
+                q.try_into().map_err(|_| GraspSchemaError::Column(side.into()))?;
+            qpos.push([a, b, c]);
+        }
+        let mut rows = Vec::with_capacity(batch.num_rows());
+        for i in 0..batch.num_rows() {
+            let bad = |column: &str, message: String| GraspSchemaError::Value {
+                column: column.into(),
+                row: i,
+                message,
+            };
+            let mut hands = [None, None];
+            for (s, side) in SIDES.iter().enumerate() {
+                let present: Vec<bool> = wrists[s]
+                    .iter()
+                    .map(|(l, _)| !l.is_null(i))
+                    .chain(qpos[s].iter().map(|(l, _)| !l.is_null(i)))
+                    .collect();
+                if present.iter().all(|p| !p) {
+                    continue;
+                }
+                if !present.iter().all(|p| *p) {
+                    return Err(bad(
+                        &format!("{side}_*"),
+                        "the hand has some of its wrist and joint columns but not all".into(),
+                    ));
+                }
+                let w = |k: usize| -> [Real; 7] {
+                    let (_, v) = wrists[s][k];
+                    let mut out = [0.0; 7];
+                    for (j, o) in out.iter_mut().enumerate() {
+                        *o = v.value(i * 7 + j);
+                    }
+                    out
+                };
+                let q = |k: usize| -> Vec<Real> {
+                    let (l, _) = &qpos[s][k];
+                    let v = l.value(i);
+                    let v = v.as_any().downcast_ref::<Float64Array>().expect("checked above");
+                    v.values().to_vec()
+                };
+                hands[s] = Some(HandPose {
+                    pregrasp_wrist: w(0),
+                    grasp_wrist: w(1),
+                    squeeze_wrist: w(2),
+                    pregrasp_qpos: q(0),
+                    grasp_qpos: q(1),
+                    squeeze_qpos: q(2),
+                });
+            }
+            let [right, left] = hands;
+            let failure_reason = if reason.is_null(i) {
+                None
+            } else {
+                let name = reason.value(i);
+                Some(
+                    FailureReason::from_name(name)
+                        .ok_or_else(|| bad("failure_reason", format!("unknown failure reason `{name}`")))?,
+                )
+            };
+            rows.push(GraspRow {
+                run_id: run_id.value(i).into(),
+                job_id: job_id.value(i).into(),
+                worker_id: worker_id.value(i).into(),
+                scene_id: scene_id.value(i).into(),
+                attempt_index: attempt.value(i),
+                seed: seed.value(i),
+                hand: hand.value(i).into(),
+                mode: ContactMode::from_name(mode.value(i))
+                    .ok_or_else(|| bad("mode", format!("unknown contact mode `{}`", mode.value(i))))?,
+                prior_method: PriorMethod::from_name(prior.value(i)).ok_or_else(|| {
+                    bad("prior_method", format!("unknown prior method `{}`", prior.value(i)))
+                })?,
+                right,
+                left,
+                energy_total: e[0].value(i),
+                energy_force_closure: e[1].value(i),
+                energy_contact_distance: e[2].value(i),
+                energy_penetration: e[3].value(i),
+                energy_self_penetration: e[4].value(i),
+                energy_table: e[5].value(i),
+                energy_joint_limits: e[6].value(i),
+                fc_residual: e[7].value(i),
+                max_penetration_m: e[8].value(i),
+                max_contact_distance_m: e[9].value(i),
+                iterations: iterations.value(i),
+                optimize_time_s: e[10].value(i),
+                simulated: simulated.value(i),
+                success: (!success.is_null(i)).then(|| success.value(i)),
+                failure_reason,
+                lift_height_m: opt_f64(sim[0], i),
+                position_deviation_m: opt_f64(sim[1], i),
+                rotation_deviation_deg: opt_f64(sim[2], i),
+                initial_penetration_m: opt_f64(sim[3], i),
+                sim_time_s: opt_f64(sim[4], i),
+            });
+        }
+        Ok(rows)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -351,7 +577,7 @@ mod tests {
             lift_height_m: Some(0.02),
             ..base.clone()
         };
-        let batch = GraspRow::to_batch(&[base, bimanual]);
+        let batch = GraspRow::to_batch(&[base.clone(), bimanual.clone()]);
         assert_eq!(batch.num_rows(), 2);
         let left = batch
             .column_by_name("left_grasp_qpos")
@@ -370,5 +596,7 @@ mod tests {
             .expect("failure_reason");
         assert!(reason.is_null(0));
         assert_eq!(reason.value(1), "slipped");
+        let back = GraspRow::from_batch(&batch).expect("rows read back");
+        assert_eq!(back, vec![base, bimanual]);
     }
 }

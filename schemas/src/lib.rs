@@ -16,7 +16,7 @@ pub use control::{
     ClaimReply, ClaimRequest, CommitReply, CommitRequest, ControlError, Envelope, Job, StatusReply,
     decode_envelope,
 };
-pub use grasp::{FailureReason, GraspRow, HandPose, grasp_schema};
+pub use grasp::{FailureReason, GraspRow, GraspSchemaError, HandPose, grasp_schema};
 pub use mode::{ContactMode, PriorMethod};
 pub use scene::{
     SCALE_HALF_DIAGONALS, SceneRow, SceneSchemaError, scene_schema, scenes_from_batch, scenes_to_batch,

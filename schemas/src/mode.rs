@@ -86,6 +86,20 @@ impl PriorMethod {
             PriorMethod::Hugs => "hugs",
         }
     }
+
+    /// Every method.
+    pub const ALL: [PriorMethod; 5] = [
+        PriorMethod::HeurFix,
+        PriorMethod::HeurSingle,
+        PriorMethod::HeurMulti,
+        PriorMethod::HugsSingle,
+        PriorMethod::Hugs,
+    ];
+
+    /// Parses [`PriorMethod::name`].
+    pub fn from_name(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|m| m.name() == s)
+    }
 }
 
 #[cfg(test)]

@@ -35,3 +35,51 @@ pub fn strip_free_joints_and_keys(spec: &mut MjSpec) -> Result<usize, MjEditErro
     }
     Ok(removed)
 }
+
+/// Removes every actuator of `spec` (the filter drives the joints with its own). Returns how
+/// many were removed.
+pub fn delete_actuators(spec: &mut MjSpec) -> Result<usize, MjEditError> {
+    let mut removed = 0;
+    while let Some(actuator) = spec.actuator_iter_mut().next() {
+        // SAFETY: one fresh handle, deleted once; its iterator is not advanced again.
+        unsafe { actuator.delete() }?;
+        removed += 1;
+    }
+    Ok(removed)
+}
+
+/// Removes the joint named `name` (its body becomes rigidly attached at the joint's reference
+/// value). Returns whether it existed.
+pub fn delete_joint(spec: &mut MjSpec, name: &str) -> Result<bool, MjEditError> {
+    let Some(joint) = spec.joint_iter_mut().find(|j| j.name() == name) else {
+        return Ok(false);
+    };
+    // SAFETY: one fresh handle, deleted once; its iterator is not advanced again.
+    unsafe { joint.delete() }?;
+    Ok(true)
+}
+
+/// Sends MuJoCo's log messages to `tracing` (target `mujoco`) instead of stdout, once per
+/// process. Call it at the start of a program, before any other thread uses MuJoCo.
+pub fn route_mujoco_log_to_tracing() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        // SAFETY: the documented precondition (no other thread uses MuJoCo yet) is the caller's;
+        // `Once` makes the installation happen at most once.
+        unsafe { mujoco_rs::prelude::set_log_handler(log_to_tracing) }
+    });
+}
+
+fn log_to_tracing(message: &mujoco_rs::prelude::MjLogMessage) {
+    use mujoco_rs::prelude::MjtLogLevel;
+    let text = message.subject();
+    match message.level() {
+        // mjs_attach warns that an empty prefix "may prevent the model from being saved
+        // correctly"; a single hand is attached without one on purpose, and its exports load.
+        _ if text.contains("empty prefix") => tracing::debug!(target: "mujoco", "{text}"),
+        MjtLogLevel::mjLOG_ERROR => tracing::error!(target: "mujoco", "{text}"),
+        MjtLogLevel::mjLOG_WARNING => tracing::warn!(target: "mujoco", "{text}"),
+        MjtLogLevel::mjLOG_INFO => tracing::debug!(target: "mujoco", "{text}"),
+        MjtLogLevel::mjLOG_DEBUG => tracing::debug!(target: "mujoco", "{text}"),
+    }
+}

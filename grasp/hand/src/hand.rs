@@ -118,6 +118,12 @@ impl KinematicModel {
     }
 }
 
+/// Finger position gain (N·m/rad) when a hand config sets none (DexGraspBench's value).
+pub const DEFAULT_FINGER_KP: Real = 5.0;
+
+/// Finger force limit (±, N·m) when a hand config sets none (DexGraspBench's value).
+pub const DEFAULT_FINGER_FORCE: Real = 3.0;
+
 /// A single hand, ready for the optimizer and the filter.
 #[derive(Clone, Debug)]
 pub struct Hand {
@@ -342,6 +348,22 @@ impl Hand {
     /// The palm link and its outward unit direction in the palm frame.
     pub fn palm(&self) -> (usize, Unit<Vector3<Real>>) {
         (self.palm_link, self.palm_outward)
+    }
+
+    /// Position gain of the finger actuators in simulation: the config's `[actuators] kp`, else
+    /// [`DEFAULT_FINGER_KP`].
+    pub fn finger_kp(&self) -> Real {
+        self.config.actuators.as_ref().and_then(|a| a.kp).unwrap_or(DEFAULT_FINGER_KP)
+    }
+
+    /// Force range of the finger actuators in simulation: the config's `[actuators]
+    /// force_range`, else ±[`DEFAULT_FINGER_FORCE`].
+    pub fn finger_force_range(&self) -> [Real; 2] {
+        self.config
+            .actuators
+            .as_ref()
+            .and_then(|a| a.force_range)
+            .unwrap_or([-DEFAULT_FINGER_FORCE, DEFAULT_FINGER_FORCE])
     }
 
     /// Human-to-robot scale ratio.

@@ -35,15 +35,18 @@ pub type Real = f64;
 
 pub use config::{ActuatorOverrides, ContactMode, FingertipConfig, HandConfig, IndexMcp, ModesConfig, Side};
 pub use error::{HandError, Result};
+pub use ffi::route_mujoco_log_to_tracing;
 pub use hand::{
-    Bimanual, ContactFrames, ContactPoint, Hand, hands_dir, load_description, shipped_config_text,
-    shipped_hand_names,
+    Bimanual, ContactFrames, ContactPoint, DEFAULT_FINGER_FORCE, DEFAULT_FINGER_KP, Hand, hands_dir,
+    load_description, shipped_config_text, shipped_hand_names,
 };
-pub use mjcf::{MujocoKinematics, check_mujoco_version, load_mjcf};
+pub use mjcf::{MujocoKinematics, check_mujoco_version, load_mjcf, simulation_spec};
 pub use model::{
     CollisionGeom, Coupling, Joint, JointKind, KinematicModel, KinematicState, Link, SelfCollision, Shape,
     Site, Sphere,
 };
+/// MuJoCo's model-editing API, as the filter uses it with [`simulation_spec`].
+pub use mujoco_rs;
 pub use urdf::load_urdf;
 
 /// The linear-algebra crate of this API (poses, points, Jacobians).

@@ -42,8 +42,13 @@ pub(crate) fn line_from_message(message: &str) -> Option<usize> {
     None
 }
 
-/// Parses `path`, removes the free joint(s) and keyframes, and compiles it with MuJoCo.
-pub(crate) fn compile_without_free_joint(path: &Path) -> Result<MjModel> {
+/// The error of MuJoCo's message about `path`, with the line number when it names one.
+fn parse_error(path: &Path, message: String) -> HandError {
+    HandError::DescriptionParse { path: path.to_owned(), line: line_from_message(&message), message }
+}
+
+/// Parses `path` and removes the free joint(s) and keyframes.
+fn parse_without_free_joint(path: &Path) -> Result<MjSpec> {
     check_mujoco_version()?;
     if !path.is_file() {
         return Err(HandError::Io {
@@ -51,14 +56,14 @@ pub(crate) fn compile_without_free_joint(path: &Path) -> Result<MjModel> {
             source: std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
         });
     }
-    let parse_err = |message: String| HandError::DescriptionParse {
-        path: path.to_owned(),
-        line: line_from_message(&message),
-        message,
-    };
-    let mut spec = MjSpec::from_xml(path).map_err(|e| parse_err(e.to_string()))?;
-    ffi::strip_free_joints_and_keys(&mut spec).map_err(|e| parse_err(e.to_string()))?;
-    spec.compile().map_err(|e| parse_err(e.to_string()))
+    let mut spec = MjSpec::from_xml(path).map_err(|e| parse_error(path, e.to_string()))?;
+    ffi::strip_free_joints_and_keys(&mut spec).map_err(|e| parse_error(path, e.to_string()))?;
+    Ok(spec)
+}
+
+/// Parses `path`, removes the free joint(s) and keyframes, and compiles it with MuJoCo.
+pub(crate) fn compile_without_free_joint(path: &Path) -> Result<MjModel> {
+    parse_without_free_joint(path)?.compile().map_err(|e| parse_error(path, e.to_string()))
 }
 
 fn iso(pos: &[f64; 3], quat: &[f64; 4]) -> Isometry3<Real> {
@@ -215,6 +220,29 @@ fn from_compiled(model: &MjModel, source: PathBuf) -> Result<KinematicModel> {
     }
 
     KinematicModel::new(source, links, joints, geoms, sites, couplings)
+}
+
+/// A hand's description as a MuJoCo model specification for simulation: the root free joint,
+/// the keyframes and the description's own actuators removed (the filter adds its own), and every
+/// locked joint whose open value equals its reference removed, so the link is rigidly held there.
+/// Returns the spec and the locked joints that had to stay (name, value to hold), which the
+/// caller pins with an equality constraint.
+pub fn simulation_spec(hand: &crate::Hand) -> Result<(MjSpec, Vec<(String, Real)>)> {
+    let path = hand.description();
+    let parse_err = |message: String| parse_error(path, message);
+    let mut spec = parse_without_free_joint(path)?;
+    ffi::delete_actuators(&mut spec).map_err(|e| parse_err(e.to_string()))?;
+    let mut pinned = Vec::new();
+    for &j in hand.locked_joints() {
+        let joint = &hand.model().joints()[j];
+        let value = hand.open_qpos()[j];
+        if (value - joint.reference).abs() <= 1e-9 {
+            ffi::delete_joint(&mut spec, &joint.name).map_err(|e| parse_err(e.to_string()))?;
+        } else {
+            pinned.push((joint.name.clone(), value));
+        }
+    }
+    Ok((spec, pinned))
 }
 
 /// MuJoCo's own forward kinematics of a description file with its root free joint and

@@ -190,6 +190,10 @@ pub struct OptimConfig {
     pub bimanual_pregrasp_fraction: Real,
     /// Pregrasp contact-distance target, metres.
     pub pregrasp_distance: Real,
+    /// Squeeze: the normal force (N) each active fingertip should press with. The squeeze joints
+    /// are q_grasp + Σ Jᵀ(F n) / kp with the hand's finger gain kp, so that the filter's position
+    /// actuators press with about this force once the object stops the fingers.
+    pub squeeze_force: Real,
 }
 
 impl Default for OptimConfig {
@@ -215,6 +219,7 @@ impl Default for OptimConfig {
             bimanual_grasp: Stage { contact_weight: 30.0, ..Stage::new(0.0, 1.0) },
             bimanual_pregrasp_fraction: 0.2,
             pregrasp_distance: 0.01,
+            squeeze_force: 6.0,
         }
     }
 }

@@ -1,35 +1,79 @@
-//! Grasp rows to Parquet: zstd, row groups of 65,536, joint names in the file metadata, written
-//! under a temporary name and renamed into place.
+//! Grasp files (Parquet): zstd, row groups of 65,536, written under a temporary name, fsynced
+//! and renamed into place. The file metadata makes a file self-describing, so that the filter
+//! and the exporter need nothing but the file:
+//!
+//! | key | value |
+//! | --- | --- |
+//! | `joint_names_right`, `joint_names_left` | JSON array of the hand's joint names (qpos order) |
+//! | `hugs.hands` | JSON object `{"right": <hand>, "left": <hand>}`: a shipped hand name or a config path |
+//! | `hugs.scenes` | JSON array of the scene rows the grasps refer to (mesh path, pose, scale, mass) |
 
-use std::path::Path;
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use hugs_schemas::{GraspRow, grasp_schema};
+use hugs_schemas::{GraspRow, GraspSchemaError, SceneRow, grasp_schema};
 use parquet::arrow::ArrowWriter;
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::properties::WriterProperties;
 
-/// Writes `rows` to `path` atomically. `joint_names` are (`right`|`left`, names) pairs stored as
-/// JSON arrays under the metadata keys `joint_names_right` / `joint_names_left`.
-pub fn write_grasps(
-    path: &Path,
-    rows: &[GraspRow],
-    joint_names: &[(&str, Vec<String>)],
-) -> std::io::Result<()> {
+/// What a grasp file says about its rows besides the rows.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct GraspFileMeta {
+    /// Joint names per side (`right`, `left`).
+    pub joint_names: BTreeMap<String, Vec<String>>,
+    /// Hand per side: a shipped hand name (`shadow-right`) or a hand config path.
+    pub hands: BTreeMap<String, String>,
+    /// The scenes the rows refer to.
+    pub scenes: Vec<SceneRow>,
+}
+
+/// Error reading a grasp file.
+#[derive(Debug, thiserror::Error)]
+pub enum GraspFileError {
+    /// The file cannot be opened.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The file is not (or no longer) valid Parquet: truncated, overwritten, not Parquet.
+    #[error("{path}: not a readable Parquet file (truncated or corrupt?): {message}")]
+    Parquet {
+        /// The file.
+        path: PathBuf,
+        /// The reader's message.
+        message: String,
+    },
+    /// The file is Parquet but not a grasp file of this schema.
+    #[error("{path}: {message}")]
+    Schema {
+        /// The file.
+        path: PathBuf,
+        /// What was wrong.
+        message: String,
+    },
+}
+
+/// Writes `rows` with `meta` to `path` atomically.
+pub fn write_grasps(path: &Path, rows: &[GraspRow], meta: &GraspFileMeta) -> std::io::Result<()> {
     let io = |e: parquet::errors::ParquetError| std::io::Error::other(format!("{}: {e}", path.display()));
     if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
         std::fs::create_dir_all(parent)?;
     }
     let mut schema = grasp_schema();
-    for (side, names) in joint_names {
-        schema.metadata.insert(
-            format!("joint_names_{side}"),
-            serde_json::to_string(names).map_err(std::io::Error::other)?,
-        );
+    for (side, names) in &meta.joint_names {
+        schema.metadata.insert(format!("joint_names_{side}"), json(names)?);
     }
+    schema.metadata.insert("hugs.hands".to_string(), json(&meta.hands)?);
+    schema.metadata.insert("hugs.scenes".to_string(), json(&meta.scenes)?);
     let schema = Arc::new(schema);
     let tmp = path.with_extension("parquet.tmp");
-    let file = std::fs::File::create(&tmp)?;
+    let file = File::create(&tmp)?;
     let props = WriterProperties::builder()
         .set_compression(Compression::ZSTD(ZstdLevel::default()))
         .set_max_row_group_row_count(Some(65_536))
@@ -43,4 +87,62 @@ pub fn write_grasps(
     let file = w.into_inner().map_err(io)?;
     file.sync_all()?;
     std::fs::rename(&tmp, path)
+}
+
+/// Reads a grasp file: every row and the metadata.
+pub fn read_grasps(path: &Path) -> Result<(Vec<GraspRow>, GraspFileMeta), GraspFileError> {
+    let file = File::open(path).map_err(|source| GraspFileError::Io { path: path.to_owned(), source })?;
+    let parquet = |e: parquet::errors::ParquetError| GraspFileError::Parquet {
+        path: path.to_owned(),
+        message: e.to_string(),
+    };
+    let schema_err = |message: String| GraspFileError::Schema { path: path.to_owned(), message };
+    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(parquet)?;
+    let md = builder.schema().metadata().clone();
+    if md.get("hugs.table").map(String::as_str) != Some("grasps") {
+        return Err(schema_err("not a grasp file (the metadata key `hugs.table` is not `grasps`)".into()));
+    }
+    if let Some(v) = md.get("hugs.schema_version")
+        && v != &hugs_schemas::SCHEMA_VERSION.to_string()
+    {
+        return Err(schema_err(format!(
+            "written with grasp schema v{v}, this build reads v{}",
+            hugs_schemas::SCHEMA_VERSION
+        )));
+    }
+    let mut meta = GraspFileMeta::default();
+    for side in ["right", "left"] {
+        if let Some(v) = md.get(&format!("joint_names_{side}")) {
+            let names = serde_json::from_str(v).map_err(|e| {
+                schema_err(format!("metadata joint_names_{side} is not a JSON list of names: {e}"))
+            })?;
+            meta.joint_names.insert(side.to_string(), names);
+        }
+    }
+    if let Some(v) = md.get("hugs.hands") {
+        meta.hands = serde_json::from_str(v).map_err(|e| schema_err(format!("metadata hugs.hands: {e}")))?;
+    }
+    if let Some(v) = md.get("hugs.scenes") {
+        meta.scenes =
+            serde_json::from_str(v).map_err(|e| schema_err(format!("metadata hugs.scenes: {e}")))?;
+    }
+    let reader = builder.with_batch_size(8192).build().map_err(parquet)?;
+    let mut rows = Vec::new();
+    for batch in reader {
+        let batch =
+            batch.map_err(|e| GraspFileError::Parquet { path: path.to_owned(), message: e.to_string() })?;
+        let offset = rows.len();
+        let part = GraspRow::from_batch(&batch).map_err(|e| match e {
+            GraspSchemaError::Value { column, row, message } => {
+                schema_err(format!("column `{column}`, row {}: {message}", offset + row))
+            }
+            other => schema_err(other.to_string()),
+        })?;
+        rows.extend(part);
+    }
+    Ok((rows, meta))
+}
+
+fn json<T: serde::Serialize>(value: &T) -> std::io::Result<String> {
+    serde_json::to_string(value).map_err(std::io::Error::other)
 }

@@ -595,6 +595,31 @@ fn quality(terms: &Terms, slots: &[Slot<'_>], geo: &SceneGeometry) -> Quality {
     q
 }
 
+/// Squeeze joints of a slot at its grasp (after an evaluation there): q + Σ_k J_kᵀ (F n_k) / kp
+/// over the active fingertips k, the joint offsets at which the hand's position actuators (gain
+/// kp) push each fingertip into the object with force F along its inward normal n_k, made
+/// feasible. Locked joints stay.
+fn squeeze(slot: &Slot<'_>, force: Real) -> Vec<Real> {
+    let hand = slot.hand;
+    let model = hand.model();
+    let contacts: Vec<_> = slot.contacts.iter().map(|&k| hand.fingertips()[k].clone()).collect();
+    let mut frames = hugs_hand::ContactFrames::new(contacts.len(), model.dof());
+    model.contact_frames(slot.state(), &contacts, &mut frames);
+    let kp = hand.finger_kp();
+    let mut q = slot.q.clone();
+    for k in 0..contacts.len() {
+        let f = frames.normals[k] * force;
+        let tau = frames.point_jacobians[k].transpose() * f;
+        for (j, t) in tau.iter().enumerate() {
+            if !hand.locked_joints().contains(&j) {
+                q[j] += t / kp;
+            }
+        }
+    }
+    hand.project_feasible(&mut q);
+    q
+}
+
 /// Runs one attempt: heuristic initialization, optimization, pregrasp/grasp/squeeze.
 pub fn optimize_attempt(
     hands: Hands<'_>,
@@ -707,8 +732,7 @@ pub fn optimize_attempt(
     for (i, s) in slots.iter().enumerate() {
         let (pb, pq) = &pregrasp[i];
         let (gb, gq) = &grasp[i];
-        let mut sq: Vec<Real> = gq.iter().zip(pq).map(|(g, p)| 2.0 * g - p).collect();
-        s.hand.project_feasible(&mut sq);
+        let sq = squeeze(s, config.squeeze_force);
         poses.push(HandPose {
             pregrasp_wrist: wrist7(pb),
             grasp_wrist: wrist7(gb),

@@ -1,0 +1,183 @@
+//! The project's key figure: the share of optimizer output (heuristic initialization) that passes
+//! the MuJoCo lift test, per contact mode and scale, on the built-in objects.
+//!
+//! ```text
+//! cargo run --release -p hugs-sim --example quality -- [--hand shadow|leap] [--objects N]
+//!     [--attempts K] [--seed S] [--modes single-two,single-three,single-full,both-full]
+//!     [--squeeze-force N]
+//! ```
+//!
+//! Every built-in object (its most probable stable pose) is optimized `K` times per mode at each
+//! scale the mode is meant for, and every attempt is lift-tested, converged or not. Prints a
+//! Markdown table: attempts, optimizer-converged share, lift-test success of all attempts and of
+//! the converged ones, and the failure reasons.
+
+use std::collections::BTreeMap;
+use std::sync::Mutex;
+use std::time::Instant;
+
+use hugs_hand::Hand;
+use hugs_optim::{AttemptKey, Energy, Hands, OptimConfig, SceneGeometry, optimize_attempt};
+use hugs_scene::PreparedObject;
+use hugs_schemas::ContactMode;
+use hugs_sim::{DecompositionParams, LiftScene, SimConfig, SimHands, convex_pieces};
+use rayon::prelude::*;
+
+/// The scales (half-diagonals, m) of the catalog grid each mode is tried at: pinches for small
+/// objects, whole hands for medium ones, two hands for large ones.
+fn scales(mode: ContactMode) -> &'static [f64] {
+    match mode {
+        ContactMode::SingleTwo => &[0.02, 0.03, 0.04, 0.06],
+        ContactMode::SingleThree => &[0.03, 0.04, 0.06, 0.08],
+        ContactMode::SingleFull => &[0.06, 0.08, 0.11, 0.13],
+        ContactMode::BothThree | ContactMode::BothFull => &[0.16, 0.19, 0.23, 0.30],
+    }
+}
+
+#[derive(Default, Clone)]
+struct Cell {
+    attempts: usize,
+    converged: usize,
+    success: usize,
+    success_converged: usize,
+    reasons: BTreeMap<&'static str, usize>,
+}
+
+fn arg<T: std::str::FromStr>(args: &[String], name: &str, default: T) -> T {
+    args.iter()
+        .position(|a| a == name)
+        .and_then(|i| args.get(i + 1))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+}
+
+fn pct(a: usize, b: usize) -> String {
+    if b == 0 { "–".into() } else { format!("{:.0} %", 100.0 * a as f64 / b as f64) }
+}
+
+/// One Markdown table row.
+fn row(mode: &str, scale: &str, c: &Cell, bold: bool) -> String {
+    let reasons: Vec<String> = c.reasons.iter().map(|(k, v)| format!("{k} {v}")).collect();
+    let success = pct(c.success, c.attempts);
+    format!(
+        "| {mode} | {scale} | {} | {} | {} | {} | {} |",
+        c.attempts,
+        pct(c.converged, c.attempts),
+        if bold { format!("**{success}**") } else { success },
+        pct(c.success_converged, c.converged),
+        reasons.join(", ")
+    )
+}
+
+fn main() {
+    hugs_hand::route_mujoco_log_to_tracing();
+    let args: Vec<String> = std::env::args().collect();
+    let family: String = arg(&args, "--hand", "shadow".to_string());
+    let n_objects: usize = arg(&args, "--objects", 48);
+    let attempts: u32 = arg(&args, "--attempts", 2);
+    let seed: u64 = arg(&args, "--seed", 0);
+    let default_modes = if family == "shadow" {
+        "single-two,single-three,single-full,both-full"
+    } else {
+        "single-two,single-three,single-full"
+    };
+    let modes: Vec<ContactMode> = arg(&args, "--modes", default_modes.to_string())
+        .split(',')
+        .map(|m| ContactMode::from_name(m).unwrap_or_else(|| panic!("unknown mode {m}")))
+        .collect();
+    let right = Hand::shipped(&format!("{family}-right")).expect("right hand");
+    let left = Hand::shipped(&format!("{family}-left")).expect("left hand");
+    let mut optim = OptimConfig::default();
+    optim.squeeze_force = arg(&args, "--squeeze-force", optim.squeeze_force);
+    let sim = SimConfig::default();
+    let objects: Vec<_> = hugs_scene::builtin_objects().into_iter().take(n_objects).collect();
+    let t0 = Instant::now();
+
+    // One task per (object, scale): geometry and lift scenes are built once and shared by the
+    // modes tried at that scale.
+    let mut tasks = Vec::new();
+    for (o, _) in objects.iter().enumerate() {
+        let mut all: Vec<f64> = modes.iter().flat_map(|m| scales(*m).iter().copied()).collect();
+        all.sort_by(f64::total_cmp);
+        all.dedup();
+        for s in all {
+            tasks.push((o, s));
+        }
+    }
+    let table: Mutex<BTreeMap<(ContactMode, u64), Cell>> = Mutex::new(BTreeMap::new());
+    let sim_seconds = Mutex::new(0.0f64);
+    tasks.par_iter().for_each(|&(o, s)| {
+        let obj = &objects[o];
+        let prepared = PreparedObject::new(&obj.id, format!("{}.obj", obj.id).into(), obj.mesh.clone(), 6)
+            .expect("prepared object");
+        let sp = &prepared.poses[0];
+        let scene = prepared.scene(0, sp.probability, &sp.rotation, s);
+        let geo = SceneGeometry::from_mesh(&scene, &prepared.mesh, &optim.grid).expect("geometry");
+        let pieces = convex_pieces(&obj.id, &prepared.mesh, &DecompositionParams::default()).expect("pieces");
+        let mut energy = Energy::new(&optim);
+        for &mode in modes.iter().filter(|m| scales(**m).contains(&s)) {
+            let (hands, sim_hands) = if mode.is_bimanual() {
+                (Hands::Both(&right, &left), SimHands::Both(&right, &left))
+            } else {
+                (Hands::Single(&right), SimHands::Single(&right))
+            };
+            let lift = LiftScene::build(sim_hands, &scene, &pieces, &sim).expect("lift scene");
+            let mut data = lift.new_data();
+            let mut cell = Cell::default();
+            for attempt in 0..attempts {
+                let key = AttemptKey { run_seed: seed, scene_id: scene.scene_id.clone(), attempt };
+                let a = optimize_attempt(hands, mode, &geo, &optim, &key, &mut energy).expect("attempt");
+                let ts = Instant::now();
+                let outcome = lift.run(&mut data, &a.row);
+                *sim_seconds.lock().expect("lock") += ts.elapsed().as_secs_f64();
+                cell.attempts += 1;
+                cell.converged += usize::from(a.converged);
+                cell.success += usize::from(outcome.success);
+                cell.success_converged += usize::from(outcome.success && a.converged);
+                if let Some(f) = outcome.failure {
+                    *cell.reasons.entry(f.name()).or_default() += 1;
+                }
+            }
+            let mut t = table.lock().expect("lock");
+            let c = t.entry((mode, (s * 1000.0).round() as u64)).or_default();
+            c.attempts += cell.attempts;
+            c.converged += cell.converged;
+            c.success += cell.success;
+            c.success_converged += cell.success_converged;
+            for (k, v) in cell.reasons {
+                *c.reasons.entry(k).or_default() += v;
+            }
+        }
+    });
+    let table = table.into_inner().expect("lock");
+    println!(
+        "{family}, {} built-in objects (stable pose 0), {attempts} attempts per object, mode and scale, seed {seed}, squeeze force {} N\n",
+        objects.len(),
+        optim.squeeze_force
+    );
+    println!(
+        "| mode | half-diagonal | attempts | optimizer converged | lift success (all) | lift success (converged) | failures |"
+    );
+    println!("| --- | --- | --- | --- | --- | --- | --- |");
+    let mut totals: BTreeMap<ContactMode, Cell> = BTreeMap::new();
+    for ((mode, mm), c) in &table {
+        println!("{}", row(&mode.to_string(), &format!("{mm} mm"), c, false));
+        let t = totals.entry(*mode).or_default();
+        t.attempts += c.attempts;
+        t.converged += c.converged;
+        t.success += c.success;
+        t.success_converged += c.success_converged;
+        for (k, v) in &c.reasons {
+            *t.reasons.entry(k).or_default() += v;
+        }
+    }
+    for (mode, c) in &totals {
+        println!("{}", row(&format!("**{mode}**"), "all", c, true));
+    }
+    println!(
+        "\n{:.0} s wall on {} threads; lift tests took {:.0} s of thread time",
+        t0.elapsed().as_secs_f64(),
+        rayon::current_num_threads(),
+        sim_seconds.into_inner().expect("lock")
+    );
+}

@@ -1,0 +1,166 @@
+//! The MuJoCo lift-test filter of the HUGS factory (DESIGN.md §7).
+//!
+//! In: the hand(s) an optimizer used ([`hugs_hand::Hand`]), a scene (object mesh, stable pose,
+//! scale, mass; [`hugs_schemas::SceneRow`]) and grasp rows ([`hugs_schemas::GraspRow`]).
+//! Out: per grasp a [`SimOutcome`] (success or a [`FailureReason`](hugs_schemas::FailureReason),
+//! lift height, position and rotation deviation of the object relative to the palm, initial
+//! penetration, simulated time), and on request a standalone MJCF scene with `pregrasp`, `grasp`
+//! and `squeeze` keyframes ([`export_scene`]).
+//!
+//! The scene is assembled in memory with MuJoCo's model-editing API: a table plane at z = 0, the
+//! object as a free body of convex pieces ([`object`]) with the density rule's mass, and each hand
+//! from the same description file the optimizer used, attached to a base body with three slide and
+//! three hinge joints, all position-controlled; the description's own actuators are replaced by one
+//! position actuator per finger joint (gain and force range from the hand config's `[actuators]`, by default
+//! kp = 5, ±3 N·m as in DexGraspBench), the locked joints are removed
+//! and every hand body is gravity-compensated, so that the test measures the grasp and not the
+//! arm. The protocol is [`LiftScene::run`].
+//!
+//! ```no_run
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! use hugs_sim::{LiftScene, SimConfig, SimHands};
+//! # let (hand, scene, pieces, row): (hugs_hand::Hand, hugs_schemas::SceneRow, hugs_sim::ConvexPieces, hugs_schemas::GraspRow) = todo!();
+//! let lift = LiftScene::build(SimHands::Single(&hand), &scene, &pieces, &SimConfig::default())?;
+//! let mut data = lift.new_data();
+//! let outcome = lift.run(&mut data, &row);
+//! println!("{:?} {:?}", outcome.success, outcome.failure);
+//! # Ok(()) }
+//! ```
+
+pub mod object;
+mod scene;
+
+pub use object::{ConvexPieces, DecompositionParams, PieceSource, convex_pieces};
+pub use scene::{LiftScene, SimData, SimHands, SimOutcome, export_scene};
+
+use serde::Deserialize;
+
+/// Scalar type.
+pub type Real = f64;
+
+/// What can go wrong while assembling a simulation. A grasp that fails or diverges is not an
+/// error: it is a [`SimOutcome`] with a failure reason.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    /// The object could not be turned into convex pieces.
+    #[error("object {object}: {message}")]
+    Object {
+        /// Object id.
+        object: String,
+        /// What was wrong.
+        message: String,
+    },
+    /// The hand description or config could not be used.
+    #[error(transparent)]
+    Hand(#[from] hugs_hand::HandError),
+    /// MuJoCo refused the assembled scene.
+    #[error("scene {scene}: MuJoCo: {message}")]
+    Mujoco {
+        /// Scene id.
+        scene: String,
+        /// MuJoCo's message.
+        message: String,
+    },
+    /// The request was inconsistent (e.g. a bimanual row for a single-hand scene).
+    #[error("{0}")]
+    Input(String),
+    /// Writing an export failed.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+}
+
+/// Lift-test settings. Every field has the default of DESIGN.md §7; a TOML file may set any of
+/// them.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SimConfig {
+    /// Simulation timestep, s.
+    pub timestep: Real,
+    /// Noslip solver iterations.
+    pub noslip_iterations: i32,
+    /// Ratio of frictional to normal constraint impedance.
+    pub impratio: Real,
+    /// Main constraint-solver tolerance (MuJoCo `opt.tolerance`).
+    pub solver_tolerance: Real,
+    /// Main constraint-solver iteration cap (MuJoCo `opt.iterations`).
+    pub solver_iterations: i32,
+    /// Convex collision (GJK/EPA) tolerance, m (MuJoCo `opt.ccd_tolerance`).
+    pub ccd_tolerance: Real,
+    /// Object and table friction: sliding, torsional, rolling.
+    pub friction: [Real; 3],
+    /// Contact dimensionality of object and table contacts (4: sliding + torsional friction).
+    pub condim: i32,
+    /// Duration of pregrasp → grasp, s.
+    pub close_s: Real,
+    /// Duration of grasp → squeeze, s.
+    pub squeeze_s: Real,
+    /// Duration of the lift, s.
+    pub lift_s: Real,
+    /// Holding time after the lift, before the verdict, s.
+    pub hold_s: Real,
+    /// How far the base(s) rise, m.
+    pub lift_height: Real,
+    /// Initial hand–object or hand–hand penetration that rejects a grasp, m.
+    pub max_initial_penetration: Real,
+    /// Penetration between two links of one hand that counts as self collision, m.
+    pub self_collision_depth: Real,
+    /// Largest position change of the object relative to the palm, m.
+    pub max_position_deviation: Real,
+    /// Largest rotation of the object relative to the palm, degrees.
+    pub max_rotation_deviation_deg: Real,
+    /// The object must rise at least this share of `lift_height` (else: dropped).
+    pub min_lift_fraction: Real,
+    /// Position gain of the base slides, N/m.
+    pub base_kp_slide: Real,
+    /// Damping of the base slides, N·s/m.
+    pub base_damping_slide: Real,
+    /// Position gain of the base hinges, N·m/rad.
+    pub base_kp_hinge: Real,
+    /// Damping of the base hinges, N·m·s/rad.
+    pub base_damping_hinge: Real,
+    /// Finger actuator velocity gain (damping), N·m·s/rad.
+    pub finger_kv: Real,
+    /// A joint speed above this (rad/s or m/s) counts as a diverged simulation.
+    pub max_speed: Real,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        Self {
+            timestep: 0.004,
+            noslip_iterations: 2,
+            impratio: 10.0,
+            solver_tolerance: 1e-8,
+            solver_iterations: 100,
+            ccd_tolerance: 1e-6,
+            friction: [0.8, 0.02, 0.0001],
+            condim: 4,
+            close_s: 1.0,
+            squeeze_s: 0.5,
+            lift_s: 1.0,
+            hold_s: 0.5,
+            lift_height: 0.1,
+            max_initial_penetration: 0.01,
+            self_collision_depth: 0.001,
+            max_position_deviation: 0.05,
+            max_rotation_deviation_deg: 15.0,
+            min_lift_fraction: 0.5,
+            base_kp_slide: 3000.0,
+            base_damping_slide: 200.0,
+            base_kp_hinge: 300.0,
+            base_damping_hinge: 20.0,
+            finger_kv: 0.05,
+            max_speed: 200.0,
+        }
+    }
+}
+
+/// Fails unless the linked MuJoCo is the 3.17.0 the bindings were built for.
+pub fn check_mujoco() -> Result<(), SimError> {
+    Ok(hugs_hand::check_mujoco_version()?)
+}

@@ -1,0 +1,105 @@
+//! The simulated object: convex pieces of the object mesh (MuJoCo collides convex hulls, so a
+//! non-convex mesh must arrive in convex pieces).
+
+use hugs_scene::Mesh;
+use nalgebra::Vector3;
+use parry3d_f64::math::Vector as PVector;
+use parry3d_f64::transformation::vhacd::{VHACD, VHACDParameters};
+
+use crate::{Real, SimError};
+
+/// How the pieces were obtained.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PieceSource {
+    /// The mesh is convex (its volume is within 2 % of its hull's): one piece, the hull.
+    Hull,
+    /// Approximate convex decomposition (parry3d's VHACD, exact hulls of the original geometry).
+    Vhacd,
+}
+
+/// Convex pieces of an object in its own (mesh file) frame, unscaled.
+#[derive(Clone, Debug)]
+pub struct ConvexPieces {
+    /// Each piece as a closed convex triangle mesh.
+    pub pieces: Vec<Mesh>,
+    /// Volume of each piece, m³ at scale 1.
+    pub volumes: Vec<Real>,
+    /// Volume of the object mesh itself, m³ at scale 1 (the mass rule's volume).
+    pub mesh_volume: Real,
+    /// How they were made.
+    pub source: PieceSource,
+}
+
+/// Settings of the convex decomposition.
+#[derive(Clone, Copy, Debug)]
+pub struct DecompositionParams {
+    /// A mesh whose volume is at least this share of its hull's is treated as convex.
+    pub convex_volume_ratio: Real,
+    /// VHACD voxel resolution along the longest side.
+    pub resolution: u32,
+    /// VHACD concavity threshold.
+    pub concavity: Real,
+    /// Most pieces kept.
+    pub max_pieces: u32,
+}
+
+impl Default for DecompositionParams {
+    fn default() -> Self {
+        Self { convex_volume_ratio: 0.98, resolution: 64, concavity: 0.0025, max_pieces: 24 }
+    }
+}
+
+fn hull_mesh(points: &[PVector]) -> Option<Mesh> {
+    if points.len() < 4 {
+        return None;
+    }
+    let (vs, fs) = parry3d_f64::transformation::try_convex_hull(points).ok()?;
+    if fs.len() < 4 {
+        return None;
+    }
+    let mesh = Mesh { vertices: vs.iter().map(|v| Vector3::new(v.x, v.y, v.z)).collect(), faces: fs };
+    (mesh.mass_properties().volume > 0.0).then_some(mesh)
+}
+
+/// Splits `mesh` (a prepared, closed mesh in its own frame) into convex pieces: the hull when the
+/// mesh is convex, else a VHACD decomposition.
+pub fn convex_pieces(
+    name: &str,
+    mesh: &Mesh,
+    params: &DecompositionParams,
+) -> Result<ConvexPieces, SimError> {
+    let bad = |message: String| SimError::Object { object: name.to_owned(), message };
+    let points: Vec<PVector> = mesh.vertices.iter().map(|v| PVector::new(v.x, v.y, v.z)).collect();
+    let mesh_volume = mesh.mass_properties().volume;
+    if !(mesh_volume.is_finite() && mesh_volume > 0.0) {
+        return Err(bad(format!("mesh volume is {mesh_volume}; the object must be a closed solid")));
+    }
+    let hull = hull_mesh(&points).ok_or_else(|| bad("the mesh has no 3-D convex hull".into()))?;
+    let hull_volume = hull.mass_properties().volume;
+    if mesh_volume >= params.convex_volume_ratio * hull_volume {
+        return Ok(ConvexPieces {
+            pieces: vec![hull],
+            volumes: vec![hull_volume],
+            mesh_volume,
+            source: PieceSource::Hull,
+        });
+    }
+    let vhacd_params = VHACDParameters {
+        resolution: params.resolution,
+        concavity: params.concavity,
+        max_convex_hulls: params.max_pieces,
+        ..VHACDParameters::default()
+    };
+    let decomposition = VHACD::decompose(&vhacd_params, &points, &mesh.faces, true);
+    let mut pieces = Vec::new();
+    for (verts, _) in decomposition.compute_exact_convex_hulls(&points, &mesh.faces) {
+        if let Some(piece) = hull_mesh(&verts) {
+            pieces.push(piece);
+        }
+    }
+    if pieces.is_empty() {
+        return Err(bad("the convex decomposition produced no piece".into()));
+    }
+    let volumes = pieces.iter().map(|p| p.mass_properties().volume).collect();
+    Ok(ConvexPieces { pieces, volumes, mesh_volume, source: PieceSource::Vhacd })
+}

@@ -1,0 +1,301 @@
+//! The lift test against the protocol: real MuJoCo, real hand descriptions, grasps made by the
+//! optimizer on built-in objects.
+
+mod common;
+
+use common::{Fixture, fixture, shadow};
+use hugs_hand::Hand;
+use hugs_optim::Hands;
+use hugs_schemas::{ContactMode, FailureReason, GraspRow};
+use hugs_sim::{LiftScene, PieceSource, SimHands};
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
+
+fn wrist_iso(w: &[f64; 7]) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::new(w[0], w[1], w[2]),
+        UnitQuaternion::from_quaternion(Quaternion::new(w[3], w[4], w[5], w[6])),
+    )
+}
+
+/// The first optimizer attempt (seed 7) on the 90×60×30 mm box at 6 cm that meets the optimizer's
+/// thresholds, Shadow right hand, Single-Three.
+fn box_grasp(hand: &Hand) -> (Fixture, GraspRow) {
+    let f = fixture("box_90x60x30mm", 0, 0.06);
+    let rows = f.optimize(Hands::Single(hand), ContactMode::SingleThree, 7, 8);
+    let row = rows.into_iter().find(|(_, converged)| *converged).expect("one of 8 attempts converges").0;
+    (f, row)
+}
+
+#[test]
+fn an_optimized_box_grasp_lifts_and_fails_with_the_hand_opened() {
+    let (r, _) = shadow();
+    let (f, row) = box_grasp(&r);
+    let lift = f.lift(SimHands::Single(&r));
+    let mut data = lift.new_data();
+    let o = lift.run(&mut data, &row);
+    assert!(o.success, "the optimized grasp fails the lift test: {o:?}");
+    let lifted = o.lift_height_m.expect("lift height");
+    assert!(lifted > 0.09, "the object rose {lifted} m of 0.1");
+    assert!(o.position_deviation_m.expect("deviation") < 0.01, "{o:?}");
+
+    let mut opened = row.clone();
+    let pose = opened.right.as_mut().expect("right hand");
+    for q in [&mut pose.pregrasp_qpos, &mut pose.grasp_qpos, &mut pose.squeeze_qpos] {
+        q.copy_from_slice(r.open_qpos());
+    }
+    let o = lift.run(&mut data, &opened);
+    assert!(!o.success, "an open hand lifted the box: {o:?}");
+    assert_eq!(o.failure, Some(FailureReason::Dropped), "{o:?}");
+}
+
+#[test]
+fn the_same_grasp_filtered_twice_gives_the_same_outcome() {
+    let (r, _) = shadow();
+    let (f, row) = box_grasp(&r);
+    let a = f.lift(SimHands::Single(&r));
+    let b = f.lift(SimHands::Single(&r));
+    let mut da = a.new_data();
+    let mut db = b.new_data();
+    let first = a.run(&mut da, &row);
+    // Another grasp in between: nothing of it may leak into the next run on the same data.
+    let mut other = row.clone();
+    other.right.as_mut().expect("right").squeeze_qpos.copy_from_slice(r.open_qpos());
+    let _ = a.run(&mut da, &other);
+    let again = a.run(&mut da, &row);
+    let fresh = b.run(&mut db, &row);
+    assert_eq!(first, again, "one scene, one data, the same grasp twice");
+    assert_eq!(first, fresh, "a second scene build gives the same outcome");
+}
+
+#[test]
+fn an_open_hand_beside_the_object_drops_it() {
+    let (r, _) = shadow();
+    let (f, row) = box_grasp(&r);
+    let mut beside = row.clone();
+    let pose = beside.right.as_mut().expect("right");
+    for w in [&mut pose.pregrasp_wrist, &mut pose.grasp_wrist, &mut pose.squeeze_wrist] {
+        w[0] += 0.25;
+    }
+    for q in [&mut pose.pregrasp_qpos, &mut pose.grasp_qpos, &mut pose.squeeze_qpos] {
+        q.copy_from_slice(r.open_qpos());
+    }
+    let lift = f.lift(SimHands::Single(&r));
+    let o = lift.run(&mut lift.new_data(), &beside);
+    assert_eq!(o.failure, Some(FailureReason::Dropped), "{o:?}");
+    assert!(o.lift_height_m.expect("lift").abs() < 0.005, "the untouched box moved: {o:?}");
+    assert!(o.initial_penetration_m.expect("penetration") < 1e-3, "{o:?}");
+}
+
+#[test]
+fn a_hand_pushed_2cm_into_the_object_is_rejected() {
+    let (r, _) = shadow();
+    let (f, row) = box_grasp(&r);
+    let lift = f.lift(SimHands::Single(&r));
+    let mut data = lift.new_data();
+    // Push the hand 2 cm along the thumb pad's inward normal: the thumb ends 2 cm deep in the box.
+    let pose = row.right.as_ref().expect("right");
+    let model = r.model();
+    let mut state = model.new_state();
+    model.forward(&wrist_iso(&pose.grasp_wrist), &pose.grasp_qpos, &mut state);
+    let thumb = &r.fingertips()[0];
+    let towards = state.link_pose(thumb.link).rotation * thumb.normal.into_inner() * 0.02;
+    let mut pushed = row.clone();
+    let pose = pushed.right.as_mut().expect("right");
+    for w in [&mut pose.pregrasp_wrist, &mut pose.grasp_wrist, &mut pose.squeeze_wrist] {
+        for k in 0..3 {
+            w[k] += towards[k];
+        }
+    }
+    let o = lift.run(&mut data, &pushed);
+    assert_eq!(o.failure, Some(FailureReason::InitialPenetration), "{o:?}");
+    let depth = o.initial_penetration_m.expect("depth");
+    assert!(depth > 0.01, "penetration {depth} m");
+}
+
+#[test]
+fn non_finite_or_misshapen_input_is_invalid_input() {
+    let (r, _) = shadow();
+    let (f, row) = box_grasp(&r);
+    let lift = f.lift(SimHands::Single(&r));
+    let mut data = lift.new_data();
+    let mut nan = row.clone();
+    nan.right.as_mut().expect("right").grasp_qpos[3] = f64::NAN;
+    let mut inf = row.clone();
+    inf.right.as_mut().expect("right").squeeze_wrist[1] = f64::INFINITY;
+    let mut short = row.clone();
+    short.right.as_mut().expect("right").pregrasp_qpos.pop();
+    let mut zero_quat = row.clone();
+    zero_quat.right.as_mut().expect("right").grasp_wrist[3..].copy_from_slice(&[0.0; 4]);
+    let mut no_hand = row.clone();
+    no_hand.right = None;
+    for (what, bad) in [
+        ("NaN joint", nan),
+        ("infinite wrist", inf),
+        ("short joints", short),
+        ("zero quaternion", zero_quat),
+        ("no hand", no_hand),
+    ] {
+        let o = lift.run(&mut data, &bad);
+        assert_eq!(o.failure, Some(FailureReason::InvalidInput), "{what}: {o:?}");
+        assert!(!o.success);
+    }
+    // The data is still usable afterwards.
+    assert!(lift.run(&mut data, &row).success);
+}
+
+#[test]
+fn the_simulated_hand_stands_where_the_optimizer_put_it() {
+    let (r, _) = shadow();
+    let (f, row) = box_grasp(&r);
+    let lift = f.lift(SimHands::Single(&r));
+    let mut data = lift.new_data();
+    let pose = row.right.as_ref().expect("right");
+    for (phase, wrist, q) in
+        [(0, &pose.pregrasp_wrist, &pose.pregrasp_qpos), (1, &pose.grasp_wrist, &pose.grasp_qpos)]
+    {
+        lift.set_phase(&mut data, &row, phase).expect("phase");
+        let model = r.model();
+        let mut state = model.new_state();
+        model.forward(&wrist_iso(wrist), q, &mut state);
+        for name in ["rh_palm", "rh_thdistal", "rh_ffdistal", "rh_mfdistal", "rh_lfdistal"] {
+            let link = model.link_index(name).expect("link");
+            let ours = state.link_pose(link);
+            let sim = lift.body_pose(&data, name).expect("body");
+            let dp = (ours.translation.vector - sim.translation.vector).norm();
+            let dr = ours.rotation.angle_to(&sim.rotation);
+            assert!(dp < 1e-6 && dr < 1e-6, "phase {phase} {name}: {dp} m, {dr} rad apart");
+        }
+    }
+}
+
+#[test]
+fn object_masses_follow_the_density_rule() {
+    let (r, _) = shadow();
+    for object in ["box_90x60x30mm", "sphere_r30mm", "mug_r35_h80mm", "torus_R50_r15mm"] {
+        for s in [0.02, 0.06, 0.30] {
+            let f = fixture(object, 0, s);
+            let lift = f.lift(SimHands::Single(&r));
+            let volume = f.pieces.mesh_volume * f.scene.scale_factor.powi(3);
+            let rule = (700.0 * (s / 0.06f64).powi(-2) * volume).min(0.5);
+            let mass = lift.object_mass();
+            assert!(
+                (mass - rule).abs() <= 1e-6 * rule,
+                "{object} at {s} m: simulated {mass} kg, rule {rule} kg"
+            );
+        }
+    }
+    // The rule's medians of DESIGN.md §7, on a 2:1:1 box: about 0.032 / 0.096 kg, capped at 0.5.
+    let m = |s: f64| fixture("box_120x40x40mm", 0, s).lift(SimHands::Single(&r)).object_mass();
+    assert!(m(0.06) > 3.0 * m(0.02) * 0.9 && m(0.30) <= 0.5 + 1e-12);
+}
+
+#[test]
+fn non_convex_objects_are_decomposed_and_convex_ones_are_their_hull() {
+    let convex = fixture("box_90x60x30mm", 0, 0.06);
+    assert_eq!(convex.pieces.source, PieceSource::Hull);
+    assert_eq!(convex.pieces.pieces.len(), 1);
+    for object in ["mug_r35_h80mm", "torus_R50_r15mm"] {
+        let f = fixture(object, 0, 0.06);
+        assert_eq!(f.pieces.source, PieceSource::Vhacd, "{object}");
+        assert!(f.pieces.pieces.len() >= 3, "{object}: {} pieces", f.pieces.pieces.len());
+        let total: f64 = f.pieces.volumes.iter().sum();
+        let ratio = total / f.pieces.mesh_volume;
+        assert!((0.85..1.35).contains(&ratio), "{object}: pieces hold {ratio} of the mesh volume");
+    }
+}
+
+#[test]
+fn bimanual_and_leap_scenes_run() {
+    let (r, l) = shadow();
+    let f = fixture("box_120x40x40mm", 0, 0.20);
+    let lift = f.lift(SimHands::Both(&r, &l));
+    // Two hands sharing a scene are prefixed; the object keeps its name.
+    assert!(lift.body_pose(&lift.new_data(), "rh_rh_palm").is_some());
+    assert!(lift.body_pose(&lift.new_data(), "lh_lh_palm").is_some());
+    let rows = f.optimize(Hands::Both(&r, &l), ContactMode::BothFull, 3, 2);
+    let mut data = lift.new_data();
+    for (row, _) in &rows {
+        let o = lift.run(&mut data, row);
+        assert!(o.failure != Some(FailureReason::InvalidInput), "{o:?}");
+        assert!(o.steps > 0 || o.failure == Some(FailureReason::InitialPenetration), "{o:?}");
+    }
+    let leap = Hand::shipped("leap-right").expect("hand");
+    let f = fixture("box_90x60x30mm", 0, 0.08);
+    let lift =
+        LiftScene::build(SimHands::Single(&leap), &f.scene, &f.pieces, &Default::default()).expect("leap");
+    let rows = f.optimize(Hands::Single(&leap), ContactMode::SingleThree, 3, 2);
+    let mut data = lift.new_data();
+    for (row, _) in &rows {
+        let o = lift.run(&mut data, row);
+        assert!(
+            o.failure != Some(FailureReason::InvalidInput) && o.failure != Some(FailureReason::Unstable),
+            "{o:?}"
+        );
+    }
+    let _ = Vector3::<f64>::zeros();
+}
+
+#[test]
+fn an_export_loads_in_mujoco_with_its_keyframes() {
+    use hugs_hand::mujoco_rs::prelude::*;
+    let (r, _) = shadow();
+    let (f, row) = box_grasp(&r);
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = hugs_sim::export_scene(
+        SimHands::Single(&r),
+        &f.scene,
+        &f.pieces,
+        &Default::default(),
+        &row,
+        dir.path(),
+    )
+    .expect("export");
+    // Load it from another working directory, as a user would.
+    let mut spec = MjSpec::from_xml(&path).expect("scene.xml parses");
+    let model = spec.compile().expect("scene.xml compiles");
+    let names: Vec<_> = (0..model.ffi().nkey as usize)
+        .map(|k| model.id_to_name(MjtObjBase::mjOBJ_KEY, k).unwrap_or("").to_string())
+        .collect();
+    assert_eq!(names, ["pregrasp", "grasp", "squeeze"]);
+    let object = model.name_to_id(MjtObjBase::mjOBJ_BODY, "object").expect("body `object`");
+    assert!(model.name_to_id(MjtObjBase::mjOBJ_BODY, "rh_palm").is_some(), "hand bodies keep their names");
+    // The grasp keyframe puts the palm where the optimizer put it.
+    let mut data = MjData::new(&model);
+    data.reset_keyframe(1).expect("grasp key");
+    data.forward();
+    let palm = model.name_to_id(MjtObjBase::mjOBJ_BODY, "rh_palm").expect("palm");
+    let mut state = r.model().new_state();
+    let pose = row.right.as_ref().expect("right");
+    r.model().forward(&wrist_iso(&pose.grasp_wrist), &pose.grasp_qpos, &mut state);
+    let ours = state.link_pose(r.model().link_index("rh_palm").expect("palm link")).translation.vector;
+    let sim = data.xpos()[palm];
+    assert!((ours - Vector3::from(sim)).norm() < 1e-5, "palm {ours:?} vs {sim:?}");
+    assert!(model.body_mass()[object] > 0.0);
+}
+
+#[test]
+fn a_custom_urdf_hand_runs_in_the_lift_test() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../hand/tests/data/tri/tri.toml");
+    let tri = Hand::from_config_file(&path).expect("tri hand");
+    let f = fixture("box_60x60x60mm", 0, 0.04);
+    let lift = LiftScene::build(SimHands::Single(&tri), &f.scene, &f.pieces, &Default::default())
+        .expect("tri scene");
+    let rows = f.optimize(Hands::Single(&tri), ContactMode::SingleThree, 1, 3);
+    let mut data = lift.new_data();
+    for (row, _) in &rows {
+        let o = lift.run(&mut data, row);
+        assert!(
+            o.failure != Some(FailureReason::InvalidInput) && o.failure != Some(FailureReason::Unstable),
+            "{o:?}"
+        );
+    }
+    // Its kinematics in MuJoCo (loaded from the URDF) equal the optimizer's.
+    let row = &rows[0].0;
+    lift.set_phase(&mut data, row, 1).expect("phase");
+    let pose = row.right.as_ref().expect("right");
+    let mut state = tri.model().new_state();
+    tri.model().forward(&wrist_iso(&pose.grasp_wrist), &pose.grasp_qpos, &mut state);
+    let link = tri.model().link_index("thumb_tip").expect("link");
+    let sim = lift.body_pose(&data, "thumb_tip").expect("body");
+    assert!((state.link_pose(link).translation.vector - sim.translation.vector).norm() < 1e-6);
+}

@@ -1,0 +1,132 @@
+//! `hugs filter` and `hugs sim export` as a user runs them: optimize → filter → read the
+//! simulation columns with pyarrow and DuckDB; export a row and load it with MuJoCo; truncated or
+//! foreign input files give errors that name the file, and leave no output behind.
+
+use std::path::Path;
+use std::process::Command;
+
+use hugs_e2e::{bin, python};
+
+fn hugs(args: &[&str], extra: &[&Path]) -> std::process::Output {
+    let mut c = Command::new(bin("hugs"));
+    c.args(args);
+    for p in extra {
+        c.arg(p);
+    }
+    c.output().expect("hugs runs")
+}
+
+fn optimize(dir: &Path) -> std::path::PathBuf {
+    let out = dir.join("grasps.parquet");
+    let res = Command::new(bin("hugs"))
+        .args(["optimize", "--object", "box_90x60x30mm", "--scale", "0.06", "--hand", "shadow"])
+        .args(["--mode", "single-three", "--attempts", "6", "--seed", "7", "--objects-dir"])
+        .arg(dir.join("objects"))
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .expect("hugs runs");
+    assert!(res.status.success(), "{}", String::from_utf8_lossy(&res.stderr));
+    out
+}
+
+#[test]
+fn filter_fills_the_simulation_columns_and_export_replays_a_row() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let grasps = optimize(dir.path());
+    let validated = dir.path().join("validated.parquet");
+    let res = Command::new(bin("hugs"))
+        .args(["filter", "--in"])
+        .arg(&grasps)
+        .arg("--out")
+        .arg(&validated)
+        .output()
+        .expect("hugs runs");
+    let stderr = String::from_utf8_lossy(&res.stderr);
+    assert!(res.status.success(), "{stderr}");
+    assert!(stderr.contains("6 lift tests"), "{stderr}");
+    assert!(!String::from_utf8_lossy(&res.stdout).contains("WARNING"), "MuJoCo messages go to the log");
+
+    let script = r#"
+import sys, pyarrow.parquet as pq, duckdb
+before, after = sys.argv[1], sys.argv[2]
+a = pq.read_table(before).to_pylist(); b = pq.read_table(after).to_pylist()
+assert len(a) == len(b) == 6
+reasons = {"initial-penetration", "self-collision", "dropped", "slipped", "rotated", "unstable", "invalid-input"}
+for x, y in zip(a, b):
+    assert x["right_grasp_qpos"] == y["right_grasp_qpos"] and x["energy_total"] == y["energy_total"]
+    assert y["simulated"] is True and y["success"] in (True, False)
+    assert y["sim_time_s"] is not None
+    if y["success"]:
+        assert y["failure_reason"] is None and y["lift_height_m"] > 0.05
+        assert y["position_deviation_m"] < 0.05 and y["rotation_deviation_deg"] < 15
+    else:
+        assert y["failure_reason"] in reasons, y["failure_reason"]
+assert pq.read_table(after).schema.metadata[b"hugs.scenes"].startswith(b"[")
+con = duckdb.connect()
+print(con.execute(f"select count(*) filter (where success), count(*) from '{after}'").fetchone())
+"#;
+    let py =
+        Command::new(python()).arg("-c").arg(script).arg(&grasps).arg(&validated).output().expect("python");
+    assert!(py.status.success(), "{}", String::from_utf8_lossy(&py.stderr));
+    let counts = String::from_utf8_lossy(&py.stdout);
+    assert!(!counts.starts_with("(0,"), "no grasp of 6 passed: {counts}");
+
+    let export = dir.path().join("replay");
+    let res = hugs(&["sim", "export", "--row", "0", "--in"], &[&validated]);
+    assert!(!res.status.success(), "--out is required");
+    let res = Command::new(bin("hugs"))
+        .args(["sim", "export", "--row", "0", "--in"])
+        .arg(&validated)
+        .arg("--out")
+        .arg(&export)
+        .output()
+        .expect("hugs runs");
+    assert!(res.status.success(), "{}", String::from_utf8_lossy(&res.stderr));
+    let xml = std::fs::read_to_string(export.join("scene.xml")).expect("scene.xml");
+    for key in
+        ["name=\"pregrasp\"", "name=\"grasp\"", "name=\"squeeze\"", "name=\"object\"", "name=\"rh_palm\""]
+    {
+        assert!(xml.contains(key), "scene.xml lacks {key}");
+    }
+    assert!(export.join("meshes").read_dir().expect("meshes").count() > 5);
+    let res = Command::new(bin("hugs"))
+        .args(["sim", "export", "--row", "99", "--in"])
+        .arg(&validated)
+        .arg("--out")
+        .arg(dir.path().join("nope"))
+        .output()
+        .expect("hugs runs");
+    let stderr = String::from_utf8_lossy(&res.stderr);
+    assert!(!res.status.success() && stderr.contains("has 6 rows"), "{stderr}");
+}
+
+#[test]
+fn filter_rejects_truncated_and_foreign_files_and_writes_nothing() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let grasps = optimize(dir.path());
+    let bytes = std::fs::read(&grasps).expect("read");
+    let truncated = dir.path().join("truncated.parquet");
+    std::fs::write(&truncated, &bytes[..bytes.len() / 2]).expect("write");
+    let out = dir.path().join("out.parquet");
+    let res = hugs(&["filter", "--in"], &[&truncated, Path::new("--out"), &out]);
+    let stderr = String::from_utf8_lossy(&res.stderr);
+    assert!(!res.status.success(), "a truncated file was filtered");
+    assert!(stderr.contains("truncated.parquet") && stderr.contains("truncated or corrupt"), "{stderr}");
+    assert!(!out.exists(), "nothing may be written for a bad input");
+
+    // A Parquet file that is not a grasp file: the scene catalog.
+    let catalog = dir.path().join("scenes.parquet");
+    let res = Command::new(bin("hugs"))
+        .args(["scenes", "build", "--objects", "builtin:2", "--out"])
+        .arg(&catalog)
+        .arg("--objects-dir")
+        .arg(dir.path().join("objects"))
+        .output()
+        .expect("hugs runs");
+    assert!(res.status.success(), "{}", String::from_utf8_lossy(&res.stderr));
+    let res = hugs(&["filter", "--in"], &[&catalog, Path::new("--out"), &out]);
+    let stderr = String::from_utf8_lossy(&res.stderr);
+    assert!(!res.status.success() && stderr.contains("not a grasp file"), "{stderr}");
+    assert!(!out.exists());
+}
