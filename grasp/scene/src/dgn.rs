@@ -98,6 +98,13 @@ pub fn scenes(obj: DgnObject, opts: &CatalogOptions) -> Result<(ObjectReport, Ve
         let path = absolute(&opts.objects_dir.join(format!("{}.obj", obj.id)));
         mesh.write_obj(&path, &format!("union of the convex pieces of {}", obj.dir.display()))
             .map_err(|e| format!("{}: {e}", path.display()))?;
+        // The pieces themselves next to it, where the lift test looks for them.
+        let pieces_out = opts.objects_dir.join(format!("{}.pieces", obj.id));
+        std::fs::create_dir_all(&pieces_out).map_err(|e| format!("{}: {e}", pieces_out.display()))?;
+        for p in &pieces {
+            let name = p.file_name().map(|n| n.to_os_string()).unwrap_or_default();
+            std::fs::copy(p, pieces_out.join(&name)).map_err(|e| format!("{}: {e}", p.display()))?;
+        }
         PreparedObject::new(&obj.id, path, mesh, usize::MAX).map_err(|e| e.to_string())?
     };
 

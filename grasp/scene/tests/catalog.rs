@@ -230,6 +230,8 @@ for i, pose in enumerate([[0, 0, 0.01, 1, 0, 0, 0], [0, 0, 0.03, s, s, 0, 0]]):
     // Object B was written out as the union of its pieces.
     let b = cat.scenes.iter().find(|s| s.object_id == "core-mug-b").expect("b");
     assert!(b.mesh_path.ends_with("objects/core-mug-b.obj"), "{}", b.mesh_path);
+    // ... with its pieces next to it, where the lift test finds them.
+    assert!(dir.path().join("objects/core-mug-b.pieces/convex_piece_0.obj").is_file());
 }
 
 #[test]

@@ -1,9 +1,12 @@
 //! Traces lift tests of optimizer output on one built-in scene: per attempt the optimizer's
 //! quality, the verdict, and at the end of each phase the object height, the hand links touching
-//! the object (penetration in mm) and any self contact.
+//! the object (penetration in mm), any self contact, the largest finger actuator force, the summed
+//! contact normal force and the base actuator forces. With `HUGS_DIAG_JOINTS=1` also every finger
+//! joint's grasp and squeeze value in the row and its position, target and force after the
+//! squeeze.
 //!
 //! ```text
-//! cargo run --release -p hugs-sim --example diagnose -- <object> <half-diagonal m> <mode> <attempts>
+//! cargo run --release -p hugs-sim --example diagnose -- <object> <half-diagonal m> <mode> <attempts> [shadow|leap]
 //! cargo run --release -p hugs-sim --example diagnose -- box_90x60x30mm 0.08 single-full 10
 //! ```
 #[path = "../tests/common.rs"]
@@ -21,8 +24,9 @@ fn main() {
     let mode =
         ContactMode::from_name(args.get(3).map(String::as_str).unwrap_or("single-three")).expect("mode");
     let n: u32 = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(6);
-    let r = Hand::shipped("shadow-right").expect("hand");
-    let l = Hand::shipped("shadow-left").expect("hand");
+    let family = args.get(5).cloned().unwrap_or("shadow".into());
+    let r = Hand::shipped(&format!("{family}-right")).expect("hand");
+    let l = Hand::shipped(&format!("{family}-left")).expect("hand");
     let f = common::fixture(&object, 0, scale);
     let (h, sh) = if mode.is_bimanual() {
         (Hands::Both(&r, &l), SimHands::Both(&r, &l))
@@ -32,7 +36,40 @@ fn main() {
     let lift = f.lift(sh);
     let rows = f.optimize(h, mode, 0, n);
     let mut data = lift.new_data();
+    // Kinematic agreement of the simulated hand with the optimizer's at the first grasp.
+    if let Some((row, _)) = rows.first()
+        && !mode.is_bimanual()
+    {
+        lift.set_phase(&mut data, row, 1).expect("phase");
+        let pose = row.right.as_ref().expect("right");
+        let w = pose.grasp_wrist;
+        let base = nalgebra::Isometry3::from_parts(
+            nalgebra::Translation3::new(w[0], w[1], w[2]),
+            nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w[3], w[4], w[5], w[6])),
+        );
+        let mut state = r.model().new_state();
+        r.model().forward(&base, &pose.grasp_qpos, &mut state);
+        let mut worst = (0.0f64, String::new());
+        for (i, link) in r.model().links().iter().enumerate() {
+            if let Some(sim) = lift.body_pose(&data, &link.name) {
+                let d = (state.link_pose(i).translation.vector - sim.translation.vector).norm();
+                if d > worst.0 {
+                    worst = (d, link.name.clone());
+                }
+            }
+        }
+        println!("largest link position difference sim vs optimizer: {:.2e} m ({})", worst.0, worst.1);
+    }
     for (row, conv) in &rows {
+        if std::env::var("HUGS_DIAG_JOINTS").is_ok() {
+            let p = row.right.as_ref().expect("right");
+            for (j, joint) in r.model().joints().iter().enumerate() {
+                println!(
+                    "    row {:>8} grasp {:+.3} squeeze {:+.3}",
+                    joint.name, p.grasp_qpos[j], p.squeeze_qpos[j]
+                );
+            }
+        }
         let mut log = Vec::new();
         for ph in [0, 1] {
             lift.set_phase(&mut data, row, ph).expect("phase");
@@ -56,7 +93,32 @@ fn main() {
             c.dedup();
             let sc: Vec<String> =
                 lift.self_contacts(d).iter().map(|(a, b, dep)| format!("{a}-{b}:{:.1}", dep * 1e3)).collect();
-            log.push(format!("  phase {phase} z={z:.3} contacts [{}] self [{}]", c.join(" "), sc.join(" ")));
+            if std::env::var("HUGS_DIAG_JOINTS").is_ok() && phase == 1 {
+                let m = lift.model();
+                for a in 6..m.ffi().nu as usize {
+                    let j = m.actuator_trnid()[a][0] as usize;
+                    let adr = m.jnt_qposadr()[j] as usize;
+                    println!(
+                        "    {:>12} q {:+.3} target {:+.3} force {:+.3}",
+                        m.id_to_name(hugs_hand::mujoco_rs::prelude::MjtObjBase::mjOBJ_ACTUATOR, a).unwrap_or("?"),
+                        d.qpos()[adr],
+                        d.ctrl()[a],
+                        d.actuator_force()[a]
+                    );
+                }
+            }
+            let af = d.actuator_force();
+            let fmax = af.iter().skip(6).fold(0.0f64, |m, v| m.max(v.abs()));
+            let mut normal = 0.0;
+            for k in 0..d.contact().len() {
+                normal += d.contact_force(k)[0].abs();
+            }
+            log.push(format!(
+                "  phase {phase} z={z:.3} contacts [{}] self [{}] max finger force {fmax:.2} sum normal {normal:.2} base force {:?}",
+                c.join(" "),
+                sc.join(" "),
+                af.iter().take(6).map(|v| (v * 100.0).round() / 100.0).collect::<Vec<_>>()
+            ));
         });
         println!(
             "converged {conv} fc {:.3} pen {:.4} dist {:.4} -> {:?} lift {:?} dp {:?} dr {:?} pen0 {:?}",

@@ -4,7 +4,7 @@
 //! ```text
 //! cargo run --release -p hugs-sim --example quality -- [--hand shadow|leap] [--objects N]
 //!     [--attempts K] [--seed S] [--modes single-two,single-three,single-full,both-full]
-//!     [--squeeze-force N]
+//!     [--squeeze-force N] [--optim-config optimizer.toml]
 //! ```
 //!
 //! Every built-in object (its most probable stable pose) is optimized `K` times per mode at each
@@ -87,7 +87,13 @@ fn main() {
         .collect();
     let right = Hand::shipped(&format!("{family}-right")).expect("right hand");
     let left = Hand::shipped(&format!("{family}-left")).expect("left hand");
-    let mut optim = OptimConfig::default();
+    let config_path: String = arg(&args, "--optim-config", String::new());
+    let mut optim: OptimConfig = if config_path.is_empty() {
+        OptimConfig::default()
+    } else {
+        toml::from_str(&std::fs::read_to_string(&config_path).expect("--optim-config file"))
+            .expect("optimizer config TOML")
+    };
     optim.squeeze_force = arg(&args, "--squeeze-force", optim.squeeze_force);
     let sim = SimConfig::default();
     let objects: Vec<_> = hugs_scene::builtin_objects().into_iter().take(n_objects).collect();

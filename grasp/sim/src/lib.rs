@@ -8,7 +8,7 @@
 //! and `squeeze` keyframes ([`export_scene`]).
 //!
 //! The scene is assembled in memory with MuJoCo's model-editing API: a table plane at z = 0, the
-//! object as a free body of convex pieces ([`object`]) with the density rule's mass, and each hand
+//! object as a free body of convex pieces ([`object`]: given with the mesh, its hull, or VHACD) with the density rule's mass, and each hand
 //! from the same description file the optimizer used, attached to a base body with three slide and
 //! three hinge joints, all position-controlled; the description's own actuators are replaced by one
 //! position actuator per finger joint (gain and force range from the hand config's `[actuators]`, by default
@@ -30,7 +30,7 @@
 pub mod object;
 mod scene;
 
-pub use object::{ConvexPieces, DecompositionParams, PieceSource, convex_pieces};
+pub use object::{ConvexPieces, DecompositionParams, PieceSource, convex_pieces, given_pieces};
 pub use scene::{LiftScene, SimData, SimHands, SimOutcome, export_scene};
 
 use serde::Deserialize;

@@ -15,6 +15,8 @@ pub enum PieceSource {
     Hull,
     /// Approximate convex decomposition (parry3d's VHACD, exact hulls of the original geometry).
     Vhacd,
+    /// Pieces that came with the mesh ([`given_pieces`]).
+    Given,
 }
 
 /// Convex pieces of an object in its own (mesh file) frame, unscaled.
@@ -59,6 +61,57 @@ fn hull_mesh(points: &[PVector]) -> Option<Mesh> {
     }
     let mesh = Mesh { vertices: vs.iter().map(|v| Vector3::new(v.x, v.y, v.z)).collect(), faces: fs };
     (mesh.mass_properties().volume > 0.0).then_some(mesh)
+}
+
+/// The convex pieces that come with a mesh file, if any, in the mesh's frame:
+///
+/// - `<dir>/<stem>.pieces/*.obj` next to the mesh file `<dir>/<stem>.<ext>` (any source; the DGN_2k
+///   import writes the pieces there when it builds the mesh as their union);
+/// - for a DGN_2k mesh `<obj>/mesh/simplified.obj`, the files `<obj>/urdf/meshes/convex_piece_*.obj`.
+///
+/// Each piece is replaced by its convex hull. `mesh_volume` is the volume of `mesh` (the mass
+/// rule's volume). A piece file that does not load is an error naming it.
+pub fn given_pieces(
+    name: &str,
+    mesh_path: &std::path::Path,
+    mesh: &Mesh,
+) -> Result<Option<ConvexPieces>, SimError> {
+    let bad = |message: String| SimError::Object { object: name.to_owned(), message };
+    let mut candidates = Vec::new();
+    if let (Some(dir), Some(stem)) = (mesh_path.parent(), mesh_path.file_stem()) {
+        candidates.push((dir.join(format!("{}.pieces", stem.to_string_lossy())), ""));
+        if dir.file_name().is_some_and(|n| n == "mesh")
+            && let Some(obj) = dir.parent()
+        {
+            candidates.push((obj.join("urdf").join("meshes"), "convex_piece_"));
+        }
+    }
+    for (dir, prefix) in candidates {
+        let Ok(entries) = std::fs::read_dir(&dir) else { continue };
+        let mut files: Vec<_> = entries
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| {
+                p.extension().is_some_and(|e| e.eq_ignore_ascii_case("obj"))
+                    && p.file_name().is_some_and(|n| n.to_string_lossy().starts_with(prefix))
+            })
+            .collect();
+        if files.is_empty() {
+            continue;
+        }
+        files.sort();
+        let mut pieces = Vec::new();
+        for f in &files {
+            let m = Mesh::load(f).map_err(|e| bad(format!("convex piece {}: {e}", f.display())))?;
+            let pts: Vec<PVector> = m.vertices.iter().map(|v| PVector::new(v.x, v.y, v.z)).collect();
+            let hull = hull_mesh(&pts)
+                .ok_or_else(|| bad(format!("convex piece {} has no 3-D hull", f.display())))?;
+            pieces.push(hull);
+        }
+        let volumes = pieces.iter().map(|p| p.mass_properties().volume).collect();
+        let mesh_volume = mesh.mass_properties().volume;
+        return Ok(Some(ConvexPieces { pieces, volumes, mesh_volume, source: PieceSource::Given }));
+    }
+    Ok(None)
 }
 
 /// Splits `mesh` (a prepared, closed mesh in its own frame) into convex pieces: the hull when the

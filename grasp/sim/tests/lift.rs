@@ -299,3 +299,70 @@ fn a_custom_urdf_hand_runs_in_the_lift_test() {
     let sim = lift.body_pose(&data, "thumb_tip").expect("body");
     assert!((state.link_pose(link).translation.vector - sim.translation.vector).norm() < 1e-6);
 }
+
+#[test]
+fn pieces_that_come_with_a_mesh_are_used() {
+    use hugs_scene::Mesh;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let cube = |lo: [f64; 3], hi: [f64; 3]| {
+        let v = |x: usize, y: usize, z: usize| {
+            nalgebra::Vector3::new([lo[0], hi[0]][x], [lo[1], hi[1]][y], [lo[2], hi[2]][z])
+        };
+        let vertices = vec![
+            v(0, 0, 0),
+            v(1, 0, 0),
+            v(1, 1, 0),
+            v(0, 1, 0),
+            v(0, 0, 1),
+            v(1, 0, 1),
+            v(1, 1, 1),
+            v(0, 1, 1),
+        ];
+        let faces = vec![
+            [0, 2, 1],
+            [0, 3, 2],
+            [4, 5, 6],
+            [4, 6, 7],
+            [0, 1, 5],
+            [0, 5, 4],
+            [1, 2, 6],
+            [1, 6, 5],
+            [2, 3, 7],
+            [2, 7, 6],
+            [3, 0, 4],
+            [3, 4, 7],
+        ];
+        Mesh { vertices, faces }
+    };
+    // An L of two boxes: the union mesh, and its two pieces in `<stem>.pieces/`.
+    let a = cube([0.0, 0.0, 0.0], [0.04, 0.01, 0.01]);
+    let b = cube([0.0, 0.01, 0.0], [0.01, 0.04, 0.01]);
+    let mesh_path = dir.path().join("ell.obj");
+    let mut union = a.clone();
+    union.vertices.extend(b.vertices.iter().copied());
+    union.faces.extend(b.faces.iter().map(|f| f.map(|i| i + 8)));
+    union.write_obj(&mesh_path, "two boxes").expect("write");
+    std::fs::create_dir_all(dir.path().join("ell.pieces")).expect("dir");
+    a.write_obj(&dir.path().join("ell.pieces/a.obj"), "a").expect("write");
+    b.write_obj(&dir.path().join("ell.pieces/b.obj"), "b").expect("write");
+    let pieces = hugs_sim::given_pieces("ell", &mesh_path, &union).expect("readable").expect("given");
+    assert_eq!(pieces.source, PieceSource::Given);
+    assert_eq!(pieces.pieces.len(), 2);
+    let total: f64 = pieces.volumes.iter().sum();
+    assert!((total - (4e-6 + 3e-6)).abs() < 1e-12, "{total}");
+    // The DGN_2k layout: <obj>/mesh/simplified.obj with <obj>/urdf/meshes/convex_piece_*.obj.
+    let obj = dir.path().join("dgn_obj");
+    std::fs::create_dir_all(obj.join("mesh")).expect("dir");
+    std::fs::create_dir_all(obj.join("urdf/meshes")).expect("dir");
+    union.write_obj(&obj.join("mesh/simplified.obj"), "union").expect("write");
+    a.write_obj(&obj.join("urdf/meshes/convex_piece_0.obj"), "a").expect("write");
+    b.write_obj(&obj.join("urdf/meshes/convex_piece_1.obj"), "b").expect("write");
+    let dgn =
+        hugs_sim::given_pieces("dgn", &obj.join("mesh/simplified.obj"), &union).expect("ok").expect("given");
+    assert_eq!(dgn.pieces.len(), 2);
+    // No pieces: None; a broken piece file: an error naming it.
+    assert!(hugs_sim::given_pieces("x", &dir.path().join("other.obj"), &union).expect("ok").is_none());
+    std::fs::write(dir.path().join("ell.pieces/c.obj"), "v 0 0 0\nf 1 2 3\n").expect("write");
+    let err = hugs_sim::given_pieces("ell", &mesh_path, &union).expect_err("broken piece");
+    assert!(err.to_string().contains("c.obj"), "{err}");
+}
