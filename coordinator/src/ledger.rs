@@ -1,0 +1,461 @@
+//! The coordinator's ledger: every job's state in an embedded, crash-safe store (SQLite in WAL
+//! mode, `synchronous = FULL`: a call that returns has reached the disk).
+//!
+//! A job is `pending`, `leased` (worker, lease id, deadline) or `committed` (shard path, sha256,
+//! row count, statistics). Opening the ledger of a run again resumes it: committed jobs stay,
+//! leased ones go back to pending (their workers are gone with the coordinator that leased them),
+//! and a run whose id or configuration hash differs is refused.
+
+use std::path::{Path, PathBuf};
+
+use hugs_schemas::{Job, StatsRow};
+use rusqlite::{Connection, OptionalExtension, TransactionBehavior, params};
+
+/// What can go wrong with the ledger.
+#[derive(Debug, thiserror::Error)]
+pub enum LedgerError {
+    /// SQLite failed (I/O, corruption, locking).
+    #[error("ledger {path}: {source}")]
+    Sqlite {
+        /// The ledger file.
+        path: PathBuf,
+        /// The cause.
+        source: rusqlite::Error,
+    },
+    /// The ledger belongs to another run or another configuration.
+    #[error(
+        "ledger {path} belongs to run `{found_run}` (config {found_hash}), not `{run}` (config {hash}); use another output directory or the same configuration"
+    )]
+    OtherRun {
+        /// The ledger file.
+        path: PathBuf,
+        /// Run id asked for.
+        run: String,
+        /// Config hash asked for.
+        hash: String,
+        /// Run id in the ledger.
+        found_run: String,
+        /// Config hash in the ledger.
+        found_hash: String,
+    },
+    /// A stored value does not decode (the file was edited or written by another version).
+    #[error("ledger {path}: job {job}: {message}")]
+    Corrupt {
+        /// The ledger file.
+        path: PathBuf,
+        /// The job.
+        job: String,
+        /// What was wrong.
+        message: String,
+    },
+}
+
+type Result<T> = std::result::Result<T, LedgerError>;
+
+/// How [`Ledger::open`] found the run.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Opened {
+    /// A new ledger with every job pending.
+    Fresh {
+        /// Jobs recorded.
+        jobs: u64,
+    },
+    /// An existing ledger of the same run and configuration.
+    Resumed {
+        /// Jobs already committed.
+        committed: u64,
+        /// Leased jobs put back in the queue.
+        requeued: u64,
+    },
+}
+
+/// A leased job.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Lease {
+    /// The job.
+    pub job: Job,
+    /// Lease id (unique within the ledger, never reused).
+    pub lease_id: u64,
+    /// Deadline, Unix milliseconds.
+    pub deadline_ms: u64,
+}
+
+/// The answer to a claim.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Claim {
+    /// A job, leased to the caller.
+    Leased(Lease),
+    /// Every unfinished job is leased; ask again later.
+    NoneYet,
+    /// Every job is committed.
+    Finished,
+}
+
+/// A job's result, as a worker reports it and the coordinator has checked it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CommitRecord {
+    /// Shard path, relative to the run's output location.
+    pub shard_path: String,
+    /// sha256 of the shard, hex.
+    pub shard_sha256: String,
+    /// Rows in the shard.
+    pub rows: u64,
+    /// Statistics of the job.
+    pub stats: Vec<StatsRow>,
+}
+
+/// What a commit did.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Committed {
+    /// Recorded now.
+    Recorded,
+    /// The same shard was recorded before (commits are idempotent).
+    AlreadyRecorded,
+    /// Recorded, although the job had been leased to someone else meanwhile (the caller checked
+    /// the shard; one shard per job, so no row is doubled).
+    RecordedLate,
+}
+
+/// Why a commit was refused.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum CommitRefused {
+    /// No such job in this run.
+    #[error("no job `{0}` in this run")]
+    UnknownJob(String),
+    /// The job is committed with another shard.
+    #[error(
+        "job `{job}` is already committed with shard {shard} (sha256 {sha256}); this commit names {other}"
+    )]
+    Conflict {
+        /// The job.
+        job: String,
+        /// The recorded shard.
+        shard: String,
+        /// Its sha256.
+        sha256: String,
+        /// The refused commit's shard and sha256.
+        other: String,
+    },
+}
+
+/// Job counts by state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Counts {
+    /// Pending.
+    pub pending: u64,
+    /// Leased.
+    pub leased: u64,
+    /// Committed.
+    pub committed: u64,
+    /// Rows in committed shards.
+    pub rows: u64,
+}
+
+impl Counts {
+    /// All jobs.
+    pub fn total(&self) -> u64 {
+        self.pending + self.leased + self.committed
+    }
+}
+
+/// A committed job as recorded.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CommittedJob {
+    /// Job id.
+    pub job_id: String,
+    /// The record.
+    pub record: CommitRecord,
+}
+
+/// (state, lease id, shard, sha256) of a job row.
+type StateRow = (String, Option<i64>, Option<String>, Option<String>);
+
+/// The ledger of one run.
+pub struct Ledger {
+    conn: Connection,
+    path: PathBuf,
+}
+
+const SCHEMA: &str = "
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS jobs (
+    job_id TEXT PRIMARY KEY,
+    ord INTEGER NOT NULL UNIQUE,
+    job TEXT NOT NULL,
+    state TEXT NOT NULL CHECK (state IN ('pending', 'leased', 'committed')),
+    worker TEXT,
+    lease_id INTEGER,
+    deadline_ms INTEGER,
+    leases INTEGER NOT NULL DEFAULT 0,
+    shard TEXT,
+    sha256 TEXT,
+    rows INTEGER,
+    stats TEXT
+);
+CREATE INDEX IF NOT EXISTS jobs_state ON jobs (state, ord);
+";
+
+impl Ledger {
+    /// Opens (or creates) the ledger at `path` for run `run_id` whose configuration hashes to
+    /// `config_hash`, with `jobs` as the run's jobs when it is new. Resuming: leased jobs go back
+    /// to pending. Refuses a ledger of another run or configuration.
+    pub fn open(path: &Path, run_id: &str, config_hash: &str, jobs: &[Job]) -> Result<(Ledger, Opened)> {
+        let err = |source| LedgerError::Sqlite { path: path.to_owned(), source };
+        let conn = Connection::open(path).map_err(err)?;
+        conn.pragma_update(None, "journal_mode", "WAL").map_err(err)?;
+        conn.pragma_update(None, "synchronous", "FULL").map_err(err)?;
+        conn.busy_timeout(std::time::Duration::from_secs(10)).map_err(err)?;
+        conn.execute_batch(SCHEMA).map_err(err)?;
+        let mut ledger = Ledger { conn, path: path.to_owned() };
+        let opened = ledger.init(run_id, config_hash, jobs)?;
+        Ok((ledger, opened))
+    }
+
+    fn err(&self) -> impl Fn(rusqlite::Error) -> LedgerError + '_ {
+        move |source| LedgerError::Sqlite { path: self.path.clone(), source }
+    }
+
+    fn init(&mut self, run_id: &str, config_hash: &str, jobs: &[Job]) -> Result<Opened> {
+        let path = self.path.clone();
+        let err = move |source| LedgerError::Sqlite { path: path.clone(), source };
+        let tx = self.conn.transaction_with_behavior(TransactionBehavior::Immediate).map_err(&err)?;
+        let get = |key: &str| -> std::result::Result<Option<String>, rusqlite::Error> {
+            tx.query_row("SELECT value FROM meta WHERE key = ?1", [key], |r| r.get(0)).optional()
+        };
+        let found_run = get("run_id").map_err(&err)?;
+        let opened = match found_run {
+            Some(found_run) => {
+                let found_hash = get("config_hash").map_err(&err)?.unwrap_or_default();
+                if found_run != run_id || found_hash != config_hash {
+                    return Err(LedgerError::OtherRun {
+                        path: self.path.clone(),
+                        run: run_id.into(),
+                        hash: config_hash.into(),
+                        found_run,
+                        found_hash,
+                    });
+                }
+                let requeued = tx
+                    .execute(
+                        "UPDATE jobs SET state = 'pending', worker = NULL, lease_id = NULL, deadline_ms = NULL
+                         WHERE state = 'leased'",
+                        [],
+                    )
+                    .map_err(&err)? as u64;
+                let committed: u64 = tx
+                    .query_row("SELECT COUNT(*) FROM jobs WHERE state = 'committed'", [], |r| r.get(0))
+                    .map_err(&err)?;
+                Opened::Resumed { committed, requeued }
+            }
+            None => {
+                tx.execute("INSERT INTO meta (key, value) VALUES ('run_id', ?1)", [run_id]).map_err(&err)?;
+                tx.execute("INSERT INTO meta (key, value) VALUES ('config_hash', ?1)", [config_hash])
+                    .map_err(&err)?;
+                tx.execute("INSERT INTO meta (key, value) VALUES ('next_lease', '1')", []).map_err(&err)?;
+                {
+                    let mut ins = tx
+                        .prepare("INSERT INTO jobs (job_id, ord, job, state) VALUES (?1, ?2, ?3, 'pending')")
+                        .map_err(&err)?;
+                    for (i, job) in jobs.iter().enumerate() {
+                        let text = serde_json::to_string(job).expect("a job serializes");
+                        ins.execute(params![job.job_id, i as i64, text]).map_err(&err)?;
+                    }
+                }
+                Opened::Fresh { jobs: jobs.len() as u64 }
+            }
+        };
+        tx.commit().map_err(&err)?;
+        Ok(opened)
+    }
+
+    /// Leases the first pending job (in job order) to `worker` until `now_ms + lease_ms`.
+    pub fn claim(&mut self, worker: &str, now_ms: u64, lease_ms: u64) -> Result<Claim> {
+        let path = self.path.clone();
+        let err = move |source| LedgerError::Sqlite { path: path.clone(), source };
+        let tx = self.conn.transaction_with_behavior(TransactionBehavior::Immediate).map_err(&err)?;
+        let next: Option<(String, String)> = tx
+            .query_row("SELECT job_id, job FROM jobs WHERE state = 'pending' ORDER BY ord LIMIT 1", [], |r| {
+                Ok((r.get(0)?, r.get(1)?))
+            })
+            .optional()
+            .map_err(&err)?;
+        let Some((job_id, text)) = next else {
+            let open: u64 = tx
+                .query_row("SELECT COUNT(*) FROM jobs WHERE state != 'committed'", [], |r| r.get(0))
+                .map_err(&err)?;
+            return Ok(if open == 0 { Claim::Finished } else { Claim::NoneYet });
+        };
+        let lease_id: u64 = tx
+            .query_row("SELECT CAST(value AS INTEGER) FROM meta WHERE key = 'next_lease'", [], |r| r.get(0))
+            .map_err(&err)?;
+        tx.execute("UPDATE meta SET value = ?1 WHERE key = 'next_lease'", [(lease_id + 1).to_string()])
+            .map_err(&err)?;
+        let deadline_ms = now_ms.saturating_add(lease_ms);
+        tx.execute(
+            "UPDATE jobs SET state = 'leased', worker = ?2, lease_id = ?3, deadline_ms = ?4, leases = leases + 1
+             WHERE job_id = ?1",
+            params![job_id, worker, lease_id as i64, deadline_ms as i64],
+        )
+        .map_err(&err)?;
+        tx.commit().map_err(&err)?;
+        let job: Job = serde_json::from_str(&text).map_err(|e| LedgerError::Corrupt {
+            path: self.path.clone(),
+            job: job_id.clone(),
+            message: format!("stored job does not decode: {e}"),
+        })?;
+        Ok(Claim::Leased(Lease { job, lease_id, deadline_ms }))
+    }
+
+    /// Extends lease `lease_id` to `now_ms + lease_ms`. False when the lease is no longer held
+    /// (expired and re-leased, or the job committed).
+    pub fn heartbeat(&mut self, lease_id: u64, now_ms: u64, lease_ms: u64) -> Result<bool> {
+        let n = self
+            .conn
+            .execute(
+                "UPDATE jobs SET deadline_ms = ?2 WHERE state = 'leased' AND lease_id = ?1",
+                params![lease_id as i64, now_ms.saturating_add(lease_ms) as i64],
+            )
+            .map_err(self.err())?;
+        Ok(n == 1)
+    }
+
+    /// Puts every lease whose deadline passed back in the queue. Returns how many.
+    pub fn expire(&mut self, now_ms: u64) -> Result<u64> {
+        let n = self
+            .conn
+            .execute(
+                "UPDATE jobs SET state = 'pending', worker = NULL, lease_id = NULL, deadline_ms = NULL
+                 WHERE state = 'leased' AND deadline_ms < ?1",
+                [now_ms as i64],
+            )
+            .map_err(self.err())?;
+        Ok(n as u64)
+    }
+
+    /// Puts every job leased to `worker` back in the queue (its liveliness token is gone).
+    pub fn release_worker(&mut self, worker: &str) -> Result<u64> {
+        let n = self
+            .conn
+            .execute(
+                "UPDATE jobs SET state = 'pending', worker = NULL, lease_id = NULL, deadline_ms = NULL
+                 WHERE state = 'leased' AND worker = ?1",
+                [worker],
+            )
+            .map_err(self.err())?;
+        Ok(n as u64)
+    }
+
+    /// Records the commit of `job_id` under `lease_id` (the caller has checked the shard).
+    /// Idempotent for the same shard; a different shard for a committed job is refused.
+    pub fn commit(
+        &mut self,
+        job_id: &str,
+        lease_id: u64,
+        record: &CommitRecord,
+    ) -> Result<std::result::Result<Committed, CommitRefused>> {
+        let path = self.path.clone();
+        let err = move |source| LedgerError::Sqlite { path: path.clone(), source };
+        let tx = self.conn.transaction_with_behavior(TransactionBehavior::Immediate).map_err(&err)?;
+        let row: Option<StateRow> = tx
+            .query_row("SELECT state, lease_id, shard, sha256 FROM jobs WHERE job_id = ?1", [job_id], |r| {
+                Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?))
+            })
+            .optional()
+            .map_err(&err)?;
+        let Some((state, held, shard, sha)) = row else {
+            return Ok(Err(CommitRefused::UnknownJob(job_id.into())));
+        };
+        if state == "committed" {
+            let (shard, sha) = (shard.unwrap_or_default(), sha.unwrap_or_default());
+            return Ok(if shard == record.shard_path && sha == record.shard_sha256 {
+                Ok(Committed::AlreadyRecorded)
+            } else {
+                Err(CommitRefused::Conflict {
+                    job: job_id.into(),
+                    shard,
+                    sha256: sha,
+                    other: format!("{} (sha256 {})", record.shard_path, record.shard_sha256),
+                })
+            });
+        }
+        let stats = serde_json::to_string(&record.stats).expect("stats serialize");
+        tx.execute(
+            "UPDATE jobs SET state = 'committed', worker = NULL, lease_id = NULL, deadline_ms = NULL,
+                 shard = ?2, sha256 = ?3, rows = ?4, stats = ?5 WHERE job_id = ?1",
+            params![job_id, record.shard_path, record.shard_sha256, record.rows as i64, stats],
+        )
+        .map_err(&err)?;
+        tx.commit().map_err(&err)?;
+        let current = state == "leased" && held == Some(lease_id as i64);
+        Ok(Ok(if current { Committed::Recorded } else { Committed::RecordedLate }))
+    }
+
+    /// Puts a committed job back in the queue (its shard is missing or does not match).
+    pub fn reopen(&mut self, job_id: &str) -> Result<bool> {
+        let n = self
+            .conn
+            .execute(
+                "UPDATE jobs SET state = 'pending', shard = NULL, sha256 = NULL, rows = NULL, stats = NULL
+                 WHERE job_id = ?1 AND state = 'committed'",
+                [job_id],
+            )
+            .map_err(self.err())?;
+        Ok(n == 1)
+    }
+
+    /// Job counts by state and the rows committed.
+    pub fn counts(&self) -> Result<Counts> {
+        let mut c = Counts::default();
+        let mut q = self
+            .conn
+            .prepare("SELECT state, COUNT(*), COALESCE(SUM(rows), 0) FROM jobs GROUP BY state")
+            .map_err(self.err())?;
+        let rows = q
+            .query_map([], |r| Ok((r.get::<_, String>(0)?, r.get::<_, u64>(1)?, r.get::<_, u64>(2)?)))
+            .map_err(self.err())?;
+        for row in rows {
+            let (state, n, rows) = row.map_err(self.err())?;
+            match state.as_str() {
+                "pending" => c.pending = n,
+                "leased" => c.leased = n,
+                _ => {
+                    c.committed = n;
+                    c.rows = rows;
+                }
+            }
+        }
+        Ok(c)
+    }
+
+    /// Every committed job, in job order.
+    pub fn committed(&self) -> Result<Vec<CommittedJob>> {
+        let mut q = self
+            .conn
+            .prepare(
+                "SELECT job_id, shard, sha256, rows, stats FROM jobs WHERE state = 'committed' ORDER BY ord",
+            )
+            .map_err(self.err())?;
+        let rows = q
+            .query_map([], |r| {
+                Ok((
+                    r.get::<_, String>(0)?,
+                    r.get::<_, String>(1)?,
+                    r.get::<_, String>(2)?,
+                    r.get::<_, u64>(3)?,
+                    r.get::<_, String>(4)?,
+                ))
+            })
+            .map_err(self.err())?;
+        let mut out = Vec::new();
+        for row in rows {
+            let (job_id, shard_path, shard_sha256, rows, stats) = row.map_err(self.err())?;
+            let stats = serde_json::from_str(&stats).map_err(|e| LedgerError::Corrupt {
+                path: self.path.clone(),
+                job: job_id.clone(),
+                message: format!("stored statistics do not decode: {e}"),
+            })?;
+            out.push(CommittedJob { job_id, record: CommitRecord { shard_path, shard_sha256, rows, stats } });
+        }
+        Ok(out)
+    }
+}

@@ -1,0 +1,5 @@
+//! The coordinator of the HUGS factory: the ledger of a run's jobs (pending, leased, committed)
+//! in an embedded crash-safe store. The `hugs` binary (`src/main.rs`) is the command-line tool
+//! built on this crate and the science crates.
+
+pub mod ledger;

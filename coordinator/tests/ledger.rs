@@ -1,0 +1,185 @@
+//! The ledger against its contract: order, leases, idempotent commits, expiry, resume, and a
+//! real crash (SIGKILL of a process in the middle of claiming and committing).
+
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Command, Stdio};
+
+use hugs_coordinator::ledger::{Claim, CommitRecord, CommitRefused, Committed, Ledger, LedgerError, Opened};
+use hugs_schemas::{ContactMode, Job};
+
+fn jobs(n: usize) -> Vec<Job> {
+    (0..n)
+        .map(|i| Job {
+            run_id: "run".into(),
+            job_id: format!("job-{i:06}"),
+            scene_ids: vec![format!("box/pose000/scale{:03}", 20 + i)],
+            hand: "shadow".into(),
+            modes: vec![ContactMode::SingleThree],
+            budget_per_scene: 4,
+            run_seed: 7,
+        })
+        .collect()
+}
+
+fn record(job: &str) -> CommitRecord {
+    CommitRecord {
+        shard_path: format!("grasps/part-{job}.parquet"),
+        shard_sha256: format!("sha-{job}"),
+        rows: 4,
+        stats: Vec::new(),
+    }
+}
+
+fn lease(l: &mut Ledger, worker: &str, now: u64) -> (String, u64) {
+    match l.claim(worker, now, 1_000).expect("claim") {
+        Claim::Leased(lease) => (lease.job.job_id, lease.lease_id),
+        other => panic!("expected a lease, got {other:?}"),
+    }
+}
+
+#[test]
+fn jobs_are_leased_in_order_and_the_run_finishes() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (mut l, opened) =
+        Ledger::open(&dir.path().join("ledger.sqlite"), "run", "h1", &jobs(3)).expect("open");
+    assert_eq!(opened, Opened::Fresh { jobs: 3 });
+    let (a, la) = lease(&mut l, "w1", 0);
+    let (b, lb) = lease(&mut l, "w2", 0);
+    let (c, lc) = lease(&mut l, "w1", 0);
+    assert_eq!([a.as_str(), b.as_str(), c.as_str()], ["job-000000", "job-000001", "job-000002"]);
+    assert!(la < lb && lb < lc, "lease ids grow");
+    assert_eq!(l.claim("w3", 0, 1_000).expect("claim"), Claim::NoneYet);
+    for (job, lease_id) in [(&a, la), (&b, lb), (&c, lc)] {
+        assert_eq!(l.commit(job, lease_id, &record(job)).expect("commit"), Ok(Committed::Recorded));
+    }
+    assert_eq!(l.claim("w3", 0, 1_000).expect("claim"), Claim::Finished);
+    let counts = l.counts().expect("counts");
+    assert_eq!((counts.committed, counts.rows, counts.total()), (3, 12, 3));
+}
+
+#[test]
+fn commits_are_idempotent_and_conflicts_and_unknown_jobs_are_refused() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (mut l, _) = Ledger::open(&dir.path().join("l.sqlite"), "run", "h", &jobs(2)).expect("open");
+    let (a, la) = lease(&mut l, "w1", 0);
+    assert_eq!(l.commit(&a, la, &record(&a)).expect("commit"), Ok(Committed::Recorded));
+    assert_eq!(l.commit(&a, la, &record(&a)).expect("again"), Ok(Committed::AlreadyRecorded));
+    let mut other = record(&a);
+    other.shard_sha256 = "different".into();
+    assert!(matches!(l.commit(&a, la, &other).expect("conflict"), Err(CommitRefused::Conflict { .. })));
+    assert_eq!(
+        l.commit("job-999999", 1, &record("job-999999")).expect("unknown"),
+        Err(CommitRefused::UnknownJob("job-999999".into()))
+    );
+    assert_eq!(l.counts().expect("counts").committed, 1);
+    assert_eq!(l.committed().expect("committed")[0].record, record(&a));
+}
+
+#[test]
+fn expired_and_released_leases_go_back_and_late_commits_never_double() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (mut l, _) = Ledger::open(&dir.path().join("l.sqlite"), "run", "h", &jobs(2)).expect("open");
+    let (a, la) = lease(&mut l, "slow", 0);
+    assert!(l.heartbeat(la, 500, 1_000).expect("heartbeat"), "a held lease extends");
+    assert_eq!(l.expire(1_400).expect("expire"), 0, "the heartbeat moved the deadline to 1,500");
+    assert_eq!(l.expire(1_600).expect("expire"), 1);
+    assert!(!l.heartbeat(la, 1_600, 1_000).expect("heartbeat"), "an expired lease is gone");
+    let (a2, la2) = lease(&mut l, "fast", 1_600);
+    assert_eq!(a2, a, "the expired job is leased again first");
+    assert_ne!(la2, la);
+    // The slow worker finishes after all: its (valid) shard is recorded once.
+    assert_eq!(l.commit(&a, la, &record(&a)).expect("late"), Ok(Committed::RecordedLate));
+    assert_eq!(l.commit(&a, la2, &record(&a)).expect("second"), Ok(Committed::AlreadyRecorded));
+    assert_eq!(l.counts().expect("counts").committed, 1);
+    // A worker that vanishes gives its jobs back.
+    let (b, _) = lease(&mut l, "gone", 2_000);
+    assert_eq!(l.release_worker("gone").expect("release"), 1);
+    assert_eq!(lease(&mut l, "w", 2_000).0, b);
+    // A committed job whose shard went bad is reopened.
+    assert!(l.reopen(&a).expect("reopen"));
+    assert_eq!(l.counts().expect("counts").committed, 0);
+}
+
+#[test]
+fn reopening_resumes_the_run_and_refuses_another_one() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("l.sqlite");
+    {
+        let (mut l, _) = Ledger::open(&path, "run", "h", &jobs(3)).expect("open");
+        let (a, la) = lease(&mut l, "w", 0);
+        l.commit(&a, la, &record(&a)).expect("commit").expect("recorded");
+        let _ = lease(&mut l, "w", 0);
+    }
+    let (mut l, opened) = Ledger::open(&path, "run", "h", &jobs(3)).expect("reopen");
+    assert_eq!(opened, Opened::Resumed { committed: 1, requeued: 1 });
+    assert_eq!(l.counts().expect("counts").pending, 2);
+    assert_eq!(lease(&mut l, "w", 0).0, "job-000001");
+    drop(l);
+    for (run, hash) in [("other", "h"), ("run", "other-config")] {
+        match Ledger::open(&path, run, hash, &jobs(3)) {
+            Err(e @ LedgerError::OtherRun { .. }) => {
+                assert!(e.to_string().contains("belongs to run `run`"), "{e}");
+            }
+            Err(e) => panic!("wrong error: {e}"),
+            Ok(_) => panic!("opened another run's ledger"),
+        }
+    }
+}
+
+/// The child half of the crash test: claims and commits until killed, printing each job id
+/// after its commit returned.
+#[test]
+#[ignore = "run by the crash test as a child process"]
+fn crash_child() {
+    let Ok(path) = std::env::var("HUGS_LEDGER_CRASH_CHILD") else { return };
+    let (mut l, _) = Ledger::open(Path::new(&path), "run", "h", &jobs(200)).expect("open");
+    let mut now = 0;
+    while let Claim::Leased(lease) = l.claim("child", now, 60_000).expect("claim") {
+        now += 1;
+        // Every third job stays leased a little longer, so a crash finds some leased.
+        if now % 3 == 0 {
+            let _ = l.claim("child", now, 60_000).expect("claim");
+        }
+        let id = lease.job.job_id.clone();
+        l.commit(&id, lease.lease_id, &record(&id)).expect("commit").expect("recorded");
+        println!("committed {id}");
+    }
+}
+
+#[test]
+fn a_killed_process_loses_no_commit() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("l.sqlite");
+    let mut child = Command::new(std::env::current_exe().expect("test binary"))
+        .args(["--exact", "crash_child", "--ignored", "--nocapture", "--test-threads", "1"])
+        .env("HUGS_LEDGER_CRASH_CHILD", &path)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("child starts");
+    let stdout = child.stdout.take().expect("stdout");
+    let mut reported = Vec::new();
+    for line in BufReader::new(stdout).lines() {
+        let line = line.expect("line");
+        if let Some(id) = line.strip_prefix("committed ") {
+            reported.push(id.to_string());
+            if reported.len() == 40 {
+                child.kill().expect("SIGKILL");
+                break;
+            }
+        }
+    }
+    let _ = child.wait();
+    assert_eq!(reported.len(), 40, "the child committed before it was killed");
+    let (l, opened) = Ledger::open(&path, "run", "h", &jobs(200)).expect("reopen after the crash");
+    let Opened::Resumed { committed, .. } = opened else { panic!("not resumed: {opened:?}") };
+    let done: Vec<String> = l.committed().expect("committed").into_iter().map(|c| c.job_id).collect();
+    for id in &reported {
+        assert!(done.contains(id), "{id} was reported committed but is not in the ledger");
+    }
+    assert!(committed >= 40);
+    let counts = l.counts().expect("counts");
+    assert_eq!(counts.total(), 200);
+    assert_eq!(counts.leased, 0, "leases of the dead process are back in the queue");
+}
