@@ -245,6 +245,16 @@ impl Ledger {
                 let committed: u64 = tx
                     .query_row("SELECT COUNT(*) FROM jobs WHERE state = 'committed'", [], |r| r.get(0))
                     .map_err(&err)?;
+                // Claims are written without an fsync (see `claim`), so the last ones before a
+                // crash may be lost; a new epoch in the high 32 bits keeps lease ids unique anyway.
+                let next: u64 = tx
+                    .query_row("SELECT CAST(value AS INTEGER) FROM meta WHERE key = 'next_lease'", [], |r| {
+                        r.get(0)
+                    })
+                    .map_err(&err)?;
+                let epoch_start = ((next >> 32) + 1) << 32 | 1;
+                tx.execute("UPDATE meta SET value = ?1 WHERE key = 'next_lease'", [epoch_start.to_string()])
+                    .map_err(&err)?;
                 Opened::Resumed { committed, requeued }
             }
             None => {
@@ -269,7 +279,18 @@ impl Ledger {
     }
 
     /// Leases the first pending job (in job order) to `worker` until `now_ms + lease_ms`.
+    ///
+    /// A claim is written without waiting for the disk (`synchronous = NORMAL` for this
+    /// transaction): losing the last claims in a crash is harmless, because reopening the ledger
+    /// puts every lease back in the queue and starts a new lease-id epoch. Commits do wait.
     pub fn claim(&mut self, worker: &str, now_ms: u64, lease_ms: u64) -> Result<Claim> {
+        self.conn.pragma_update(None, "synchronous", "NORMAL").map_err(self.err())?;
+        let claimed = self.claim_inner(worker, now_ms, lease_ms);
+        self.conn.pragma_update(None, "synchronous", "FULL").map_err(self.err())?;
+        claimed
+    }
+
+    fn claim_inner(&mut self, worker: &str, now_ms: u64, lease_ms: u64) -> Result<Claim> {
         let path = self.path.clone();
         let err = move |source| LedgerError::Sqlite { path: path.clone(), source };
         let tx = self.conn.transaction_with_behavior(TransactionBehavior::Immediate).map_err(&err)?;
@@ -306,14 +327,14 @@ impl Ledger {
         Ok(Claim::Leased(Lease { job, lease_id, deadline_ms }))
     }
 
-    /// Extends lease `lease_id` to `now_ms + lease_ms`. False when the lease is no longer held
-    /// (expired and re-leased, or the job committed).
-    pub fn heartbeat(&mut self, lease_id: u64, now_ms: u64, lease_ms: u64) -> Result<bool> {
+    /// Extends `worker`'s lease `lease_id` to `now_ms + lease_ms`. False when the lease is no
+    /// longer held (expired and re-leased, or the job committed).
+    pub fn heartbeat(&mut self, worker: &str, lease_id: u64, now_ms: u64, lease_ms: u64) -> Result<bool> {
         let n = self
             .conn
             .execute(
-                "UPDATE jobs SET deadline_ms = ?2 WHERE state = 'leased' AND lease_id = ?1",
-                params![lease_id as i64, now_ms.saturating_add(lease_ms) as i64],
+                "UPDATE jobs SET deadline_ms = ?2 WHERE state = 'leased' AND lease_id = ?1 AND worker = ?3",
+                params![lease_id as i64, now_ms.saturating_add(lease_ms) as i64, worker],
             )
             .map_err(self.err())?;
         Ok(n == 1)
@@ -353,41 +374,59 @@ impl Ledger {
         lease_id: u64,
         record: &CommitRecord,
     ) -> Result<std::result::Result<Committed, CommitRefused>> {
+        let mut out = self.commit_many(&[(job_id, lease_id, record)])?;
+        Ok(out.pop().expect("one answer per commit"))
+    }
+
+    /// Records several commits in one transaction (one wait for the disk for all of them), with
+    /// one answer per commit, in order; as [`Ledger::commit`] for each.
+    pub fn commit_many(
+        &mut self,
+        commits: &[(&str, u64, &CommitRecord)],
+    ) -> Result<Vec<std::result::Result<Committed, CommitRefused>>> {
         let path = self.path.clone();
         let err = move |source| LedgerError::Sqlite { path: path.clone(), source };
         let tx = self.conn.transaction_with_behavior(TransactionBehavior::Immediate).map_err(&err)?;
-        let row: Option<StateRow> = tx
-            .query_row("SELECT state, lease_id, shard, sha256 FROM jobs WHERE job_id = ?1", [job_id], |r| {
-                Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?))
-            })
-            .optional()
+        let mut answers = Vec::with_capacity(commits.len());
+        for &(job_id, lease_id, record) in commits {
+            let row: Option<StateRow> = tx
+                .query_row(
+                    "SELECT state, lease_id, shard, sha256 FROM jobs WHERE job_id = ?1",
+                    [job_id],
+                    |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?)),
+                )
+                .optional()
+                .map_err(&err)?;
+            let Some((state, held, shard, sha)) = row else {
+                answers.push(Err(CommitRefused::UnknownJob(job_id.into())));
+                continue;
+            };
+            if state == "committed" {
+                let (shard, sha) = (shard.unwrap_or_default(), sha.unwrap_or_default());
+                answers.push(if shard == record.shard_path && sha == record.shard_sha256 {
+                    Ok(Committed::AlreadyRecorded)
+                } else {
+                    Err(CommitRefused::Conflict {
+                        job: job_id.into(),
+                        shard,
+                        sha256: sha,
+                        other: format!("{} (sha256 {})", record.shard_path, record.shard_sha256),
+                    })
+                });
+                continue;
+            }
+            let stats = serde_json::to_string(&record.stats).expect("stats serialize");
+            tx.execute(
+                "UPDATE jobs SET state = 'committed', worker = NULL, lease_id = NULL, deadline_ms = NULL,
+                     shard = ?2, sha256 = ?3, rows = ?4, stats = ?5 WHERE job_id = ?1",
+                params![job_id, record.shard_path, record.shard_sha256, record.rows as i64, stats],
+            )
             .map_err(&err)?;
-        let Some((state, held, shard, sha)) = row else {
-            return Ok(Err(CommitRefused::UnknownJob(job_id.into())));
-        };
-        if state == "committed" {
-            let (shard, sha) = (shard.unwrap_or_default(), sha.unwrap_or_default());
-            return Ok(if shard == record.shard_path && sha == record.shard_sha256 {
-                Ok(Committed::AlreadyRecorded)
-            } else {
-                Err(CommitRefused::Conflict {
-                    job: job_id.into(),
-                    shard,
-                    sha256: sha,
-                    other: format!("{} (sha256 {})", record.shard_path, record.shard_sha256),
-                })
-            });
+            let current = state == "leased" && held == Some(lease_id as i64);
+            answers.push(Ok(if current { Committed::Recorded } else { Committed::RecordedLate }));
         }
-        let stats = serde_json::to_string(&record.stats).expect("stats serialize");
-        tx.execute(
-            "UPDATE jobs SET state = 'committed', worker = NULL, lease_id = NULL, deadline_ms = NULL,
-                 shard = ?2, sha256 = ?3, rows = ?4, stats = ?5 WHERE job_id = ?1",
-            params![job_id, record.shard_path, record.shard_sha256, record.rows as i64, stats],
-        )
-        .map_err(&err)?;
         tx.commit().map_err(&err)?;
-        let current = state == "leased" && held == Some(lease_id as i64);
-        Ok(Ok(if current { Committed::Recorded } else { Committed::RecordedLate }))
+        Ok(answers)
     }
 
     /// Puts a committed job back in the queue (its shard is missing or does not match).

@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 
+mod coordinator_cmd;
 mod hand_cmd;
 mod optimize_cmd;
 mod scenes_cmd;
@@ -31,6 +32,8 @@ enum Command {
     /// MuJoCo lift test of every grasp in a grasp file; writes the file with the simulation
     /// columns filled.
     Filter(sim_cmd::FilterArgs),
+    /// Serve a run's jobs to workers over Zenoh (the factory's coordinator).
+    Coordinator(coordinator_cmd::CoordinatorArgs),
     /// Simulation utilities.
     #[command(subcommand)]
     Sim(SimCommand),
@@ -72,6 +75,7 @@ fn main() -> ExitCode {
         Command::Hand(args) => hand_cmd::run(args),
         Command::Optimize(args) => optimize_cmd::run(args),
         Command::Filter(args) => sim_cmd::filter(args),
+        Command::Coordinator(args) => coordinator_cmd::run(args),
         Command::Sim(SimCommand::Export(args)) => sim_cmd::export(args),
     };
     match result {

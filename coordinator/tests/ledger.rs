@@ -81,10 +81,11 @@ fn expired_and_released_leases_go_back_and_late_commits_never_double() {
     let dir = tempfile::tempdir().expect("tempdir");
     let (mut l, _) = Ledger::open(&dir.path().join("l.sqlite"), "run", "h", &jobs(2)).expect("open");
     let (a, la) = lease(&mut l, "slow", 0);
-    assert!(l.heartbeat(la, 500, 1_000).expect("heartbeat"), "a held lease extends");
+    assert!(l.heartbeat("slow", la, 500, 1_000).expect("heartbeat"), "a held lease extends");
+    assert!(!l.heartbeat("other", la, 500, 1_000).expect("heartbeat"), "only by its holder");
     assert_eq!(l.expire(1_400).expect("expire"), 0, "the heartbeat moved the deadline to 1,500");
     assert_eq!(l.expire(1_600).expect("expire"), 1);
-    assert!(!l.heartbeat(la, 1_600, 1_000).expect("heartbeat"), "an expired lease is gone");
+    assert!(!l.heartbeat("slow", la, 1_600, 1_000).expect("heartbeat"), "an expired lease is gone");
     let (a2, la2) = lease(&mut l, "fast", 1_600);
     assert_eq!(a2, a, "the expired job is leased again first");
     assert_ne!(la2, la);
@@ -114,7 +115,9 @@ fn reopening_resumes_the_run_and_refuses_another_one() {
     let (mut l, opened) = Ledger::open(&path, "run", "h", &jobs(3)).expect("reopen");
     assert_eq!(opened, Opened::Resumed { committed: 1, requeued: 1 });
     assert_eq!(l.counts().expect("counts").pending, 2);
-    assert_eq!(lease(&mut l, "w", 0).0, "job-000001");
+    let (next, lease_id) = lease(&mut l, "w", 0);
+    assert_eq!(next, "job-000001");
+    assert!(lease_id > 1 << 32, "a resumed ledger leases in a new epoch: {lease_id}");
     drop(l);
     for (run, hash) in [("other", "h"), ("run", "other-config")] {
         match Ledger::open(&path, run, hash, &jobs(3)) {

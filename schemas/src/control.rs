@@ -149,6 +149,35 @@ pub enum CommitReply {
     },
 }
 
+/// Worker → coordinator: I am still working on this lease.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HeartbeatRequest {
+    /// Worker id.
+    pub worker_id: String,
+    /// Lease id from the claim.
+    pub lease_id: u64,
+}
+
+/// Coordinator → worker: the answer to a heartbeat.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum HeartbeatReply {
+    /// The lease is held until the new deadline.
+    Held {
+        /// New deadline, Unix milliseconds.
+        deadline_unix_ms: u64,
+    },
+    /// The lease is gone (expired and handed out again, or the job is committed): stop working
+    /// on it.
+    Lost,
+    /// The request was refused.
+    Refused {
+        /// Why.
+        reason: String,
+    },
+}
+
 /// Coordinator → anyone: progress of the run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

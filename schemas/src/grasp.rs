@@ -241,6 +241,55 @@ pub fn grasp_schema() -> Schema {
 }
 
 impl GraspRow {
+    /// A row of one attempt with no hand poses yet, every energy 0 and the simulation columns
+    /// empty: the start of every row, filled in with struct-update syntax.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        run_id: &str,
+        job_id: &str,
+        worker_id: &str,
+        scene_id: &str,
+        attempt_index: u32,
+        seed: u64,
+        hand: &str,
+        mode: ContactMode,
+        prior_method: PriorMethod,
+    ) -> GraspRow {
+        GraspRow {
+            run_id: run_id.into(),
+            job_id: job_id.into(),
+            worker_id: worker_id.into(),
+            scene_id: scene_id.into(),
+            attempt_index,
+            seed,
+            hand: hand.into(),
+            mode,
+            prior_method,
+            right: None,
+            left: None,
+            energy_total: 0.0,
+            energy_force_closure: 0.0,
+            energy_contact_distance: 0.0,
+            energy_penetration: 0.0,
+            energy_self_penetration: 0.0,
+            energy_table: 0.0,
+            energy_joint_limits: 0.0,
+            fc_residual: 0.0,
+            max_penetration_m: 0.0,
+            max_contact_distance_m: 0.0,
+            iterations: 0,
+            optimize_time_s: 0.0,
+            simulated: false,
+            success: None,
+            failure_reason: None,
+            lift_height_m: None,
+            position_deviation_m: None,
+            rotation_deviation_deg: None,
+            initial_penetration_m: None,
+            sim_time_s: None,
+        }
+    }
+
     /// Converts rows to one record batch of [`grasp_schema`].
     pub fn to_batch(rows: &[GraspRow]) -> RecordBatch {
         let s = |f: &dyn Fn(&GraspRow) -> &str| -> ArrayRef {

@@ -13,8 +13,8 @@ mod shm;
 mod stats;
 
 pub use control::{
-    ClaimReply, ClaimRequest, CommitReply, CommitRequest, ControlError, Envelope, Job, StatusReply,
-    decode_envelope,
+    ClaimReply, ClaimRequest, CommitReply, CommitRequest, ControlError, Envelope, HeartbeatReply,
+    HeartbeatRequest, Job, StatusReply, decode_envelope,
 };
 pub use grasp::{FailureReason, GraspRow, GraspSchemaError, HandPose, grasp_schema};
 pub use mode::{ContactMode, PriorMethod};

@@ -89,6 +89,67 @@ pub fn write_grasps(path: &Path, rows: &[GraspRow], meta: &GraspFileMeta) -> std
     std::fs::rename(&tmp, path)
 }
 
+/// What a shard holds, as checked without decoding its rows.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ShardSummary {
+    /// Rows in the file.
+    pub rows: u64,
+    /// The distinct job ids of its rows.
+    pub job_ids: std::collections::BTreeSet<String>,
+}
+
+/// Checks a grasp file cheaply: it is Parquet, a grasp file of this schema version with the
+/// grasp columns, and returns its row count and the job ids of its rows (only that column is
+/// decoded). A truncated or corrupt file is an error.
+pub fn inspect_grasps(path: &Path) -> Result<ShardSummary, GraspFileError> {
+    let file = File::open(path).map_err(|source| GraspFileError::Io { path: path.to_owned(), source })?;
+    let parquet = |e: parquet::errors::ParquetError| GraspFileError::Parquet {
+        path: path.to_owned(),
+        message: e.to_string(),
+    };
+    let schema_err = |message: String| GraspFileError::Schema { path: path.to_owned(), message };
+    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(parquet)?;
+    let md = builder.schema().metadata();
+    if md.get("hugs.table").map(String::as_str) != Some("grasps") {
+        return Err(schema_err("not a grasp file (the metadata key `hugs.table` is not `grasps`)".into()));
+    }
+    if md.get("hugs.schema_version") != Some(&hugs_schemas::SCHEMA_VERSION.to_string()) {
+        return Err(schema_err(format!("not written with grasp schema v{}", hugs_schemas::SCHEMA_VERSION)));
+    }
+    let expected = grasp_schema();
+    for field in expected.fields() {
+        match builder.schema().field_with_name(field.name()) {
+            Ok(f) if f.data_type() == field.data_type() => {}
+            _ => return Err(schema_err(format!("column `{}` is missing or has another type", field.name()))),
+        }
+    }
+    let rows = builder.metadata().file_metadata().num_rows() as u64;
+    let index = builder.schema().index_of("job_id").map_err(|e| schema_err(e.to_string()))?;
+    let mask = parquet::arrow::ProjectionMask::roots(builder.parquet_schema(), [index]);
+    let reader = builder.with_projection(mask).with_batch_size(65_536).build().map_err(parquet)?;
+    let mut job_ids = std::collections::BTreeSet::new();
+    let mut seen = 0u64;
+    for batch in reader {
+        let batch =
+            batch.map_err(|e| GraspFileError::Parquet { path: path.to_owned(), message: e.to_string() })?;
+        let col = batch
+            .column(0)
+            .as_any()
+            .downcast_ref::<arrow::array::StringArray>()
+            .ok_or_else(|| schema_err("column `job_id` is not text".into()))?;
+        seen += arrow::array::Array::len(col) as u64;
+        for v in col.iter().flatten() {
+            if !job_ids.contains(v) {
+                job_ids.insert(v.to_string());
+            }
+        }
+    }
+    if seen != rows {
+        return Err(schema_err(format!("the footer says {rows} rows, the file holds {seen}")));
+    }
+    Ok(ShardSummary { rows, job_ids })
+}
+
 /// Reads a grasp file: every row and the metadata.
 pub fn read_grasps(path: &Path) -> Result<(Vec<GraspRow>, GraspFileMeta), GraspFileError> {
     let file = File::open(path).map_err(|source| GraspFileError::Io { path: path.to_owned(), source })?;

@@ -752,15 +752,6 @@ pub fn optimize_attempt(
     };
     let family = list[0].name().split('-').next().unwrap_or(list[0].name()).to_string();
     let row = GraspRow {
-        run_id: String::new(),
-        job_id: String::new(),
-        worker_id: String::new(),
-        scene_id: key.scene_id.clone(),
-        attempt_index: key.attempt,
-        seed,
-        hand: family,
-        mode,
-        prior_method: PriorMethod::HeurFix,
         right,
         left,
         energy_total: terms.total(),
@@ -775,14 +766,7 @@ pub fn optimize_attempt(
         max_contact_distance_m: quality.max_contact_distance,
         iterations,
         optimize_time_s: start.elapsed().as_secs_f64(),
-        simulated: false,
-        success: None,
-        failure_reason: None,
-        lift_height_m: None,
-        position_deviation_m: None,
-        rotation_deviation_deg: None,
-        initial_penetration_m: None,
-        sim_time_s: None,
+        ..GraspRow::new("", "", "", &key.scene_id, key.attempt, seed, &family, mode, PriorMethod::HeurFix)
     };
     Ok(Attempt { row, quality, converged, qp_solves: energy.qp_solves() - solves0, initial_energy })
 }

@@ -1,0 +1,448 @@
+//! The control plane over Zenoh: the coordinator answers queries on `hugs/<run>/claim`,
+//! `hugs/<run>/commit`, `hugs/<run>/heartbeat` and `hugs/<run>/status` from its [`Ledger`], and
+//! watches the workers' liveliness tokens `hugs/<run>/workers/<worker id>`; [`ControlClient`] is
+//! the workers' side.
+//!
+//! Every message is a JSON [`Envelope`] with the schema version. A malformed message or one of
+//! another version gets a `refused` reply with the reason; nothing a peer sends stops the server.
+//! A commit is answered only after the ledger recorded it, and only for a shard that lies inside
+//! the run's output directory, exists, has the sha256 the message names, reads as a grasp file and
+//! holds the rows it claims.
+
+use std::path::{Component, Path, PathBuf};
+use std::sync::mpsc;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use hugs_schemas::{
+    ClaimReply, ClaimRequest, CommitReply, CommitRequest, ControlError, Envelope, HeartbeatReply,
+    HeartbeatRequest, StatusReply, decode_envelope,
+};
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+use sha2::{Digest, Sha256};
+use zenoh::Wait;
+use zenoh::query::Query;
+use zenoh::sample::SampleKind;
+
+use crate::ledger::{Claim, CommitRecord, Committed, Ledger, LedgerError};
+
+/// What can go wrong in the control plane.
+#[derive(Debug, thiserror::Error)]
+pub enum ControlPlaneError {
+    /// Zenoh failed (configuration, session, declaration, query).
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+    /// The ledger failed.
+    #[error(transparent)]
+    Ledger(#[from] LedgerError),
+    /// A reply did not decode.
+    #[error(transparent)]
+    Message(#[from] ControlError),
+    /// No coordinator answered.
+    #[error("no reply on {key} within {timeout:?}: is the coordinator running and reachable?")]
+    NoReply {
+        /// The key.
+        key: String,
+        /// How long the query waited.
+        timeout: Duration,
+    },
+}
+
+fn zerr(e: impl std::fmt::Display) -> ControlPlaneError {
+    ControlPlaneError::Zenoh(e.to_string())
+}
+
+/// A Zenoh configuration for the factory: peer mode, the given endpoints, multicast and gossip
+/// scouting off (explicit endpoints only).
+pub fn zenoh_config(listen: &[String], connect: &[String]) -> Result<zenoh::Config, ControlPlaneError> {
+    let mut c = zenoh::Config::default();
+    let json = |v: &[String]| serde_json::to_string(v).expect("strings serialize");
+    c.insert_json5("mode", r#""peer""#).map_err(zerr)?;
+    c.insert_json5("listen/endpoints", &json(listen)).map_err(zerr)?;
+    c.insert_json5("connect/endpoints", &json(connect)).map_err(zerr)?;
+    c.insert_json5("scouting/multicast/enabled", "false").map_err(zerr)?;
+    c.insert_json5("scouting/gossip/enabled", "false").map_err(zerr)?;
+    Ok(c)
+}
+
+/// The key of a control message kind in run `run`.
+pub fn key(run: &str, kind: &str) -> String {
+    format!("hugs/{run}/{kind}")
+}
+
+/// Unix time, milliseconds.
+pub fn now_ms() -> u64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_millis() as u64).unwrap_or(0)
+}
+
+fn encode<T: Serialize>(body: T) -> Vec<u8> {
+    serde_json::to_vec(&Envelope::new(body)).expect("control messages serialize")
+}
+
+/// Settings of the coordinator's server.
+#[derive(Clone, Debug)]
+pub struct ServerConfig {
+    /// Run id.
+    pub run_id: String,
+    /// The run's output directory; commits must name shards inside it.
+    pub out_dir: PathBuf,
+    /// Lease duration, ms (heartbeats extend it).
+    pub lease_ms: u64,
+}
+
+enum Event {
+    Claim(Query),
+    /// A commit whose message decoded and whose shard checked out (see `Server::start`).
+    Commit(Query, CommitRequest),
+    Heartbeat(Query),
+    Status(Query),
+    WorkerGone(String),
+    Stop,
+}
+
+/// A running coordinator: its queryables and liveliness subscriber feed one thread that owns the
+/// ledger. Dropping it (or [`Server::stop`]) ends the thread.
+pub struct Server {
+    tx: mpsc::Sender<Event>,
+    thread: Option<std::thread::JoinHandle<Result<(), ControlPlaneError>>>,
+    _queryables: Vec<zenoh::query::Queryable<()>>,
+    _liveliness: zenoh::pubsub::Subscriber<()>,
+}
+
+impl Server {
+    /// Serves `ledger` on `session` until stopped.
+    pub fn start(
+        session: &zenoh::Session,
+        ledger: Ledger,
+        config: ServerConfig,
+    ) -> Result<Server, ControlPlaneError> {
+        let (tx, rx) = mpsc::channel::<Event>();
+        let mut queryables = Vec::new();
+        // Commits are decoded and their shards checked (sha256, Parquet, rows) in Zenoh's
+        // callback threads, in parallel; only checked commits reach the ledger thread.
+        let tx_commit = tx.clone();
+        let out_dir = config.out_dir.clone();
+        queryables.push(
+            session
+                .declare_queryable(key(&config.run_id, "commit"))
+                .callback(move |query| {
+                    let checked = decode_envelope::<CommitRequest>(&payload(&query), "commit")
+                        .map_err(|e| e.to_string())
+                        .and_then(|req| check_shard(&out_dir, &req).map(|()| req));
+                    match checked {
+                        Ok(req) => {
+                            let _ = tx_commit.send(Event::Commit(query, req));
+                        }
+                        Err(reason) => reply(&query, encode(CommitReply::Refused { reason })),
+                    }
+                })
+                .wait()
+                .map_err(zerr)?,
+        );
+        for (kind, make) in [
+            ("claim", Event::Claim as fn(Query) -> Event),
+            ("heartbeat", Event::Heartbeat as fn(Query) -> Event),
+            ("status", Event::Status as fn(Query) -> Event),
+        ] {
+            let tx = tx.clone();
+            let q = session
+                .declare_queryable(key(&config.run_id, kind))
+                .callback(move |query| {
+                    let _ = tx.send(make(query));
+                })
+                .wait()
+                .map_err(zerr)?;
+            queryables.push(q);
+        }
+        let tx_live = tx.clone();
+        let prefix = format!("hugs/{}/workers/", config.run_id);
+        let liveliness = session
+            .liveliness()
+            .declare_subscriber(format!("{prefix}*"))
+            .callback(move |sample| {
+                if sample.kind() == SampleKind::Delete {
+                    let worker = sample.key_expr().as_str().trim_start_matches(&prefix).to_string();
+                    let _ = tx_live.send(Event::WorkerGone(worker));
+                }
+            })
+            .wait()
+            .map_err(zerr)?;
+        let thread = std::thread::Builder::new()
+            .name("hugs-coordinator".into())
+            .spawn(move || serve(ledger, &config, &rx))
+            .map_err(|e| ControlPlaneError::Zenoh(format!("cannot start the server thread: {e}")))?;
+        Ok(Server { tx, thread: Some(thread), _queryables: queryables, _liveliness: liveliness })
+    }
+
+    /// Waits until the server thread ends (it ends on its own only on a ledger error) and returns
+    /// what ended it.
+    pub fn join(mut self) -> Result<(), ControlPlaneError> {
+        match self.thread.take().map(std::thread::JoinHandle::join) {
+            Some(Ok(r)) => r,
+            Some(Err(_)) => Err(ControlPlaneError::Zenoh("the server thread panicked".into())),
+            None => Ok(()),
+        }
+    }
+
+    /// Stops the server and returns what ended it.
+    pub fn stop(mut self) -> Result<(), ControlPlaneError> {
+        let _ = self.tx.send(Event::Stop);
+        match self.thread.take().map(std::thread::JoinHandle::join) {
+            Some(Ok(r)) => r,
+            Some(Err(_)) => Err(ControlPlaneError::Zenoh("the server thread panicked".into())),
+            None => Ok(()),
+        }
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.tx.send(Event::Stop);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+fn reply(query: &Query, bytes: Vec<u8>) {
+    if let Err(e) = query.reply(query.key_expr().clone(), bytes).wait() {
+        tracing::warn!(key = %query.key_expr(), "reply failed: {e}");
+    }
+}
+
+fn payload(query: &Query) -> Vec<u8> {
+    query.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default()
+}
+
+fn serve(
+    mut ledger: Ledger,
+    config: &ServerConfig,
+    rx: &mpsc::Receiver<Event>,
+) -> Result<(), ControlPlaneError> {
+    loop {
+        let first = match rx.recv_timeout(Duration::from_millis(250)) {
+            Ok(e) => e,
+            Err(mpsc::RecvTimeoutError::Timeout) => {
+                let n = ledger.expire(now_ms())?;
+                if n > 0 {
+                    tracing::info!(expired = n, "leases expired; jobs back in the queue");
+                }
+                continue;
+            }
+            Err(mpsc::RecvTimeoutError::Disconnected) => return Ok(()),
+        };
+        // Everything queued behind it too: the commits of one batch share one disk wait (group
+        // commit), and each is answered only after that transaction is on disk.
+        let mut events = vec![first];
+        while let Ok(e) = rx.try_recv() {
+            events.push(e);
+        }
+        let mut commits = Vec::new();
+        let mut stop = false;
+        for event in events {
+            match event {
+                Event::Commit(q, req) => commits.push((q, req)),
+                Event::Stop => stop = true,
+                other => handle(&mut ledger, config, other)?,
+            }
+        }
+        answer_commits(&mut ledger, commits)?;
+        if stop {
+            return Ok(());
+        }
+    }
+}
+
+fn answer_commits(
+    ledger: &mut Ledger,
+    commits: Vec<(Query, CommitRequest)>,
+) -> Result<(), ControlPlaneError> {
+    if commits.is_empty() {
+        return Ok(());
+    }
+    let records: Vec<CommitRecord> = commits
+        .iter()
+        .map(|(_, r)| CommitRecord {
+            shard_path: r.shard_path.clone(),
+            shard_sha256: r.shard_sha256.clone(),
+            rows: r.rows,
+            stats: r.stats.clone(),
+        })
+        .collect();
+    let batch: Vec<(&str, u64, &CommitRecord)> =
+        commits.iter().zip(&records).map(|((_, r), rec)| (r.job_id.as_str(), r.lease_id, rec)).collect();
+    let answers = ledger.commit_many(&batch)?;
+    for ((q, req), answer) in commits.iter().zip(answers) {
+        let body = match answer {
+            Ok(Committed::Recorded | Committed::AlreadyRecorded) => CommitReply::Committed,
+            Ok(Committed::RecordedLate) => {
+                tracing::info!(job = req.job_id, "late commit of a re-leased job recorded");
+                CommitReply::Committed
+            }
+            Err(refused) => CommitReply::Refused { reason: refused.to_string() },
+        };
+        reply(q, encode(body));
+    }
+    Ok(())
+}
+
+/// Handles one event other than a commit or `Stop`.
+fn handle(ledger: &mut Ledger, config: &ServerConfig, event: Event) -> Result<(), ControlPlaneError> {
+    match event {
+        Event::Stop | Event::Commit(..) => {}
+        Event::WorkerGone(worker) => {
+            let n = ledger.release_worker(&worker)?;
+            tracing::info!(worker, requeued = n, "worker's liveliness token is gone");
+        }
+        Event::Claim(q) => {
+            let answer = match decode_envelope::<ClaimRequest>(&payload(&q), "claim") {
+                Err(e) => ClaimReply::Refused { reason: e.to_string() },
+                Ok(req) => match ledger.claim(&req.worker_id, now_ms(), config.lease_ms)? {
+                    Claim::Leased(l) => {
+                        ClaimReply::Job { job: l.job, lease_id: l.lease_id, deadline_unix_ms: l.deadline_ms }
+                    }
+                    Claim::NoneYet => ClaimReply::NoneYet,
+                    Claim::Finished => ClaimReply::Finished,
+                },
+            };
+            reply(&q, encode(answer));
+        }
+        Event::Heartbeat(q) => {
+            let answer = match decode_envelope::<HeartbeatRequest>(&payload(&q), "heartbeat") {
+                Err(e) => HeartbeatReply::Refused { reason: e.to_string() },
+                Ok(req) => {
+                    let now = now_ms();
+                    if ledger.heartbeat(&req.worker_id, req.lease_id, now, config.lease_ms)? {
+                        HeartbeatReply::Held { deadline_unix_ms: now + config.lease_ms }
+                    } else {
+                        HeartbeatReply::Lost
+                    }
+                }
+            };
+            reply(&q, encode(answer));
+        }
+        Event::Status(q) => {
+            let c = ledger.counts()?;
+            let stats = ledger.committed()?.into_iter().flat_map(|j| j.record.stats).collect();
+            let answer = StatusReply {
+                run_id: config.run_id.clone(),
+                jobs_total: c.total(),
+                jobs_pending: c.pending,
+                jobs_leased: c.leased,
+                jobs_committed: c.committed,
+                stats,
+            };
+            reply(&q, encode(answer));
+        }
+    }
+    Ok(())
+}
+
+/// sha256 of a file, hex.
+pub fn sha256_file(path: &Path) -> std::io::Result<String> {
+    let mut f = std::fs::File::open(path)?;
+    let mut h = Sha256::new();
+    std::io::copy(&mut f, &mut h)?;
+    Ok(h.finalize().iter().map(|b| format!("{b:02x}")).collect())
+}
+
+/// Checks a commit's shard: a relative path without `..` inside `out_dir`, an existing file with
+/// the named sha256 that reads as a grasp file with the named number of rows, all of the job.
+pub fn check_shard(out_dir: &Path, req: &CommitRequest) -> Result<(), String> {
+    let rel = Path::new(&req.shard_path);
+    if rel.is_absolute() || rel.components().any(|c| !matches!(c, Component::Normal(_))) {
+        return Err(format!(
+            "shard path `{}` must be relative to the run directory, without `..`",
+            req.shard_path
+        ));
+    }
+    let path = out_dir.join(rel);
+    let root =
+        std::fs::canonicalize(out_dir).map_err(|e| format!("run directory {}: {e}", out_dir.display()))?;
+    let full = std::fs::canonicalize(&path).map_err(|e| format!("shard {}: {e}", path.display()))?;
+    if !full.starts_with(&root) {
+        return Err(format!("shard {} lies outside the run directory", path.display()));
+    }
+    let sha = sha256_file(&full).map_err(|e| format!("shard {}: {e}", path.display()))?;
+    if sha != req.shard_sha256 {
+        return Err(format!(
+            "shard {} has sha256 {sha}, the commit names {}",
+            path.display(),
+            req.shard_sha256
+        ));
+    }
+    let (rows, _) = hugs_optim::read_grasps(&full).map_err(|e| e.to_string())?;
+    if rows.len() as u64 != req.rows {
+        return Err(format!(
+            "shard {} holds {} rows, the commit names {}",
+            path.display(),
+            rows.len(),
+            req.rows
+        ));
+    }
+    if let Some(r) = rows.iter().find(|r| r.job_id != req.job_id) {
+        return Err(format!("shard {} holds a row of job {}, not {}", path.display(), r.job_id, req.job_id));
+    }
+    Ok(())
+}
+
+/// The workers' side of the control plane.
+pub struct ControlClient {
+    session: zenoh::Session,
+    run_id: String,
+    timeout: Duration,
+}
+
+impl ControlClient {
+    /// A client of run `run_id` on `session`; queries wait up to `timeout` for the coordinator.
+    pub fn new(session: zenoh::Session, run_id: &str, timeout: Duration) -> Self {
+        Self { session, run_id: run_id.into(), timeout }
+    }
+
+    /// The session (for liveliness tokens).
+    pub fn session(&self) -> &zenoh::Session {
+        &self.session
+    }
+
+    /// Sends raw bytes to `kind` and returns the raw reply (for tests of bad input).
+    pub fn raw(&self, kind: &str, bytes: Vec<u8>) -> Result<Vec<u8>, ControlPlaneError> {
+        let key = key(&self.run_id, kind);
+        let replies = self.session.get(&key).payload(bytes).timeout(self.timeout).wait().map_err(zerr)?;
+        match replies.recv() {
+            Ok(reply) => match reply.result() {
+                Ok(sample) => Ok(sample.payload().to_bytes().into_owned()),
+                Err(e) => Err(ControlPlaneError::Zenoh(format!("{key}: error reply: {e:?}"))),
+            },
+            Err(_) => Err(ControlPlaneError::NoReply { key, timeout: self.timeout }),
+        }
+    }
+
+    fn call<Req: Serialize, Rep: DeserializeOwned>(
+        &self,
+        kind: &'static str,
+        req: Req,
+    ) -> Result<Rep, ControlPlaneError> {
+        let bytes = self.raw(kind, encode(req))?;
+        Ok(decode_envelope(&bytes, kind)?)
+    }
+
+    /// Asks for a job.
+    pub fn claim(&self, worker_id: &str) -> Result<ClaimReply, ControlPlaneError> {
+        self.call("claim", ClaimRequest { worker_id: worker_id.into() })
+    }
+
+    /// Reports a job's shard; returns after the coordinator recorded (or refused) it.
+    pub fn commit(&self, req: CommitRequest) -> Result<CommitReply, ControlPlaneError> {
+        self.call("commit", req)
+    }
+
+    /// Extends a lease.
+    pub fn heartbeat(&self, worker_id: &str, lease_id: u64) -> Result<HeartbeatReply, ControlPlaneError> {
+        self.call("heartbeat", HeartbeatRequest { worker_id: worker_id.into(), lease_id })
+    }
+
+    /// The run's progress.
+    pub fn status(&self) -> Result<StatusReply, ControlPlaneError> {
+        self.call("status", ())
+    }
+}

@@ -1,0 +1,215 @@
+//! The coordinator as a real process serving real Zenoh sessions on loopback: claims in order,
+//! commits checked against the shard on disk and recorded before the reply, garbage and other
+//! versions refused while it keeps serving, a vanished worker's job requeued, and a SIGKILLed
+//! coordinator resumed from its ledger (a changed shard is redone).
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use hugs_coordinator::control::{ControlClient, sha256_file, zenoh_config};
+use hugs_e2e::bin;
+use hugs_optim::{GraspFileMeta, write_grasps};
+use hugs_schemas::{
+    ClaimReply, CommitReply, CommitRequest, ContactMode, GraspRow, HandPose, HeartbeatReply, Job, PriorMethod,
+};
+use zenoh::Wait;
+
+/// The coordinator process; killed by PID when dropped.
+struct Coordinator(Child);
+
+impl Drop for Coordinator {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").expect("bind").local_addr().expect("addr").port()
+}
+
+fn start(scenes: &Path, run: &Path, endpoint: &str) -> Coordinator {
+    let child = Command::new(bin("hugs"))
+        .args(["coordinator", "--scenes"])
+        .arg(scenes)
+        .arg("--out")
+        .arg(run)
+        .args(["--listen", endpoint, "--run-id", "e2e", "--job-size", "3", "--max-scenes", "9"])
+        .args(["--modes", "single-three", "--budget", "2", "--lease-s", "600"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("coordinator starts");
+    Coordinator(child)
+}
+
+fn client(endpoint: &str) -> ControlClient {
+    let session =
+        zenoh::open(zenoh_config(&[], &[endpoint.to_string()]).expect("config")).wait().expect("session");
+    let c = ControlClient::new(session, "e2e", Duration::from_secs(2));
+    let t0 = Instant::now();
+    while c.status().is_err() {
+        assert!(t0.elapsed() < Duration::from_secs(30), "the coordinator never answered");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    c
+}
+
+fn row(job: &Job, scene: &str, attempt: u32) -> GraspRow {
+    let pose = HandPose {
+        pregrasp_wrist: [0.0, 0.0, 0.1, 1.0, 0.0, 0.0, 0.0],
+        grasp_wrist: [0.0, 0.0, 0.09, 1.0, 0.0, 0.0, 0.0],
+        squeeze_wrist: [0.0, 0.0, 0.09, 1.0, 0.0, 0.0, 0.0],
+        pregrasp_qpos: vec![0.0; 24],
+        grasp_qpos: vec![0.1; 24],
+        squeeze_qpos: vec![0.2; 24],
+    };
+    GraspRow {
+        right: Some(pose),
+        ..GraspRow::new(
+            &job.run_id,
+            &job.job_id,
+            "w1",
+            scene,
+            attempt,
+            1,
+            "shadow",
+            ContactMode::SingleThree,
+            PriorMethod::HeurFix,
+        )
+    }
+}
+
+/// Writes the job's shard (one row per budgeted attempt) and returns its commit.
+fn shard(run: &Path, job: &Job, lease_id: u64) -> CommitRequest {
+    let rows: Vec<GraspRow> = job
+        .scene_ids
+        .iter()
+        .flat_map(|s| (0..job.budget_per_scene).map(move |a| (s, a)))
+        .map(|(s, a)| row(job, s, a))
+        .collect();
+    let rel = format!("grasps/part-{}.parquet", job.job_id);
+    write_grasps(&run.join(&rel), &rows, &GraspFileMeta::default()).expect("shard written");
+    CommitRequest {
+        worker_id: "w1".into(),
+        job_id: job.job_id.clone(),
+        lease_id,
+        shard_path: rel.clone(),
+        shard_sha256: sha256_file(&run.join(&rel)).expect("sha"),
+        rows: rows.len() as u64,
+        stats: Vec::new(),
+    }
+}
+
+fn claim(c: &ControlClient, worker: &str) -> (Job, u64) {
+    match c.claim(worker).expect("claim") {
+        ClaimReply::Job { job, lease_id, .. } => (job, lease_id),
+        other => panic!("expected a job, got {other:?}"),
+    }
+}
+
+fn refused(bytes: &[u8]) -> String {
+    let text = String::from_utf8_lossy(bytes).into_owned();
+    assert!(text.contains("\"refused\""), "not refused: {text}");
+    text
+}
+
+#[test]
+fn the_coordinator_serves_checks_commits_refuses_garbage_and_resumes() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let scenes = dir.path().join("scenes.parquet");
+    let out = Command::new(bin("hugs"))
+        .args(["scenes", "build", "--objects", "builtin:2", "--out"])
+        .arg(&scenes)
+        .arg("--objects-dir")
+        .arg(dir.path().join("objects"))
+        .output()
+        .expect("hugs runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let run: PathBuf = dir.path().join("run");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let coordinator = start(&scenes, &run, &endpoint);
+    let c = client(&endpoint);
+    let s = c.status().expect("status");
+    assert_eq!((s.jobs_total, s.jobs_pending), (3, 3));
+
+    // Jobs in order; heartbeats hold the lease; a checked commit is recorded, twice is fine.
+    let (j0, l0) = claim(&c, "w1");
+    assert_eq!(j0.job_id, "job-000000");
+    assert_eq!(j0.scene_ids.len(), 3);
+    assert!(matches!(c.heartbeat("w1", l0).expect("heartbeat"), HeartbeatReply::Held { .. }));
+    let commit = shard(&run, &j0, l0);
+    assert_eq!(c.commit(commit.clone()).expect("commit"), CommitReply::Committed);
+    assert_eq!(c.commit(commit.clone()).expect("again"), CommitReply::Committed);
+    assert_eq!(c.heartbeat("w1", l0).expect("heartbeat"), HeartbeatReply::Lost);
+
+    // Bad commits: path traversal, wrong sha256, wrong row count, a shard of another job.
+    let (j1, l1) = claim(&c, "w1");
+    let good = shard(&run, &j1, l1);
+    for (what, bad, needle) in [
+        ("traversal", CommitRequest { shard_path: "../../etc/passwd".into(), ..good.clone() }, ".."),
+        ("sha", CommitRequest { shard_sha256: "00".into(), ..good.clone() }, "sha256"),
+        ("rows", CommitRequest { rows: good.rows + 1, ..good.clone() }, "rows"),
+        (
+            "other job",
+            CommitRequest {
+                shard_path: commit.shard_path.clone(),
+                shard_sha256: commit.shard_sha256.clone(),
+                rows: commit.rows,
+                ..good.clone()
+            },
+            "job",
+        ),
+    ] {
+        match c.commit(bad).expect("reply") {
+            CommitReply::Refused { reason } => assert!(reason.contains(needle), "{what}: {reason}"),
+            CommitReply::Committed => panic!("{what}: a bad commit was recorded"),
+        }
+    }
+    // Garbage and another version on every key: refused, and the coordinator keeps serving.
+    for kind in ["claim", "commit", "heartbeat"] {
+        refused(&c.raw(kind, b"\xff\xfe not json".to_vec()).expect("reply"));
+        refused(&c.raw(kind, br#"{"schema_version":1,"body":{"nonsense":true}}"#.to_vec()).expect("reply"));
+        let text = refused(&c.raw(kind, br#"{"schema_version":99,"body":{}}"#.to_vec()).expect("reply"));
+        assert!(text.contains("v99") && text.contains("v1"), "{text}");
+    }
+    assert_eq!(c.status().expect("status").jobs_committed, 1);
+
+    // A worker whose session (and liveliness token) goes away gets its job taken back.
+    {
+        let w2 = client(&endpoint);
+        let _token = w2.session().liveliness().declare_token("hugs/e2e/workers/w2").wait().expect("token");
+        let (j2, _) = claim(&w2, "w2");
+        assert_eq!(j2.job_id, "job-000002");
+        w2.session().close().wait().expect("close");
+    }
+    let t0 = Instant::now();
+    loop {
+        let s = c.status().expect("status");
+        if s.jobs_leased == 1 {
+            break; // only w1's job-000001 is still leased
+        }
+        assert!(t0.elapsed() < Duration::from_secs(20), "w2's lease was never released: {s:?}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+
+    // SIGKILL the coordinator; the rerun resumes: job-000000 stays committed, leases come back.
+    drop(coordinator);
+    // Meanwhile job-000000's shard is damaged: the resumed coordinator must redo that job.
+    let damaged = run.join(&commit.shard_path);
+    let bytes = std::fs::read(&damaged).expect("read");
+    std::fs::write(&damaged, &bytes[..bytes.len() / 2]).expect("truncate");
+    let _coordinator = start(&scenes, &run, &endpoint);
+    let c = client(&endpoint);
+    let s = c.status().expect("status");
+    assert_eq!((s.jobs_committed, s.jobs_leased, s.jobs_pending), (0, 0, 3), "{s:?}");
+    // Finish the run.
+    for expected in ["job-000000", "job-000001", "job-000002"] {
+        let (job, lease) = claim(&c, "w1");
+        assert_eq!(job.job_id, expected);
+        assert_eq!(c.commit(shard(&run, &job, lease)).expect("commit"), CommitReply::Committed);
+    }
+    assert_eq!(c.claim("w1").expect("claim"), ClaimReply::Finished);
+    assert_eq!(c.status().expect("status").jobs_committed, 3);
+}
