@@ -219,16 +219,19 @@ fn serve(
     config: &ServerConfig,
     rx: &mpsc::Receiver<Event>,
 ) -> Result<(), ControlPlaneError> {
+    let mut last_expiry = std::time::Instant::now();
     loop {
+        // Expired leases go back at least every 250 ms, busy or not.
+        if last_expiry.elapsed() >= Duration::from_millis(250) {
+            last_expiry = std::time::Instant::now();
+            let n = ledger.expire(now_ms())?;
+            if n > 0 {
+                tracing::info!(expired = n, "leases expired; jobs back in the queue");
+            }
+        }
         let first = match rx.recv_timeout(Duration::from_millis(250)) {
             Ok(e) => e,
-            Err(mpsc::RecvTimeoutError::Timeout) => {
-                let n = ledger.expire(now_ms())?;
-                if n > 0 {
-                    tracing::info!(expired = n, "leases expired; jobs back in the queue");
-                }
-                continue;
-            }
+            Err(mpsc::RecvTimeoutError::Timeout) => continue,
             Err(mpsc::RecvTimeoutError::Disconnected) => return Ok(()),
         };
         // Everything queued behind it too: the commits of one batch share one disk wait (group
