@@ -30,13 +30,17 @@ fn free_port() -> u16 {
 }
 
 fn start(scenes: &Path, run: &Path, endpoint: &str) -> Coordinator {
+    start_with_lease(scenes, run, endpoint, 600)
+}
+
+fn start_with_lease(scenes: &Path, run: &Path, endpoint: &str, lease_s: u64) -> Coordinator {
     let child = Command::new(bin("hugs"))
         .args(["coordinator", "--scenes"])
         .arg(scenes)
         .arg("--out")
         .arg(run)
         .args(["--listen", endpoint, "--run-id", "e2e", "--job-size", "3", "--max-scenes", "9"])
-        .args(["--modes", "single-three", "--budget", "2", "--lease-s", "600"])
+        .args(["--modes", "single-three", "--budget", "2", "--lease-s", &lease_s.to_string()])
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
@@ -115,18 +119,46 @@ fn refused(bytes: &[u8]) -> String {
     text
 }
 
-#[test]
-fn the_coordinator_serves_checks_commits_refuses_garbage_and_resumes() {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let scenes = dir.path().join("scenes.parquet");
+fn catalog(dir: &Path) -> PathBuf {
+    let scenes = dir.join("scenes.parquet");
     let out = Command::new(bin("hugs"))
         .args(["scenes", "build", "--objects", "builtin:2", "--out"])
         .arg(&scenes)
         .arg("--objects-dir")
-        .arg(dir.path().join("objects"))
+        .arg(dir.join("objects"))
         .output()
         .expect("hugs runs");
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    scenes
+}
+
+#[test]
+fn a_lease_without_heartbeats_expires_while_others_keep_the_coordinator_busy() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let scenes = catalog(dir.path());
+    let run = dir.path().join("run");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let _coordinator = start_with_lease(&scenes, &run, &endpoint, 1);
+    let c = client(&endpoint);
+    let (stale, _) = claim(&c, "silent");
+    // Keep the coordinator busy with status queries while the silent worker's lease runs out.
+    let t0 = Instant::now();
+    loop {
+        let s = c.status().expect("status");
+        if s.jobs_leased == 0 {
+            break;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(10), "the lease never expired: {s:?}");
+    }
+    assert!(t0.elapsed() >= Duration::from_millis(900), "expired before its deadline");
+    let (again, _) = claim(&c, "w1");
+    assert_eq!(again.job_id, stale.job_id, "the expired job is handed out again first");
+}
+
+#[test]
+fn the_coordinator_serves_checks_commits_refuses_garbage_and_resumes() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let scenes = catalog(dir.path());
     let run: PathBuf = dir.path().join("run");
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let coordinator = start(&scenes, &run, &endpoint);
