@@ -167,6 +167,12 @@ pub struct CommittedJob {
     pub record: CommitRecord,
 }
 
+/// Maps SQLite errors to [`LedgerError::Sqlite`] for the ledger at `path` (owning the path, so
+/// that it can be used while a transaction borrows the connection).
+fn sqlite_err(path: PathBuf) -> impl Fn(rusqlite::Error) -> LedgerError {
+    move |source| LedgerError::Sqlite { path: path.clone(), source }
+}
+
 /// (state, lease id, shard, sha256) of a job row.
 type StateRow = (String, Option<i64>, Option<String>, Option<String>);
 
@@ -200,24 +206,23 @@ impl Ledger {
     /// `config_hash`, with `jobs` as the run's jobs when it is new. Resuming: leased jobs go back
     /// to pending. Refuses a ledger of another run or configuration.
     pub fn open(path: &Path, run_id: &str, config_hash: &str, jobs: &[Job]) -> Result<(Ledger, Opened)> {
-        let err = |source| LedgerError::Sqlite { path: path.to_owned(), source };
-        let conn = Connection::open(path).map_err(err)?;
-        conn.pragma_update(None, "journal_mode", "WAL").map_err(err)?;
-        conn.pragma_update(None, "synchronous", "FULL").map_err(err)?;
-        conn.busy_timeout(std::time::Duration::from_secs(10)).map_err(err)?;
-        conn.execute_batch(SCHEMA).map_err(err)?;
+        let err = sqlite_err(path.to_owned());
+        let conn = Connection::open(path).map_err(&err)?;
+        conn.pragma_update(None, "journal_mode", "WAL").map_err(&err)?;
+        conn.pragma_update(None, "synchronous", "FULL").map_err(&err)?;
+        conn.busy_timeout(std::time::Duration::from_secs(10)).map_err(&err)?;
+        conn.execute_batch(SCHEMA).map_err(&err)?;
         let mut ledger = Ledger { conn, path: path.to_owned() };
         let opened = ledger.init(run_id, config_hash, jobs)?;
         Ok((ledger, opened))
     }
 
-    fn err(&self) -> impl Fn(rusqlite::Error) -> LedgerError + '_ {
-        move |source| LedgerError::Sqlite { path: self.path.clone(), source }
+    fn err(&self) -> impl Fn(rusqlite::Error) -> LedgerError {
+        sqlite_err(self.path.clone())
     }
 
     fn init(&mut self, run_id: &str, config_hash: &str, jobs: &[Job]) -> Result<Opened> {
-        let path = self.path.clone();
-        let err = move |source| LedgerError::Sqlite { path: path.clone(), source };
+        let err = sqlite_err(self.path.clone());
         let tx = self.conn.transaction_with_behavior(TransactionBehavior::Immediate).map_err(&err)?;
         let get = |key: &str| -> std::result::Result<Option<String>, rusqlite::Error> {
             tx.query_row("SELECT value FROM meta WHERE key = ?1", [key], |r| r.get(0)).optional()
@@ -291,8 +296,7 @@ impl Ledger {
     }
 
     fn claim_inner(&mut self, worker: &str, now_ms: u64, lease_ms: u64) -> Result<Claim> {
-        let path = self.path.clone();
-        let err = move |source| LedgerError::Sqlite { path: path.clone(), source };
+        let err = sqlite_err(self.path.clone());
         let tx = self.conn.transaction_with_behavior(TransactionBehavior::Immediate).map_err(&err)?;
         let next: Option<(String, String)> = tx
             .query_row("SELECT job_id, job FROM jobs WHERE state = 'pending' ORDER BY ord LIMIT 1", [], |r| {
@@ -384,8 +388,7 @@ impl Ledger {
         &mut self,
         commits: &[(&str, u64, &CommitRecord)],
     ) -> Result<Vec<std::result::Result<Committed, CommitRefused>>> {
-        let path = self.path.clone();
-        let err = move |source| LedgerError::Sqlite { path: path.clone(), source };
+        let err = sqlite_err(self.path.clone());
         let tx = self.conn.transaction_with_behavior(TransactionBehavior::Immediate).map_err(&err)?;
         let mut answers = Vec::with_capacity(commits.len());
         for &(job_id, lease_id, record) in commits {

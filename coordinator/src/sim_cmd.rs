@@ -20,15 +20,12 @@ use rayon::prelude::*;
 
 use crate::optimize_cmd::load_hand_reference;
 
-/// Arguments of `hugs filter`.
+/// The grasp file a simulation command reads, and how to read it.
 #[derive(Args, Debug)]
-pub struct FilterArgs {
+pub struct GraspInput {
     /// Grasp file written by `hugs optimize` (or a factory shard).
     #[arg(long = "in")]
     pub input: PathBuf,
-    /// Output grasp file with the simulation columns filled.
-    #[arg(long)]
-    pub out: PathBuf,
     /// Scene catalog to look scenes up in when the grasp file's metadata does not describe them.
     #[arg(long)]
     pub scenes: Option<PathBuf>,
@@ -37,24 +34,34 @@ pub struct FilterArgs {
     pub config: Option<PathBuf>,
 }
 
+impl GraspInput {
+    /// The lift-test settings and the file with its hands and scenes.
+    fn load(&self) -> anyhow::Result<(SimConfig, Loaded)> {
+        Ok((sim_config(self.config.as_deref())?, load(&self.input, self.scenes.as_deref())?))
+    }
+}
+
+/// Arguments of `hugs filter`.
+#[derive(Args, Debug)]
+pub struct FilterArgs {
+    #[command(flatten)]
+    pub grasps: GraspInput,
+    /// Output grasp file with the simulation columns filled.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
 /// Arguments of `hugs sim export`.
 #[derive(Args, Debug)]
 pub struct ExportArgs {
-    /// Grasp file.
-    #[arg(long = "in")]
-    pub input: PathBuf,
+    #[command(flatten)]
+    pub grasps: GraspInput,
     /// Row index (0-based) of the grasp to export.
     #[arg(long)]
     pub row: usize,
     /// Output folder: `scene.xml` and `meshes/`.
     #[arg(long)]
     pub out: PathBuf,
-    /// Scene catalog to look scenes up in when the grasp file's metadata does not describe them.
-    #[arg(long)]
-    pub scenes: Option<PathBuf>,
-    /// Lift-test settings (TOML), for the actuator gains written into the scene.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
 }
 
 fn sim_config(path: Option<&Path>) -> anyhow::Result<SimConfig> {
@@ -145,8 +152,7 @@ fn pieces_of(scene: &SceneRow) -> anyhow::Result<ConvexPieces> {
 
 /// Runs `hugs filter`.
 pub fn filter(args: FilterArgs) -> anyhow::Result<()> {
-    let config = sim_config(args.config.as_deref())?;
-    let loaded = load(&args.input, args.scenes.as_deref())?;
+    let (config, loaded) = args.grasps.load()?;
     let t0 = Instant::now();
     // Group rows by scene and hand set; one compiled scene per group.
     let mut groups: BTreeMap<(String, bool, bool), Vec<usize>> = BTreeMap::new();
@@ -214,10 +220,14 @@ pub fn filter(args: FilterArgs) -> anyhow::Result<()> {
 
 /// Runs `hugs sim export`.
 pub fn export(args: ExportArgs) -> anyhow::Result<()> {
-    let config = sim_config(args.config.as_deref())?;
-    let loaded = load(&args.input, args.scenes.as_deref())?;
+    let (config, loaded) = args.grasps.load()?;
     let Some(row) = loaded.rows.get(args.row) else {
-        bail!("{} has {} rows; --row {} is out of range", args.input.display(), loaded.rows.len(), args.row);
+        bail!(
+            "{} has {} rows; --row {} is out of range",
+            args.grasps.input.display(),
+            loaded.rows.len(),
+            args.row
+        );
     };
     let scene = loaded.scene(&row.scene_id)?;
     let pieces = pieces_of(scene)?;

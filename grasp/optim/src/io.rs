@@ -89,6 +89,31 @@ pub fn write_grasps(path: &Path, rows: &[GraspRow], meta: &GraspFileMeta) -> std
     std::fs::rename(&tmp, path)
 }
 
+fn parquet_err(path: &Path) -> impl Fn(parquet::errors::ParquetError) -> GraspFileError + '_ {
+    move |e| GraspFileError::Parquet { path: path.to_owned(), message: e.to_string() }
+}
+
+/// Opens a grasp file for reading: readable Parquet, marked as a grasp table, and not of another
+/// schema version when it names one.
+fn open_grasp_file(path: &Path) -> Result<ParquetRecordBatchReaderBuilder<File>, GraspFileError> {
+    let file = File::open(path).map_err(|source| GraspFileError::Io { path: path.to_owned(), source })?;
+    let schema_err = |message: String| GraspFileError::Schema { path: path.to_owned(), message };
+    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(parquet_err(path))?;
+    let md = builder.schema().metadata();
+    if md.get("hugs.table").map(String::as_str) != Some("grasps") {
+        return Err(schema_err("not a grasp file (the metadata key `hugs.table` is not `grasps`)".into()));
+    }
+    if let Some(v) = md.get("hugs.schema_version")
+        && v != &hugs_schemas::SCHEMA_VERSION.to_string()
+    {
+        return Err(schema_err(format!(
+            "written with grasp schema v{v}, this build reads v{}",
+            hugs_schemas::SCHEMA_VERSION
+        )));
+    }
+    Ok(builder)
+}
+
 /// What a shard holds, as checked without decoding its rows.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct ShardSummary {
@@ -102,18 +127,10 @@ pub struct ShardSummary {
 /// grasp columns, and returns its row count and the job ids of its rows (only that column is
 /// decoded). A truncated or corrupt file is an error.
 pub fn inspect_grasps(path: &Path) -> Result<ShardSummary, GraspFileError> {
-    let file = File::open(path).map_err(|source| GraspFileError::Io { path: path.to_owned(), source })?;
-    let parquet = |e: parquet::errors::ParquetError| GraspFileError::Parquet {
-        path: path.to_owned(),
-        message: e.to_string(),
-    };
+    let parquet = parquet_err(path);
     let schema_err = |message: String| GraspFileError::Schema { path: path.to_owned(), message };
-    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(parquet)?;
-    let md = builder.schema().metadata();
-    if md.get("hugs.table").map(String::as_str) != Some("grasps") {
-        return Err(schema_err("not a grasp file (the metadata key `hugs.table` is not `grasps`)".into()));
-    }
-    if md.get("hugs.schema_version") != Some(&hugs_schemas::SCHEMA_VERSION.to_string()) {
+    let builder = open_grasp_file(path)?;
+    if !builder.schema().metadata().contains_key("hugs.schema_version") {
         return Err(schema_err(format!("not written with grasp schema v{}", hugs_schemas::SCHEMA_VERSION)));
     }
     let expected = grasp_schema();
@@ -152,25 +169,10 @@ pub fn inspect_grasps(path: &Path) -> Result<ShardSummary, GraspFileError> {
 
 /// Reads a grasp file: every row and the metadata.
 pub fn read_grasps(path: &Path) -> Result<(Vec<GraspRow>, GraspFileMeta), GraspFileError> {
-    let file = File::open(path).map_err(|source| GraspFileError::Io { path: path.to_owned(), source })?;
-    let parquet = |e: parquet::errors::ParquetError| GraspFileError::Parquet {
-        path: path.to_owned(),
-        message: e.to_string(),
-    };
+    let parquet = parquet_err(path);
     let schema_err = |message: String| GraspFileError::Schema { path: path.to_owned(), message };
-    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(parquet)?;
+    let builder = open_grasp_file(path)?;
     let md = builder.schema().metadata().clone();
-    if md.get("hugs.table").map(String::as_str) != Some("grasps") {
-        return Err(schema_err("not a grasp file (the metadata key `hugs.table` is not `grasps`)".into()));
-    }
-    if let Some(v) = md.get("hugs.schema_version")
-        && v != &hugs_schemas::SCHEMA_VERSION.to_string()
-    {
-        return Err(schema_err(format!(
-            "written with grasp schema v{v}, this build reads v{}",
-            hugs_schemas::SCHEMA_VERSION
-        )));
-    }
     let mut meta = GraspFileMeta::default();
     for side in ["right", "left"] {
         if let Some(v) = md.get(&format!("joint_names_{side}")) {

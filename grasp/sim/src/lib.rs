@@ -18,12 +18,20 @@
 //!
 //! ```no_run
 //! # fn main() -> Result<(), Box<dyn std::error::Error>> {
-//! use hugs_sim::{LiftScene, SimConfig, SimHands};
-//! # let (hand, scene, pieces, row): (hugs_hand::Hand, hugs_schemas::SceneRow, hugs_sim::ConvexPieces, hugs_schemas::GraspRow) = todo!();
-//! let lift = LiftScene::build(SimHands::Single(&hand), &scene, &pieces, &SimConfig::default())?;
+//! use std::path::Path;
+//! use hugs_sim::{DecompositionParams, LiftScene, SimConfig, SimHands, convex_pieces};
+//! let hand = hugs_hand::Hand::shipped("shadow-right")?;
+//! // A file `hugs optimize` wrote; it carries its scene rows in the metadata.
+//! let (rows, meta) = hugs_optim::read_grasps(Path::new("out/grasps/box_90x60x30mm-single-three.parquet"))?;
+//! let scene = &meta.scenes[0];
+//! let (mesh, _) = hugs_scene::Mesh::load(Path::new(&scene.mesh_path))?.prepare(&scene.object_id)?;
+//! let pieces = convex_pieces(&scene.object_id, &mesh, &DecompositionParams::default())?;
+//! let lift = LiftScene::build(SimHands::Single(&hand), scene, &pieces, &SimConfig::default())?;
 //! let mut data = lift.new_data();
-//! let outcome = lift.run(&mut data, &row);
-//! println!("{:?} {:?}", outcome.success, outcome.failure);
+//! for row in &rows {
+//!     let outcome = lift.run(&mut data, row);
+//!     println!("attempt {}: {:?} {:?}", row.attempt_index, outcome.success, outcome.failure);
+//! }
 //! # Ok(()) }
 //! ```
 
