@@ -1,23 +1,15 @@
 #!/usr/bin/env bash
-# The main job on the built-in objects, on this machine. Idempotent: installs what it needs.
-# Today: builds the scene catalog of the 48 built-in objects (out/scenes.parquet, OBJ files in
-# out/objects/) and prints its summary, then optimizes 8 grasp attempts per contact mode with the
-# Shadow hand on three built-in objects (out/grasps/<object>-<mode>.parquet) and lift-tests every
-# attempt in MuJoCo (out/validated/<object>-<mode>.parquet). It grows into the full local run
-# (coordinator plus two workers) as the factory lands. Extra arguments go to `hugs scenes build`.
+# The main job on the built-in objects, on this machine: the whole factory in local mode — the
+# coordinator and two workers (each with its prior, optimizer, MuJoCo filter and sink processes)
+# over Zenoh on loopback — on a default subset of the built-in catalog (4 objects, their most
+# stable pose, 12 half-diagonals = 48 scenes, 8 attempts per scene over the four contact modes).
+# Output in out/run/: grasps/part-*.parquet, stats/*.parquet, run.toml, report.md. Idempotent:
+# installs what it needs; a second run resumes an interrupted one or says the run is finished.
+# Extra arguments go to `hugs run` (e.g. --objects builtin --max-poses 6 --budget 40 --out out/full
+# for the whole built-in catalog).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 bash scripts/setup.sh
-cargo build --release --locked --bin hugs
-./target/release/hugs scenes build --objects builtin --out out/scenes.parquet "$@"
-for object in cylinder_r30_h100mm box_90x60x30mm mug_r35_h80mm; do
-    for spec in single-two:0.03 single-three:0.05 single-full:0.08 both-full:0.20; do
-        mode=${spec%%:*}
-        scale=${spec##*:}
-        ./target/release/hugs optimize --objects builtin --objects-dir out/objects --object "$object" \
-            --scale "$scale" --hand shadow --mode "$mode" --attempts 8 --seed 0 \
-            --out "out/grasps/$object-$mode.parquet"
-        ./target/release/hugs filter --in "out/grasps/$object-$mode.parquet" \
-            --out "out/validated/$object-$mode.parquet"
-    done
-done
+cargo build --release --locked --workspace --bins
+./target/release/hugs run --objects builtin:4 --max-poses 1 --budget 8 --job-size 2 --workers 2 \
+    --out out/run "$@"

@@ -89,7 +89,23 @@ fn main() {
     let server = Server::start(
         &server_session,
         ledger,
-        ServerConfig { run_id: "bench".into(), out_dir: run.clone(), lease_ms: 60_000 },
+        ServerConfig {
+            run_id: "bench".into(),
+            out_dir: run.clone(),
+            lease_ms: 60_000,
+            info: hugs_schemas::RunInfo {
+                run_id: "bench".into(),
+                out_dir: run.display().to_string(),
+                catalog: String::new(),
+                hand: "shadow".into(),
+                modes: vec![hugs_schemas::ContactMode::SingleTwo],
+                budget_per_scene: 1,
+                run_seed: 0,
+                prior: hugs_schemas::PriorMethod::HeurMulti,
+                optim_config: None,
+                sim_config: None,
+            },
+        },
     )
     .expect("server");
     let clients = 4;

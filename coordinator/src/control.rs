@@ -15,7 +15,7 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use hugs_schemas::{
     ClaimReply, ClaimRequest, CommitReply, CommitRequest, ControlError, Envelope, HeartbeatReply,
-    HeartbeatRequest, StatusReply, decode_envelope,
+    HeartbeatRequest, RunInfo, StatusReply, decode_envelope,
 };
 use serde::Serialize;
 use serde::de::DeserializeOwned;
@@ -88,6 +88,8 @@ pub struct ServerConfig {
     pub out_dir: PathBuf,
     /// Lease duration, ms (heartbeats extend it).
     pub lease_ms: u64,
+    /// What the `info` key answers: the run's settings and paths.
+    pub info: RunInfo,
 }
 
 enum Event {
@@ -136,6 +138,14 @@ impl Server {
                         Err(reason) => reply(&query, encode(CommitReply::Refused { reason })),
                     }
                 })
+                .wait()
+                .map_err(zerr)?,
+        );
+        let info = encode(config.info.clone());
+        queryables.push(
+            session
+                .declare_queryable(key(&config.run_id, "info"))
+                .callback(move |query| reply(&query, info.clone()))
                 .wait()
                 .map_err(zerr)?,
         );
@@ -326,7 +336,8 @@ fn handle(ledger: &mut Ledger, config: &ServerConfig, event: Event) -> Result<()
         }
         Event::Status(q) => {
             let c = ledger.counts()?;
-            let stats = ledger.committed()?.into_iter().flat_map(|j| j.record.stats).collect();
+            let jobs = ledger.committed()?;
+            let stats = crate::stats::aggregate(&config.run_id, jobs.iter().flat_map(|j| &j.record.stats));
             let answer = StatusReply {
                 run_id: config.run_id.clone(),
                 jobs_total: c.total(),
@@ -442,6 +453,11 @@ impl ControlClient {
     /// Extends a lease.
     pub fn heartbeat(&self, worker_id: &str, lease_id: u64) -> Result<HeartbeatReply, ControlPlaneError> {
         self.call("heartbeat", HeartbeatRequest { worker_id: worker_id.into(), lease_id })
+    }
+
+    /// The run's settings and paths.
+    pub fn info(&self) -> Result<RunInfo, ControlPlaneError> {
+        self.call("info", ())
     }
 
     /// The run's progress.

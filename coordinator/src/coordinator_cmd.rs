@@ -1,15 +1,97 @@
 //! `hugs coordinator`: shards a scene catalog into jobs, keeps them in the run's ledger and serves
 //! the control plane over Zenoh until stopped.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
-use anyhow::{Context, bail};
+use anyhow::Context;
 use clap::Args;
-use hugs_coordinator::control::{Server, ServerConfig, sha256_file, zenoh_config};
-use hugs_coordinator::ledger::{Ledger, Opened};
-use hugs_schemas::{ContactMode, Job};
-use sha2::{Digest, Sha256};
+use hugs_coordinator::control::{Server, ServerConfig, zenoh_config};
+use hugs_coordinator::ledger::Opened;
+use hugs_coordinator::setup::{PreparedRun, RunSettings, parse_modes, prepare};
+use hugs_schemas::PriorMethod;
 use zenoh::Wait;
+
+/// What determines a run's dataset: shared by `hugs coordinator` and `hugs run`.
+#[derive(Args, Debug, Clone)]
+pub struct RunArgs {
+    /// Run id (the Zenoh keys are `hugs/<run id>/…`).
+    #[arg(long, default_value = "hugs")]
+    pub run_id: String,
+    /// Scenes per job.
+    #[arg(long, default_value_t = 8)]
+    pub job_size: usize,
+    /// At most this many scenes of the catalog (in catalog order).
+    #[arg(long)]
+    pub max_scenes: Option<usize>,
+    /// Hand family (`shadow`, `leap`) or a hand config file (.toml, single-hand modes).
+    #[arg(long, default_value = "shadow")]
+    pub hand: String,
+    /// Contact modes, comma-separated.
+    #[arg(long, default_value = "single-two,single-three,single-full,both-full", value_delimiter = ',')]
+    pub modes: Vec<String>,
+    /// Attempts per scene (B).
+    #[arg(long, default_value_t = 40)]
+    pub budget: u32,
+    /// Run seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Prior that allots the budget: heur-multi (every mode an equal share) or heur-fix
+    /// (Single-Full only).
+    #[arg(long, default_value = "heur-multi", value_parser = parse_prior)]
+    pub prior: PriorMethod,
+    /// Optimizer settings (TOML; every key optional, see hugs-optim's `OptimConfig`).
+    #[arg(long)]
+    pub optim_config: Option<PathBuf>,
+    /// Lift-test settings (TOML; every key optional, see hugs-sim's `SimConfig`).
+    #[arg(long)]
+    pub sim_config: Option<PathBuf>,
+    /// Lease duration, seconds (heartbeats extend it).
+    #[arg(long, default_value_t = 60)]
+    pub lease_s: u64,
+}
+
+fn parse_prior(s: &str) -> Result<PriorMethod, String> {
+    PriorMethod::from_name(s).ok_or_else(|| {
+        format!(
+            "unknown prior `{s}`; expected one of {}",
+            PriorMethod::ALL.iter().map(|m| m.name()).collect::<Vec<_>>().join(", ")
+        )
+    })
+}
+
+fn read_text(p: &Option<PathBuf>) -> anyhow::Result<Option<String>> {
+    p.as_ref()
+        .map(|p| std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display())))
+        .transpose()
+}
+
+impl RunArgs {
+    /// The run's settings with catalog `catalog` and run directory `out`.
+    pub fn settings(&self, catalog: &Path, out: &Path) -> anyhow::Result<RunSettings> {
+        let optim_config = read_text(&self.optim_config)?;
+        if let Some(t) = &optim_config {
+            toml::from_str::<hugs_optim::OptimConfig>(t).context("parsing --optim-config")?;
+        }
+        let sim_config = read_text(&self.sim_config)?;
+        if let Some(t) = &sim_config {
+            toml::from_str::<hugs_sim::SimConfig>(t).context("parsing --sim-config")?;
+        }
+        Ok(RunSettings {
+            run_id: self.run_id.clone(),
+            catalog: catalog.to_path_buf(),
+            out: out.to_path_buf(),
+            job_size: self.job_size,
+            max_scenes: self.max_scenes,
+            hand: self.hand.clone(),
+            modes: parse_modes(&self.modes)?,
+            budget: self.budget,
+            seed: self.seed,
+            prior: self.prior,
+            optim_config,
+            sim_config,
+        })
+    }
+}
 
 /// Arguments of `hugs coordinator`.
 #[derive(Args, Debug)]
@@ -23,101 +105,52 @@ pub struct CoordinatorArgs {
     /// Zenoh endpoint to listen on, e.g. `tcp/0.0.0.0:7447` (repeatable).
     #[arg(long, required = true)]
     pub listen: Vec<String>,
-    /// Run id (the Zenoh keys are `hugs/<run id>/…`).
-    #[arg(long, default_value = "hugs")]
-    pub run_id: String,
-    /// Scenes per job.
-    #[arg(long, default_value_t = 8)]
-    pub job_size: usize,
-    /// At most this many scenes of the catalog (in catalog order).
-    #[arg(long)]
-    pub max_scenes: Option<usize>,
-    /// Hand family.
-    #[arg(long, default_value = "shadow")]
-    pub hand: String,
-    /// Contact modes, comma-separated.
-    #[arg(long, default_value = "single-two,single-three,single-full,both-full", value_delimiter = ',')]
-    pub modes: Vec<String>,
-    /// Attempts per scene.
-    #[arg(long, default_value_t = 40)]
-    pub budget: u32,
-    /// Run seed.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// Lease duration, seconds (heartbeats extend it).
-    #[arg(long, default_value_t = 60)]
-    pub lease_s: u64,
+    #[command(flatten)]
+    pub run: RunArgs,
+}
+
+/// Reports how a run was opened.
+pub fn report_opened(run: &PreparedRun, run_id: &str, job_size: usize) {
+    match run.opened {
+        Opened::Fresh { jobs } => eprintln!("run {run_id}: {jobs} jobs of up to {job_size} scenes"),
+        Opened::Resumed { committed, requeued } => {
+            eprintln!("run {run_id}: resumed, {committed} jobs committed, {requeued} leases requeued")
+        }
+    }
+    for job in &run.redone {
+        eprintln!("job {job}: its shard is missing or changed; the job goes back in the queue");
+    }
+}
+
+/// Opens a Zenoh session listening on `listen` and serves the prepared run on it.
+pub fn serve(
+    listen: &[String],
+    prepared: PreparedRun,
+    settings: &RunSettings,
+    lease_s: u64,
+) -> anyhow::Result<(zenoh::Session, Server)> {
+    let session =
+        zenoh::open(zenoh_config(listen, &[])?).wait().map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    let server = Server::start(
+        &session,
+        prepared.ledger,
+        ServerConfig {
+            run_id: settings.run_id.clone(),
+            out_dir: settings.out.clone(),
+            lease_ms: lease_s * 1000,
+            info: prepared.info,
+        },
+    )?;
+    Ok((session, server))
 }
 
 /// Runs `hugs coordinator` until the process is stopped.
 pub fn run(args: CoordinatorArgs) -> anyhow::Result<()> {
-    anyhow::ensure!(args.job_size > 0, "--job-size must be at least 1");
-    let modes: Vec<ContactMode> = args
-        .modes
-        .iter()
-        .map(|m| ContactMode::from_name(m).with_context(|| format!("unknown mode `{m}`")))
-        .collect::<anyhow::Result<_>>()?;
-    let mut scenes = hugs_scene::read_catalog(&args.scenes)
-        .with_context(|| format!("reading catalog {}", args.scenes.display()))?;
-    if let Some(n) = args.max_scenes {
-        scenes.truncate(n);
-    }
-    if scenes.is_empty() {
-        bail!("{} has no scenes", args.scenes.display());
-    }
-    let jobs: Vec<Job> = scenes
-        .chunks(args.job_size)
-        .enumerate()
-        .map(|(i, chunk)| Job {
-            run_id: args.run_id.clone(),
-            job_id: format!("job-{i:06}"),
-            scene_ids: chunk.iter().map(|s| s.scene_id.clone()).collect(),
-            hand: args.hand.clone(),
-            modes: modes.clone(),
-            budget_per_scene: args.budget,
-            run_seed: args.seed,
-        })
-        .collect();
-    let mut h = Sha256::new();
-    h.update(serde_json::to_vec(&jobs)?);
-    let config_hash: String = h.finalize().iter().take(8).map(|b| format!("{b:02x}")).collect();
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-    let (mut ledger, opened) =
-        Ledger::open(&args.out.join("ledger.sqlite"), &args.run_id, &config_hash, &jobs)?;
-    match opened {
-        Opened::Fresh { jobs } => {
-            eprintln!("run {}: {jobs} jobs of up to {} scenes", args.run_id, args.job_size)
-        }
-        Opened::Resumed { committed, requeued } => {
-            eprintln!("run {}: resumed, {committed} jobs committed, {requeued} leases requeued", args.run_id)
-        }
-    }
-    // Committed shards must still be there and unchanged; a job whose shard is not is redone.
-    for job in ledger.committed()? {
-        let path = args.out.join(&job.record.shard_path);
-        let ok = sha256_file(&path).is_ok_and(|sha| sha == job.record.shard_sha256)
-            && hugs_optim::inspect_grasps(&path).is_ok_and(|s| s.rows == job.record.rows);
-        if !ok {
-            eprintln!(
-                "job {}: shard {} is missing or changed; the job goes back in the queue",
-                job.job_id,
-                path.display()
-            );
-            ledger.reopen(&job.job_id)?;
-        }
-    }
-    let session =
-        zenoh::open(zenoh_config(&args.listen, &[])?).wait().map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
-    let server = Server::start(
-        &session,
-        ledger,
-        ServerConfig {
-            run_id: args.run_id.clone(),
-            out_dir: args.out.clone(),
-            lease_ms: args.lease_s * 1000,
-        },
-    )?;
-    eprintln!("coordinator of run {} listening on {}", args.run_id, args.listen.join(", "));
+    let settings = args.run.settings(&args.scenes, &args.out)?;
+    let prepared = prepare(&settings)?;
+    report_opened(&prepared, &settings.run_id, settings.job_size);
+    let (_session, server) = serve(&args.listen, prepared, &settings, args.run.lease_s)?;
+    eprintln!("coordinator of run {} listening on {}", settings.run_id, args.listen.join(", "));
     server.join()?;
     Ok(())
 }

@@ -5,3 +5,5 @@
 
 pub mod control;
 pub mod ledger;
+pub mod setup;
+pub mod stats;

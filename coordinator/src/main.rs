@@ -9,6 +9,7 @@ use clap::{Parser, Subcommand};
 mod coordinator_cmd;
 mod hand_cmd;
 mod optimize_cmd;
+mod run_cmd;
 mod scenes_cmd;
 mod sim_cmd;
 
@@ -32,6 +33,9 @@ enum Command {
     /// MuJoCo lift test of every grasp in a grasp file; writes the file with the simulation
     /// columns filled.
     Filter(sim_cmd::FilterArgs),
+    /// Run the factory on this machine: the coordinator and N workers (local mode). Running it
+    /// again on the same --out resumes.
+    Run(run_cmd::LocalRunArgs),
     /// Serve a run's jobs to workers over Zenoh (the factory's coordinator).
     Coordinator(coordinator_cmd::CoordinatorArgs),
     /// Simulation utilities.
@@ -58,10 +62,9 @@ enum ScenesCommand {
 
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+            tracing_subscriber::EnvFilter::new("info,zenoh=error,iceoryx2_bb_loggers=error")
+        }))
         .with_writer(std::io::stderr)
         .init();
     // Before any thread touches MuJoCo: its messages go to the log, not to stdout.
@@ -76,6 +79,7 @@ fn main() -> ExitCode {
         Command::Optimize(args) => optimize_cmd::run(args),
         Command::Filter(args) => sim_cmd::filter(args),
         Command::Coordinator(args) => coordinator_cmd::run(args),
+        Command::Run(args) => run_cmd::run(args),
         Command::Sim(SimCommand::Export(args)) => sim_cmd::export(args),
     };
     match result {

@@ -10,11 +10,8 @@ use anyhow::{Context, bail};
 use clap::Args;
 use hugs_hand::Hand;
 use hugs_optim::{GraspFileMeta, read_grasps, write_grasps};
-use hugs_scene::Mesh;
 use hugs_schemas::{GraspRow, SceneRow};
-use hugs_sim::{
-    ConvexPieces, DecompositionParams, LiftScene, SimConfig, SimHands, convex_pieces, given_pieces,
-};
+use hugs_sim::{ConvexPieces, LiftScene, SimConfig, SimHands, scene_pieces};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 
@@ -140,14 +137,7 @@ impl Loaded {
 
 /// Convex pieces of a scene's mesh: the ones that come with it, else the hull or VHACD.
 fn pieces_of(scene: &SceneRow) -> anyhow::Result<ConvexPieces> {
-    let path = Path::new(&scene.mesh_path);
-    let (mesh, _) = Mesh::load(path)
-        .and_then(|m| m.prepare(&scene.object_id))
-        .with_context(|| format!("loading the mesh of {} ({})", scene.object_id, path.display()))?;
-    if let Some(given) = given_pieces(&scene.object_id, path, &mesh)? {
-        return Ok(given);
-    }
-    Ok(convex_pieces(&scene.object_id, &mesh, &DecompositionParams::default())?)
+    Ok(scene_pieces(scene)?)
 }
 
 /// Runs `hugs filter`.

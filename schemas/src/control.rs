@@ -1,6 +1,6 @@
 use serde::{Deserialize, Serialize};
 
-use crate::{ContactMode, SCHEMA_VERSION, StatsRow};
+use crate::{ContactMode, PriorMethod, SCHEMA_VERSION, StatsRow};
 
 /// Every control-plane message travels in an envelope that names its schema version.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -82,6 +82,34 @@ pub struct Job {
     pub budget_per_scene: u32,
     /// Run seed; each attempt's seed derives from (run seed, scene id, attempt index).
     pub run_seed: u64,
+}
+
+/// Coordinator → anyone: what a run is and where its files are (the `info` key). Workers read it
+/// once at start; paths are as the coordinator's host sees them (a cluster shares the run directory
+/// at the same path on every host, or the worker is told another with `--out`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunInfo {
+    /// Run id.
+    pub run_id: String,
+    /// Run directory (absolute): shards go to `<out_dir>/grasps/`.
+    pub out_dir: String,
+    /// Scene catalog (absolute path of `scenes.parquet`); job scene ids refer to it.
+    pub catalog: String,
+    /// Hand family (`shadow`, `leap`) or the absolute path of a hand config file.
+    pub hand: String,
+    /// Modes the run synthesizes.
+    pub modes: Vec<ContactMode>,
+    /// Attempts per scene (B).
+    pub budget_per_scene: u32,
+    /// Run seed.
+    pub run_seed: u64,
+    /// Prior method that allots the budget and initializes the wrists.
+    pub prior: PriorMethod,
+    /// Optimizer settings as TOML text (None: the defaults).
+    pub optim_config: Option<String>,
+    /// Lift-test settings as TOML text (None: the defaults).
+    pub sim_config: Option<String>,
 }
 
 /// Worker → coordinator: give me a job.

@@ -14,15 +14,18 @@ mod stats;
 
 pub use control::{
     ClaimReply, ClaimRequest, CommitReply, CommitRequest, ControlError, Envelope, HeartbeatReply,
-    HeartbeatRequest, Job, StatusReply, decode_envelope,
+    HeartbeatRequest, Job, RunInfo, StatusReply, decode_envelope,
 };
 pub use grasp::{FailureReason, GraspRow, GraspSchemaError, HandPose, grasp_schema};
 pub use mode::{ContactMode, PriorMethod};
 pub use scene::{
     SCALE_HALF_DIAGONALS, SceneRow, SceneSchemaError, scene_schema, scenes_from_batch, scenes_to_batch,
 };
-pub use shm::{AttemptSeed, GraspPayload, MAX_ATTEMPTS_PER_BATCH, MAX_JOINTS, ShmBatch};
-pub use stats::{StatsRow, stats_schema};
+pub use shm::{
+    AttemptSeed, GraspPayload, JobDone, JobTicket, MAX_ATTEMPTS_PER_BATCH, MAX_JOB_ID, MAX_JOINTS,
+    MAX_SCENES_PER_JOB, ShmBatch, StageReady, TicketKind,
+};
+pub use stats::{StatsRow, stats_schema, stats_to_batch};
 
 /// Version of every file layout and wire message defined here. Bump it on any incompatible change;
 /// peers with another version are refused with both versions named.

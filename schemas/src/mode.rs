@@ -47,6 +47,11 @@ impl ContactMode {
         Self::ALL.into_iter().find(|m| m.name() == s)
     }
 
+    /// The mode of a paper id ([`ContactMode::id`]).
+    pub fn from_id(id: u8) -> Option<Self> {
+        Self::ALL.into_iter().find(|m| m.id() == id)
+    }
+
     /// Whether the mode uses two hands.
     pub fn is_bimanual(self) -> bool {
         matches!(self, ContactMode::BothThree | ContactMode::BothFull)
@@ -99,6 +104,16 @@ impl PriorMethod {
     /// Parses [`PriorMethod::name`].
     pub fn from_name(s: &str) -> Option<Self> {
         Self::ALL.into_iter().find(|m| m.name() == s)
+    }
+
+    /// A small stable number for shared-memory payloads (1..=5, in [`PriorMethod::ALL`] order).
+    pub fn id(self) -> u8 {
+        self as u8 + 1
+    }
+
+    /// The method of [`PriorMethod::id`].
+    pub fn from_id(id: u8) -> Option<Self> {
+        Self::ALL.into_iter().find(|m| m.id() == id)
     }
 }
 

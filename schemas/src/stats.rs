@@ -1,5 +1,7 @@
 use std::collections::HashMap;
+use std::sync::Arc;
 
+use arrow::array::{ArrayRef, Float64Array, RecordBatch, StringArray, UInt64Array};
 use arrow::datatypes::{DataType, Field, Schema};
 use serde::{Deserialize, Serialize};
 
@@ -31,6 +33,9 @@ pub struct StatsRow {
     /// Mean over scenes of the explained-variance ratio of the first principal component of the
     /// validated grasps' poses (None when no scene had two validated grasps).
     pub pose_diversity: Option<Real>,
+    /// Scenes that `pose_diversity` averages over (those with two or more validated grasps), so
+    /// that cells can be merged.
+    pub pose_diversity_scenes: u64,
 }
 
 /// Arrow schema of `stats/*.parquet`.
@@ -47,9 +52,30 @@ pub fn stats_schema() -> Schema {
         Field::new("validated", DataType::UInt64, false),
         Field::new("success_rate", DataType::Float64, false),
         Field::new("pose_diversity", DataType::Float64, true),
+        Field::new("pose_diversity_scenes", DataType::UInt64, false),
     ])
     .with_metadata(HashMap::from([
         ("hugs.schema_version".to_string(), SCHEMA_VERSION.to_string()),
         ("hugs.table".to_string(), "stats".to_string()),
     ]))
+}
+
+/// Statistics rows as one record batch of [`stats_schema`].
+pub fn stats_to_batch(rows: &[StatsRow]) -> Result<RecordBatch, arrow::error::ArrowError> {
+    let u = |f: fn(&StatsRow) -> u64| Arc::new(UInt64Array::from_iter_values(rows.iter().map(f))) as ArrayRef;
+    let columns: Vec<ArrayRef> = vec![
+        Arc::new(StringArray::from_iter_values(rows.iter().map(|r| r.run_id.as_str()))),
+        Arc::new(rows.iter().map(|r| r.job_id.as_deref()).collect::<StringArray>()),
+        Arc::new(StringArray::from_iter_values(rows.iter().map(|r| r.hand.as_str()))),
+        Arc::new(StringArray::from_iter_values(rows.iter().map(|r| r.mode.name()))),
+        Arc::new(Float64Array::from_iter_values(rows.iter().map(|r| r.scale_bin_m))),
+        u(|r| r.budget),
+        u(|r| r.attempts),
+        u(|r| r.converged),
+        u(|r| r.validated),
+        Arc::new(Float64Array::from_iter_values(rows.iter().map(|r| r.success_rate))),
+        Arc::new(rows.iter().map(|r| r.pose_diversity).collect::<Float64Array>()),
+        u(|r| r.pose_diversity_scenes),
+    ];
+    RecordBatch::try_new(Arc::new(stats_schema()), columns)
 }

@@ -72,7 +72,13 @@ pub fn write_grasps(path: &Path, rows: &[GraspRow], meta: &GraspFileMeta) -> std
     schema.metadata.insert("hugs.hands".to_string(), json(&meta.hands)?);
     schema.metadata.insert("hugs.scenes".to_string(), json(&meta.scenes)?);
     let schema = Arc::new(schema);
-    let tmp = path.with_extension("parquet.tmp");
+    // A name of this process's own: two writers of one job (a re-leased job on a shared file
+    // system) never write into each other's file; the rename is the atomic step.
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
+    let tmp = path.with_extension(format!("parquet.tmp-{}-{nanos}", std::process::id()));
     let file = File::create(&tmp)?;
     let props = WriterProperties::builder()
         .set_compression(Compression::ZSTD(ZstdLevel::default()))
@@ -86,7 +92,12 @@ pub fn write_grasps(path: &Path, rows: &[GraspRow], meta: &GraspFileMeta) -> std
     }
     let file = w.into_inner().map_err(io)?;
     file.sync_all()?;
-    std::fs::rename(&tmp, path)
+    std::fs::rename(&tmp, path)?;
+    // The rename itself is durable only once the directory is.
+    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        File::open(parent)?.sync_all()?;
+    }
+    Ok(())
 }
 
 fn parquet_err(path: &Path) -> impl Fn(parquet::errors::ParquetError) -> GraspFileError + '_ {

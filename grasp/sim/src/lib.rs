@@ -38,7 +38,7 @@
 pub mod object;
 mod scene;
 
-pub use object::{ConvexPieces, DecompositionParams, PieceSource, convex_pieces, given_pieces};
+pub use object::{ConvexPieces, DecompositionParams, PieceSource, convex_pieces, given_pieces, scene_pieces};
 pub use scene::{LiftScene, SimData, SimHands, SimOutcome, export_scene};
 
 use serde::Deserialize;

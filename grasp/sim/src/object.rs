@@ -156,3 +156,19 @@ pub fn convex_pieces(
     let volumes = pieces.iter().map(|p| p.mass_properties().volume).collect();
     Ok(ConvexPieces { pieces, volumes, mesh_volume, source: PieceSource::Vhacd })
 }
+
+/// Convex pieces of a scene's object: the ones that come with its mesh ([`given_pieces`]), else
+/// the hull or a VHACD decomposition ([`convex_pieces`]). The mesh is loaded and checked as the
+/// catalog did.
+pub fn scene_pieces(scene: &hugs_schemas::SceneRow) -> Result<ConvexPieces, SimError> {
+    let path = std::path::Path::new(&scene.mesh_path);
+    let (mesh, _) =
+        Mesh::load(path).and_then(|m| m.prepare(&scene.object_id)).map_err(|e| SimError::Object {
+            object: scene.object_id.clone(),
+            message: format!("loading the mesh {}: {e}", path.display()),
+        })?;
+    if let Some(given) = given_pieces(&scene.object_id, path, &mesh)? {
+        return Ok(given);
+    }
+    convex_pieces(&scene.object_id, &mesh, &DecompositionParams::default())
+}

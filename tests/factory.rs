@@ -1,0 +1,345 @@
+//! The whole factory as real processes on loopback: `hugs run` (the coordinator) with two
+//! `hugs-worker` processes, each with its prior, optimizer, filter and sink stage processes joined
+//! by iceoryx2 shared memory. A small run finishes with exactly one row per budgeted attempt and
+//! statistics that equal a recount; SIGKILL of a worker, of a stage process, or of the coordinator
+//! (then resumed) and a truncated shard all end in the dataset of the uninterrupted run.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant, SystemTime};
+
+use hugs_e2e::{bin, python};
+
+/// Scenes 6, one job each, 4 attempts per scene (one per mode): a run of a few seconds.
+const RUN_ARGS: &[&str] = &[
+    "run",
+    "--objects",
+    "builtin:2",
+    "--max-poses",
+    "1",
+    "--max-scenes",
+    "6",
+    "--budget",
+    "4",
+    "--job-size",
+    "1",
+    "--workers",
+    "2",
+    "--optimizers",
+    "1",
+    "--lease-s",
+    "30",
+];
+
+/// A `hugs run` process; SIGKILLed when dropped (its workers and their stages exit with it).
+struct Run(Option<Child>);
+
+impl Run {
+    fn pid(&self) -> u32 {
+        self.0.as_ref().map(Child::id).expect("running")
+    }
+}
+
+impl Drop for Run {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.0.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn start(out: &Path) -> Run {
+    let child = Command::new(bin("hugs"))
+        .args(RUN_ARGS)
+        .arg("--out")
+        .arg(out)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("hugs run starts");
+    Run(Some(child))
+}
+
+fn finish(mut run: Run) -> Output {
+    let child = run.0.take().expect("running");
+    let out = child.wait_with_output().expect("hugs run ends");
+    assert!(
+        out.status.success(),
+        "hugs run failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+fn run_to_end(out: &Path) -> Output {
+    finish(start(out))
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// (pid, command line) of the processes whose parent is `pid`.
+fn children(pid: u32) -> Vec<(u32, String)> {
+    let mut out = Vec::new();
+    let Ok(dir) = std::fs::read_dir("/proc") else { return out };
+    for e in dir.flatten() {
+        let Ok(p) = e.file_name().to_string_lossy().parse::<u32>() else { continue };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{p}/stat")) else { continue };
+        // The command name is in parentheses and may hold spaces: the parent pid follows the
+        // last ')' and the state.
+        let Some(rest) = stat.rsplit_once(')').map(|(_, r)| r) else { continue };
+        let ppid: Option<u32> = rest.split_whitespace().nth(1).and_then(|s| s.parse().ok());
+        if ppid == Some(pid) {
+            let cmd = std::fs::read(format!("/proc/{p}/cmdline")).unwrap_or_default();
+            let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
+            out.push((p, cmd));
+        }
+    }
+    out
+}
+
+fn kill9(pid: u32) {
+    let ok = Command::new("kill").args(["-9", &pid.to_string()]).status().expect("kill runs").success();
+    assert!(ok, "kill -9 {pid} failed");
+}
+
+fn shards(out: &Path) -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(out.join("grasps"))
+        .map(|d| {
+            d.flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|x| x == "parquet")).collect()
+        })
+        .unwrap_or_default();
+    v.sort();
+    v
+}
+
+/// Waits until the run has written its first shard (so that the kill lands mid-run).
+fn wait_first_shard(out: &Path) {
+    let t0 = Instant::now();
+    while shards(out).is_empty() {
+        assert!(t0.elapsed() < Duration::from_secs(300), "no shard appeared");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn python_check(script: &str, args: &[&Path]) -> String {
+    let out = Command::new(python()).arg("-c").arg(script).args(args).output().expect("python runs");
+    assert!(out.status.success(), "python failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8_lossy(&out.stdout).trim().to_string()
+}
+
+/// Compares two runs' datasets: the same rows with the same values, except the columns that
+/// say where and how fast a row was made (`worker_id`, `optimize_time_s`).
+const SAME_DATASET: &str = r#"
+import sys, pyarrow.parquet as pq
+def load(d):
+    t = pq.read_table(d + '/grasps').drop_columns(['worker_id', 'optimize_time_s'])
+    return t.sort_by([('scene_id', 'ascending'), ('attempt_index', 'ascending')])
+a, b = load(sys.argv[1]), load(sys.argv[2])
+if a.equals(b):
+    print('same', a.num_rows)
+else:
+    print('differ', a.num_rows, b.num_rows, [c for c in a.column_names if c in b.column_names and not a[c].equals(b[c])])
+"#;
+
+fn assert_same_dataset(a: &Path, b: &Path) {
+    let verdict = python_check(SAME_DATASET, &[a, b]);
+    assert_eq!(verdict, "same 24", "{} vs {}", a.display(), b.display());
+}
+
+#[test]
+fn two_workers_finish_a_run_and_a_rerun_says_it_is_finished() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("run");
+    let o = run_to_end(&out);
+    let text = String::from_utf8_lossy(&o.stdout);
+    for mode in ["single-two", "single-three", "single-full", "both-full"] {
+        assert!(text.contains(mode), "the per-mode table names {mode}:\n{text}");
+    }
+    assert_eq!(shards(&out).len(), 6);
+    for f in ["run.toml", "report.md", "stats/jobs.parquet", "stats/summary.parquet", "scenes.parquet"] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    // One row per budgeted attempt, each (scene, attempt) once; statistics equal a recount.
+    let check = python_check(
+        r#"
+import sys, duckdb
+d = sys.argv[1]
+g = f"read_parquet('{d}/grasps/*.parquet')"
+s = f"read_parquet('{d}/scenes.parquet')"
+rows, keys, scenes = duckdb.sql(f"select count(*), count(distinct (scene_id, attempt_index)), count(distinct scene_id) from {g}").fetchall()[0]
+assert (rows, keys, scenes) == (24, 24, 6), (rows, keys, scenes)
+per_scene = duckdb.sql(f"select min(c), max(c) from (select count(*) c from {g} group by scene_id)").fetchall()[0]
+assert per_scene == (4, 4), per_scene
+recount = duckdb.sql(f"""
+  select mode, round(half_diagonal_m, 6) bin, count(*) attempts, sum(case when success then 1 else 0 end) validated
+  from {g} join {s} using (scene_id) group by all order by all""").fetchall()
+stats = duckdb.sql(f"""
+  select mode, round(scale_bin_m, 6), attempts, validated from read_parquet('{d}/stats/summary.parquet')
+  order by all""").fetchall()
+assert recount == stats, (recount, stats)
+jobs = duckdb.sql(f"select sum(attempts), sum(validated) from read_parquet('{d}/stats/jobs.parquet')").fetchall()[0]
+assert jobs == (24, sum(r[3] for r in recount)), jobs
+print('ok')
+"#,
+        &[&out],
+    );
+    assert_eq!(check, "ok");
+    // Rerun: nothing to do, nothing rewritten.
+    let before: BTreeMap<PathBuf, SystemTime> = shards(&out)
+        .into_iter()
+        .map(|p| (p.clone(), p.metadata().and_then(|m| m.modified()).expect("mtime")))
+        .collect();
+    let again = run_to_end(&out);
+    assert!(stderr(&again).contains("already finished"), "{}", stderr(&again));
+    for (p, t) in before {
+        assert_eq!(
+            p.metadata().and_then(|m| m.modified()).expect("mtime"),
+            t,
+            "{} was rewritten",
+            p.display()
+        );
+    }
+}
+
+#[test]
+fn crashes_and_a_truncated_shard_leave_the_dataset_of_an_uninterrupted_run() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let baseline = dir.path().join("baseline");
+    run_to_end(&baseline);
+
+    // kill -9 of a worker mid-run: its jobs go to the other worker (and its replacement).
+    let out = dir.path().join("kill-worker");
+    let run = start(&out);
+    wait_first_shard(&out);
+    let workers: Vec<(u32, String)> =
+        children(run.pid()).into_iter().filter(|(_, c)| c.contains("hugs-worker")).collect();
+    assert_eq!(workers.len(), 2, "{workers:?}");
+    kill9(workers[0].0);
+    let o = finish(run);
+    assert!(stderr(&o).contains("starting another"), "{}", stderr(&o));
+    assert_same_dataset(&baseline, &out);
+
+    // kill -9 of a stage process (the MuJoCo filter of one worker): restarted, job finished.
+    let out = dir.path().join("kill-stage");
+    let run = start(&out);
+    wait_first_shard(&out);
+    let worker =
+        children(run.pid()).into_iter().find(|(_, c)| c.contains("hugs-worker")).expect("a worker").0;
+    let filter =
+        children(worker).into_iter().find(|(_, c)| c.contains("stage filter")).expect("a filter stage");
+    kill9(filter.0);
+    let o = finish(run);
+    assert!(stderr(&o).contains("restarting"), "the worker restarts its stage:\n{}", stderr(&o));
+    assert_same_dataset(&baseline, &out);
+
+    // kill -9 of the coordinator: the rerun resumes without redoing committed jobs.
+    let out = dir.path().join("kill-coordinator");
+    let run = start(&out);
+    wait_first_shard(&out);
+    // ... and until the ledger holds a commit.
+    python_check(
+        r#"
+import sys, sqlite3, time
+t0 = time.time()
+while time.time() - t0 < 300:
+    try:
+        c = sqlite3.connect(sys.argv[1] + '/ledger.sqlite', timeout=5)
+        if c.execute("select count(*) from jobs where state = 'committed'").fetchone()[0] > 0:
+            break
+    except sqlite3.Error:
+        pass
+    time.sleep(0.05)
+"#,
+        &[&out],
+    );
+    kill9(run.pid());
+    drop(run);
+    // Its workers notice and exit.
+    std::thread::sleep(Duration::from_millis(500));
+    let committed = python_check(
+        r#"
+import sys, sqlite3
+c = sqlite3.connect(sys.argv[1] + '/ledger.sqlite')
+print('\n'.join(r[0] for r in c.execute("select shard from jobs where state = 'committed'")))
+"#,
+        &[&out],
+    );
+    let committed: Vec<PathBuf> = committed.lines().filter(|l| !l.is_empty()).map(|l| out.join(l)).collect();
+    assert!(!committed.is_empty() && committed.len() < 6, "killed mid-run: {committed:?}");
+    let mtimes: Vec<SystemTime> =
+        committed.iter().map(|p| p.metadata().and_then(|m| m.modified()).expect("mtime")).collect();
+    let o = run_to_end(&out);
+    assert!(stderr(&o).contains("resumed"), "{}", stderr(&o));
+    for (p, t) in committed.iter().zip(mtimes) {
+        assert_eq!(p.metadata().and_then(|m| m.modified()).expect("mtime"), t, "{} was redone", p.display());
+    }
+    assert_same_dataset(&baseline, &out);
+
+    // A truncated shard is detected on the rerun and its job redone.
+    let victim = shards(&out)[2].clone();
+    let len = victim.metadata().expect("shard").len();
+    std::fs::OpenOptions::new().write(true).open(&victim).and_then(|f| f.set_len(len / 2)).expect("truncate");
+    let o = run_to_end(&out);
+    assert!(stderr(&o).contains("missing or changed"), "{}", stderr(&o));
+    assert_same_dataset(&baseline, &out);
+}
+
+/// The cluster path as `deploy/README.md` describes it, on loopback: `hugs coordinator` and a
+/// `hugs-worker --connect` started separately; the coordinator is SIGKILLed mid-run and started
+/// again, and the worker, which kept retrying, finishes the run.
+#[test]
+fn a_worker_started_by_hand_outlives_a_coordinator_restart() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let baseline = dir.path().join("baseline");
+    run_to_end(&baseline);
+    let out = dir.path().join("cluster");
+    let port = std::net::TcpListener::bind("127.0.0.1:0").expect("bind").local_addr().expect("addr").port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let coordinator = |out: &Path| {
+        let child = Command::new(bin("hugs"))
+            .arg("coordinator")
+            .arg("--scenes")
+            .arg(baseline.join("scenes.parquet"))
+            .arg("--out")
+            .arg(out)
+            .args([
+                "--listen",
+                &endpoint,
+                "--max-scenes",
+                "6",
+                "--budget",
+                "4",
+                "--job-size",
+                "1",
+                "--lease-s",
+                "30",
+            ])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("coordinator starts");
+        Run(Some(child))
+    };
+    let first = coordinator(&out);
+    let worker = Command::new(bin("hugs-worker"))
+        .args(["--connect", &endpoint, "--worker-id", "by-hand", "--optimizers", "2", "--give-up-s", "120"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("worker starts");
+    let worker = Run(Some(worker));
+    wait_first_shard(&out);
+    std::thread::sleep(Duration::from_millis(300));
+    kill9(first.pid());
+    drop(first);
+    std::thread::sleep(Duration::from_secs(1));
+    let _second = coordinator(&out);
+    let o = finish(worker);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_same_dataset(&baseline, &out);
+}

@@ -1,0 +1,188 @@
+//! What every process of a worker knows about the run: the coordinator's [`RunInfo`], the scene
+//! catalog, the hands and the optimizer and lift-test settings.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use hugs_hand::Hand;
+use hugs_optim::{GraspFileMeta, OptimConfig};
+use hugs_schemas::{ContactMode, PriorMethod, RunInfo, SceneRow};
+use hugs_sim::SimConfig;
+
+/// The run as one worker process sees it.
+pub struct RunContext {
+    /// The coordinator's description of the run.
+    pub info: RunInfo,
+    /// This worker's id.
+    pub worker_id: String,
+    /// Run directory as this host sees it.
+    pub out_dir: PathBuf,
+    /// The catalog, in catalog order (scene index = position).
+    pub scenes: Vec<SceneRow>,
+    /// Scene id → catalog index.
+    pub index: HashMap<String, u32>,
+    /// Optimizer settings.
+    pub optim: OptimConfig,
+    /// Lift-test settings.
+    pub sim: SimConfig,
+    /// The right hand (every mode uses it).
+    pub right: Hand,
+    /// The left hand, loaded when the run has a bimanual mode.
+    pub left: Option<Hand>,
+}
+
+/// The run directory and catalog as this host sees them: `out` replaces the coordinator's run
+/// directory, and a catalog inside that directory moves with it.
+pub fn local_paths(info: &RunInfo, out: Option<&Path>) -> (PathBuf, PathBuf) {
+    let theirs = PathBuf::from(&info.out_dir);
+    let catalog = PathBuf::from(&info.catalog);
+    match out {
+        None => (theirs, catalog),
+        Some(o) => {
+            let cat = catalog.strip_prefix(&theirs).map(|rel| o.join(rel)).unwrap_or(catalog.clone());
+            (o.to_path_buf(), cat)
+        }
+    }
+}
+
+fn load_hand(spec: &str, side: &str) -> anyhow::Result<Hand> {
+    if spec.ends_with(".toml") {
+        if side == "left" {
+            bail!("bimanual modes need a hand family (shadow, leap), not the config file {spec}");
+        }
+        return Hand::from_config_file(Path::new(spec))
+            .with_context(|| format!("loading hand config {spec}"));
+    }
+    let name = format!("{spec}-{side}");
+    Hand::shipped(&name).with_context(|| format!("loading hand {name}"))
+}
+
+impl RunContext {
+    /// Loads the catalog, hands and settings the run names.
+    pub fn load(info: RunInfo, worker_id: &str, out: Option<&Path>) -> anyhow::Result<RunContext> {
+        if !matches!(info.prior, PriorMethod::HeurMulti | PriorMethod::HeurFix) {
+            bail!(
+                "prior `{}` is not available in this build: the learned prior is not implemented yet; use heur-multi or heur-fix",
+                info.prior.name()
+            );
+        }
+        let (out_dir, catalog) = local_paths(&info, out);
+        let scenes = hugs_scene::read_catalog(&catalog)
+            .with_context(|| format!("reading the run's catalog {}", catalog.display()))?;
+        let index = scenes.iter().enumerate().map(|(i, s)| (s.scene_id.clone(), i as u32)).collect();
+        let optim: OptimConfig = match &info.optim_config {
+            Some(t) => toml::from_str(t).context("parsing the run's optimizer settings")?,
+            None => OptimConfig::default(),
+        };
+        let sim: SimConfig = match &info.sim_config {
+            Some(t) => toml::from_str(t).context("parsing the run's lift-test settings")?,
+            None => SimConfig::default(),
+        };
+        let right = load_hand(&info.hand, "right")?;
+        let left = if info.modes.iter().any(|m| m.is_bimanual()) {
+            Some(load_hand(&info.hand, "left")?)
+        } else {
+            None
+        };
+        Ok(RunContext {
+            info,
+            worker_id: worker_id.to_string(),
+            out_dir,
+            scenes,
+            index,
+            optim,
+            sim,
+            right,
+            left,
+        })
+    }
+
+    /// The hand family written into grasp rows (`shadow` for `shadow-right`).
+    pub fn hand_family(&self) -> String {
+        let n = self.right.name();
+        n.split('-').next().unwrap_or(n).to_string()
+    }
+
+    /// The hands of a mode.
+    pub fn hands(&self, mode: ContactMode) -> anyhow::Result<(&Hand, Option<&Hand>)> {
+        if mode.is_bimanual() {
+            let left = self.left.as_ref().with_context(|| format!("mode {mode} needs a left hand"))?;
+            Ok((&self.right, Some(left)))
+        } else {
+            Ok((&self.right, None))
+        }
+    }
+
+    /// Where a job's shard goes, relative to the run directory.
+    pub fn shard_rel_path(job_id: &str) -> String {
+        format!("grasps/part-{job_id}.parquet")
+    }
+
+    /// The metadata of a shard holding `scenes`.
+    pub fn shard_meta(&self, scenes: Vec<SceneRow>) -> GraspFileMeta {
+        let mut meta = GraspFileMeta { scenes, ..Default::default() };
+        let reference = |h: &Hand| {
+            if self.info.hand.ends_with(".toml") { self.info.hand.clone() } else { h.name().to_string() }
+        };
+        for (side, h) in [("right", Some(&self.right)), ("left", self.left.as_ref())] {
+            let Some(h) = h else { continue };
+            meta.joint_names.insert(side.into(), h.model().joints().iter().map(|j| j.name.clone()).collect());
+            meta.hands.insert(side.into(), reference(h));
+        }
+        meta
+    }
+}
+
+/// Splits a scene's budget `b` over `modes` as the heuristic priors do: Heur-Multi gives every
+/// mode an equal share (the first modes get one more when `b` does not divide), Heur-Fix gives
+/// everything to Single-Full. Returns (mode, attempts) in mode order; attempt indices follow that
+/// order.
+pub fn heuristic_budget(prior: PriorMethod, modes: &[ContactMode], b: u32) -> Vec<(ContactMode, u32)> {
+    match prior {
+        PriorMethod::HeurFix => vec![(ContactMode::SingleFull, b)],
+        _ => {
+            if modes.is_empty() {
+                return Vec::new();
+            }
+            let n = modes.len() as u32;
+            modes.iter().enumerate().map(|(i, &m)| (m, b / n + u32::from((i as u32) < b % n))).collect()
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn heuristic_budget_sums_to_b_and_is_even() {
+        let modes = [ContactMode::SingleTwo, ContactMode::SingleThree, ContactMode::SingleFull];
+        let split = heuristic_budget(PriorMethod::HeurMulti, &modes, 40);
+        assert_eq!(split.iter().map(|s| s.1).sum::<u32>(), 40);
+        assert_eq!(split.iter().map(|s| s.1).collect::<Vec<_>>(), vec![14, 13, 13]);
+        assert_eq!(heuristic_budget(PriorMethod::HeurFix, &modes, 40), vec![(ContactMode::SingleFull, 40)]);
+        assert!(heuristic_budget(PriorMethod::HeurMulti, &[], 40).is_empty());
+    }
+
+    #[test]
+    fn a_local_run_directory_moves_the_catalog_with_it() {
+        let info = RunInfo {
+            run_id: "r".into(),
+            out_dir: "/srv/runs/r".into(),
+            catalog: "/srv/runs/r/scenes.parquet".into(),
+            hand: "shadow".into(),
+            modes: vec![],
+            budget_per_scene: 1,
+            run_seed: 0,
+            prior: PriorMethod::HeurMulti,
+            optim_config: None,
+            sim_config: None,
+        };
+        let (o, c) = local_paths(&info, Some(Path::new("/mnt/r")));
+        assert_eq!((o, c), (PathBuf::from("/mnt/r"), PathBuf::from("/mnt/r/scenes.parquet")));
+        let (o, c) = local_paths(&info, None);
+        assert_eq!(o, PathBuf::from("/srv/runs/r"));
+        assert_eq!(c, PathBuf::from("/srv/runs/r/scenes.parquet"));
+    }
+}

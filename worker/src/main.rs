@@ -1,0 +1,112 @@
+//! `hugs-worker`: joins a HUGS run (`--connect` to its coordinator) and generates grasps until the
+//! run is finished. `hugs-worker stage …` is how the worker starts its own stage processes.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use hugs_schemas::RunInfo;
+use hugs_worker::context::RunContext;
+use hugs_worker::stages::{StageKind, run_stage};
+use hugs_worker::supervisor::{WorkerConfig, run_worker};
+
+#[derive(Parser, Debug)]
+#[command(name = "hugs-worker", version, about = "A worker of the HUGS grasp factory")]
+struct Cli {
+    #[command(subcommand)]
+    stage: Option<StageCmd>,
+    /// Zenoh endpoint of the coordinator, e.g. `tcp/10.0.0.1:7447` (repeatable).
+    #[arg(long)]
+    connect: Vec<String>,
+    /// Run id.
+    #[arg(long, default_value = "hugs")]
+    run_id: String,
+    /// Worker id, unique in the run [default: <host>-<pid>].
+    #[arg(long)]
+    worker_id: Option<String>,
+    /// Optimizer stage processes [default: one per core].
+    #[arg(long)]
+    optimizers: Option<u32>,
+    /// The run directory as this host mounts it [default: the coordinator's path].
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Jobs held at once.
+    #[arg(long, default_value_t = 2)]
+    max_jobs: usize,
+    /// Exit when the parent process exits (used by `hugs run`).
+    #[arg(long, hide = true)]
+    exit_with_parent: bool,
+    /// Give up after this many seconds without an answer from the coordinator [default: never].
+    #[arg(long)]
+    give_up_s: Option<u64>,
+}
+
+#[derive(Subcommand, Debug)]
+enum StageCmd {
+    /// Runs one stage process (started by the worker itself).
+    #[command(hide = true)]
+    Stage {
+        /// Stage kind.
+        #[arg(value_enum)]
+        kind: StageKind,
+        /// Index among stages of this kind.
+        #[arg(long, default_value_t = 0)]
+        index: u32,
+        /// Optimizer stages of the worker.
+        #[arg(long)]
+        optimizers: u32,
+        /// Worker id.
+        #[arg(long)]
+        worker_id: String,
+        /// The run's description (JSON).
+        #[arg(long)]
+        run_info: String,
+        /// The run directory as this host mounts it.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+}
+
+fn host_name() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .map(|s| {
+            s.trim().chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' { c } else { '_' }).collect()
+        })
+        .unwrap_or_else(|_| "host".into())
+}
+
+fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+            tracing_subscriber::EnvFilter::new("info,zenoh=error,iceoryx2_bb_loggers=error")
+        }))
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    match cli.stage {
+        Some(StageCmd::Stage { kind, index, optimizers, worker_id, run_info, out }) => {
+            let info: RunInfo = serde_json::from_str(&run_info).context("parsing --run-info")?;
+            let ctx = RunContext::load(info, &worker_id, out.as_deref())?;
+            run_stage(&ctx, kind, index, optimizers)
+                .with_context(|| format!("stage {} {index} of worker {worker_id}", kind.name()))
+        }
+        None => {
+            anyhow::ensure!(
+                !cli.connect.is_empty(),
+                "--connect <endpoint> is required, e.g. --connect tcp/10.0.0.1:7447"
+            );
+            let cores = std::thread::available_parallelism().map(|n| n.get() as u32).unwrap_or(1);
+            run_worker(WorkerConfig {
+                connect: cli.connect,
+                run_id: cli.run_id,
+                worker_id: cli.worker_id.unwrap_or_else(|| format!("{}-{}", host_name(), std::process::id())),
+                optimizers: cli.optimizers.unwrap_or(cores),
+                out: cli.out,
+                max_jobs: cli.max_jobs.max(1),
+                exit_with_parent: cli.exit_with_parent,
+                give_up_after: cli.give_up_s.map(Duration::from_secs),
+            })
+        }
+    }
+}

@@ -1,0 +1,403 @@
+//! The worker supervisor (`hugs-worker --connect …`): joins the run over Zenoh (a liveliness
+//! token, claims, heartbeats, commits), starts the stage processes and restarts any that dies,
+//! hands jobs to the stages as tickets and commits each shard the sink reports.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::process::{Child, Command};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use hugs_coordinator::control::{ControlClient, ControlPlaneError, key, sha256_file, zenoh_config};
+use hugs_schemas::{
+    ClaimReply, CommitReply, CommitRequest, HeartbeatReply, Job, JobDone, JobTicket, RunInfo, StageReady,
+    TicketKind,
+};
+use iceoryx2::node::NodeView;
+use zenoh::Wait;
+
+use crate::context::RunContext;
+use crate::ipc::{Doorbell, Inbox, Names, Outbox, node};
+use crate::stages::StageKind;
+
+/// Settings of one worker.
+#[derive(Clone, Debug)]
+pub struct WorkerConfig {
+    /// Zenoh endpoints of the coordinator (or a router), e.g. `tcp/10.0.0.1:7447`.
+    pub connect: Vec<String>,
+    /// Run id.
+    pub run_id: String,
+    /// Worker id (unique among the run's workers; letters, digits, `-`, `_`).
+    pub worker_id: String,
+    /// Optimizer stage processes.
+    pub optimizers: u32,
+    /// The run directory as this host sees it (default: the coordinator's path).
+    pub out: Option<PathBuf>,
+    /// Jobs held at once (two keep the stages busy across job boundaries).
+    pub max_jobs: usize,
+    /// Exit when the process that started this worker exits (local mode).
+    pub exit_with_parent: bool,
+    /// Give up when the coordinator has not answered for this long (None: never).
+    pub give_up_after: Option<Duration>,
+}
+
+struct Stage {
+    kind: StageKind,
+    index: u32,
+    child: Child,
+    ready: bool,
+    restarts: u32,
+}
+
+struct Held {
+    job: Job,
+    lease_id: u64,
+    deadline_ms: u64,
+    lease_ms: u64,
+    ticket: JobTicket,
+    dispatched: bool,
+}
+
+fn spawn_stage(cfg: &WorkerConfig, info_json: &str, kind: StageKind, index: u32) -> anyhow::Result<Child> {
+    let exe = std::env::current_exe().context("locating the hugs-worker executable")?;
+    let mut cmd = Command::new(exe);
+    cmd.arg("stage")
+        .arg(kind.name())
+        .arg("--index")
+        .arg(index.to_string())
+        .arg("--optimizers")
+        .arg(cfg.optimizers.to_string())
+        .arg("--worker-id")
+        .arg(&cfg.worker_id)
+        .arg("--run-info")
+        .arg(info_json);
+    if let Some(o) = &cfg.out {
+        cmd.arg("--out").arg(o);
+    }
+    cmd.spawn().with_context(|| format!("starting the {} stage", kind.name()))
+}
+
+fn now_ms() -> u64 {
+    hugs_coordinator::control::now_ms()
+}
+
+/// Waits for the run's description from the coordinator.
+fn fetch_info(client: &ControlClient, cfg: &WorkerConfig) -> anyhow::Result<RunInfo> {
+    let start = Instant::now();
+    loop {
+        match client.info() {
+            Ok(info) => return Ok(info),
+            Err(ControlPlaneError::Message(e)) => {
+                bail!("the coordinator's run description is unreadable: {e}")
+            }
+            Err(e) => {
+                if cfg.give_up_after.is_some_and(|g| start.elapsed() > g) {
+                    bail!("no coordinator of run {} answered: {e}", cfg.run_id);
+                }
+                tracing::info!("waiting for the coordinator of run {}: {e}", cfg.run_id);
+                std::thread::sleep(Duration::from_millis(500));
+            }
+        }
+    }
+}
+
+/// Runs a worker until the run is finished (or, in local mode, its parent is gone).
+pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
+    anyhow::ensure!(cfg.optimizers >= 1, "--optimizers must be at least 1");
+    anyhow::ensure!(
+        !cfg.worker_id.is_empty()
+            && cfg.worker_id.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_'),
+        "worker id `{}` may hold only letters, digits, `-` and `_`",
+        cfg.worker_id
+    );
+    let parent = std::os::unix::process::parent_id();
+    let session =
+        zenoh::open(zenoh_config(&[], &cfg.connect)?).wait().map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    let _token = session
+        .liveliness()
+        .declare_token(key(&cfg.run_id, &format!("workers/{}", cfg.worker_id)))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("zenoh liveliness: {e}"))?;
+    let client = ControlClient::new(session.clone(), &cfg.run_id, Duration::from_secs(10));
+    let info = fetch_info(&client, &cfg)?;
+    // Check here what every stage will load, so that a bad setting fails once, with its reason.
+    let ctx = RunContext::load(info.clone(), &cfg.worker_id, cfg.out.as_deref())?;
+    let info_json = serde_json::to_string(&info)?;
+    tracing::info!(worker = cfg.worker_id, run = info.run_id, scenes = ctx.scenes.len(), "joined the run");
+
+    let names = Names::new(&cfg.worker_id);
+    let node_name = format!("{}-supervisor", cfg.worker_id);
+    let mut twin = false;
+    iceoryx2::prelude::Node::<crate::ipc::Svc>::list(iceoryx2::prelude::Config::global_config(), |state| {
+        if let iceoryx2::prelude::NodeState::Alive(view) = &state
+            && view.details().as_ref().is_some_and(|d| d.name().as_str() == node_name)
+        {
+            twin = true;
+        }
+        iceoryx2::prelude::CallbackProgression::Continue
+    })
+    .map_err(|e| anyhow::anyhow!("iceoryx2: listing nodes: {e:?}"))?;
+    if twin {
+        bail!(
+            "another worker with id `{}` runs on this host; give each worker its own --worker-id",
+            cfg.worker_id
+        );
+    }
+    let node = node(&node_name)?;
+    let cleaned = node.try_cleanup_dead_nodes();
+    if cleaned.cleanups > 0 {
+        tracing::info!(nodes = cleaned.cleanups, "removed shared memory of dead processes");
+    }
+    let bell = Doorbell::open(&node, &names.bell("supervisor"))?;
+    let ready: Inbox<StageReady> = Inbox::open(&node, &names.ready())?;
+    let done: Inbox<JobDone> = Inbox::open(&node, &names.done())?;
+    let tickets: Outbox<JobTicket> =
+        Outbox::open(&node, &names.tickets(), &[names.bell("prior"), names.bell("sink")])?;
+
+    let mut kinds = vec![(StageKind::Sink, 0), (StageKind::Filter, 0)];
+    kinds.extend((0..cfg.optimizers).map(|k| (StageKind::Optimize, k)));
+    kinds.push((StageKind::Prior, 0));
+    let mut stages: Vec<Stage> = kinds
+        .into_iter()
+        .map(|(kind, index)| {
+            Ok(Stage {
+                kind,
+                index,
+                child: spawn_stage(&cfg, &info_json, kind, index)?,
+                ready: false,
+                restarts: 0,
+            })
+        })
+        .collect::<anyhow::Result<_>>()?;
+
+    let mut held: BTreeMap<u64, Held> = BTreeMap::new();
+    let mut next_seq: u64 = 1;
+    let mut finished = false;
+    let mut next_claim = Instant::now();
+    let mut last_contact = Instant::now();
+    let mut redispatch = false;
+    let result = loop {
+        if cfg.exit_with_parent && std::os::unix::process::parent_id() != parent {
+            break Err(anyhow::anyhow!("the process that started this worker is gone"));
+        }
+        // Stages that died are restarted; their unfinished work is redone.
+        for s in stages.iter_mut() {
+            if let Some(status) = s.child.try_wait()? {
+                s.restarts += 1;
+                tracing::warn!(stage = s.kind.name(), index = s.index, %status, restarts = s.restarts, "stage exited; restarting it");
+                if s.restarts > 20 {
+                    break;
+                }
+                node.try_cleanup_dead_nodes();
+                s.child = spawn_stage(&cfg, &info_json, s.kind, s.index)?;
+                s.ready = false;
+                redispatch = true;
+            }
+        }
+        if let Some(s) = stages.iter().find(|s| s.restarts > 20) {
+            break Err(anyhow::anyhow!(
+                "stage {} {} keeps dying; the worker gives up",
+                s.kind.name(),
+                s.index
+            ));
+        }
+        ready.drain(|r| {
+            if let Some(s) = stages.iter_mut().find(|s| s.kind.code() == r.kind && s.index == r.index) {
+                s.ready = true;
+            }
+        })?;
+        let all_ready = stages.iter().all(|s| s.ready);
+        if all_ready && redispatch {
+            redispatch = false;
+            for h in held.values_mut().filter(|h| h.dispatched) {
+                h.ticket.generation += 1;
+                tickets.send(h.ticket)?;
+                tracing::info!(
+                    job = h.job.job_id,
+                    generation = h.ticket.generation,
+                    "job dispatched again after a stage restart"
+                );
+            }
+        }
+        // Shards the sink wrote: commit them.
+        let mut reports = Vec::new();
+        done.drain(|d| reports.push(*d))?;
+        for d in reports {
+            let Some(h) = held.remove(&d.job_seq) else { continue };
+            if let Some(e) = d.error() {
+                tracing::error!(
+                    job = h.job.job_id,
+                    "the sink could not write the shard: {e}; the job goes back to the coordinator when its lease ends"
+                );
+                continue;
+            }
+            match commit(&client, &ctx, &h, d.rows) {
+                Ok(()) => last_contact = Instant::now(),
+                Err(e) => tracing::warn!(job = h.job.job_id, "commit failed: {e:#}; the job will be redone"),
+            }
+        }
+        // Heartbeats: renew each lease when a third of it is left.
+        let now = now_ms();
+        let mut lost = Vec::new();
+        for (seq, h) in held.iter_mut() {
+            if h.deadline_ms.saturating_sub(now) < h.lease_ms / 3 * 2 {
+                match client.heartbeat(&cfg.worker_id, h.lease_id) {
+                    Ok(HeartbeatReply::Held { deadline_unix_ms }) => {
+                        h.deadline_ms = deadline_unix_ms;
+                        last_contact = Instant::now();
+                    }
+                    Ok(HeartbeatReply::Lost) => lost.push(*seq),
+                    Ok(HeartbeatReply::Refused { reason }) => tracing::warn!("heartbeat refused: {reason}"),
+                    Err(e) => tracing::warn!("heartbeat failed: {e}"),
+                }
+            }
+        }
+        for seq in lost {
+            if let Some(h) = held.remove(&seq) {
+                tracing::warn!(job = h.job.job_id, "lease lost; dropping the job");
+                tickets.send(JobTicket::new(TicketKind::Cancel, seq))?;
+            }
+        }
+        // Claim while there is room.
+        if all_ready && !finished && held.len() < cfg.max_jobs && Instant::now() >= next_claim {
+            match client.claim(&cfg.worker_id) {
+                Ok(ClaimReply::Job { job, lease_id, deadline_unix_ms }) => {
+                    last_contact = Instant::now();
+                    let seq = next_seq;
+                    next_seq += 1;
+                    match ticket_for(&ctx, &job, seq) {
+                        Ok(ticket) => {
+                            tickets.send(ticket)?;
+                            tracing::info!(job = job.job_id, scenes = job.scene_ids.len(), "claimed");
+                            let lease_ms = deadline_unix_ms.saturating_sub(now_ms()).max(1000);
+                            held.insert(
+                                seq,
+                                Held {
+                                    job,
+                                    lease_id,
+                                    deadline_ms: deadline_unix_ms,
+                                    lease_ms,
+                                    ticket,
+                                    dispatched: true,
+                                },
+                            );
+                        }
+                        Err(e) => {
+                            // The job cannot run here; its lease runs out and another worker (or
+                            // an operator who fixes the catalog) takes it.
+                            tracing::error!(job = job.job_id, "cannot run the job: {e:#}");
+                            next_claim = Instant::now() + Duration::from_secs(5);
+                        }
+                    }
+                }
+                Ok(ClaimReply::NoneYet) => {
+                    last_contact = Instant::now();
+                    next_claim = Instant::now() + Duration::from_millis(500);
+                }
+                Ok(ClaimReply::Finished) => {
+                    last_contact = Instant::now();
+                    finished = true;
+                }
+                Ok(ClaimReply::Refused { reason }) => bail!("the coordinator refused this worker: {reason}"),
+                Err(e) => {
+                    tracing::warn!("claim failed: {e}");
+                    next_claim = Instant::now() + Duration::from_secs(1);
+                }
+            }
+        }
+        if finished && held.is_empty() {
+            tracing::info!(worker = cfg.worker_id, "the run is finished");
+            break Ok(());
+        }
+        if let Some(g) = cfg.give_up_after
+            && last_contact.elapsed() > g
+        {
+            break Err(anyhow::anyhow!("the coordinator has not answered for {:?}", g));
+        }
+        bell.wait(Duration::from_millis(100))?;
+    };
+    // Stop the stages: a shutdown ticket, then a kill for any that lingers.
+    let _ = tickets.send(JobTicket::new(TicketKind::Shutdown, 0));
+    let deadline = Instant::now() + Duration::from_secs(3);
+    for s in stages.iter_mut() {
+        while Instant::now() < deadline && matches!(s.child.try_wait(), Ok(None)) {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        if matches!(s.child.try_wait(), Ok(None)) {
+            let _ = s.child.kill();
+            let _ = s.child.wait();
+        }
+    }
+    result
+}
+
+fn ticket_for(ctx: &RunContext, job: &Job, seq: u64) -> anyhow::Result<JobTicket> {
+    anyhow::ensure!(
+        job.run_id == ctx.info.run_id,
+        "job of run {} offered to run {}",
+        job.run_id,
+        ctx.info.run_id
+    );
+    let mut t = JobTicket::new(TicketKind::Start, seq);
+    t.set_job_id(&job.job_id).map_err(anyhow::Error::msg)?;
+    let idx: Vec<u32> = job
+        .scene_ids
+        .iter()
+        .map(|id| {
+            ctx.index.get(id).copied().with_context(|| format!("scene {id} is not in the run's catalog"))
+        })
+        .collect::<anyhow::Result<_>>()?;
+    t.set_scenes(&idx).map_err(anyhow::Error::msg)?;
+    t.set_modes(&job.modes);
+    t.budget_per_scene = job.budget_per_scene;
+    t.prior_id = u32::from(ctx.info.prior.id());
+    Ok(t)
+}
+
+/// Reads the shard back, computes its statistics and commits it.
+fn commit(client: &ControlClient, ctx: &RunContext, h: &Held, rows: u64) -> anyhow::Result<()> {
+    let rel = RunContext::shard_rel_path(&h.job.job_id);
+    let path = ctx.out_dir.join(&rel);
+    let (read, _) =
+        hugs_optim::read_grasps(&path).with_context(|| format!("reading back {}", path.display()))?;
+    anyhow::ensure!(
+        read.len() as u64 == rows,
+        "{} holds {} rows, the sink wrote {rows}",
+        path.display(),
+        read.len()
+    );
+    let scale: std::collections::HashMap<&str, f64> = h
+        .job
+        .scene_ids
+        .iter()
+        .filter_map(|id| ctx.index.get(id).map(|&i| (id.as_str(), ctx.scenes[i as usize].half_diagonal)))
+        .collect();
+    let stats = hugs_coordinator::stats::job_stats(
+        &ctx.info.run_id,
+        Some(&h.job.job_id),
+        &read,
+        |s| scale.get(s).copied(),
+        &ctx.optim.thresholds,
+    );
+    let req = CommitRequest {
+        worker_id: ctx.worker_id.clone(),
+        job_id: h.job.job_id.clone(),
+        lease_id: h.lease_id,
+        shard_path: rel,
+        shard_sha256: sha256_file(&path)?,
+        rows,
+        stats,
+    };
+    for attempt in 0..3 {
+        match client.commit(req.clone()) {
+            Ok(CommitReply::Committed) => {
+                tracing::info!(job = h.job.job_id, rows, "committed");
+                return Ok(());
+            }
+            Ok(CommitReply::Refused { reason }) => bail!("refused: {reason}"),
+            Err(e) if attempt < 2 => tracing::warn!("commit of {} failed ({e}); retrying", h.job.job_id),
+            Err(e) => return Err(e.into()),
+        }
+    }
+    Ok(())
+}
