@@ -34,7 +34,7 @@ t = pq.read_table(path)
 names = t.schema.names
 assert names == ["scene_id", "object_id", "mesh_path", "pose_index", "pose_probability", "position",
                  "quaternion_wxyz", "half_diagonal_m", "scale_factor", "mass_kg"], names
-assert t.schema.metadata[b"hugs.schema_version"] == b"1"
+assert t.schema.metadata[b"hugs.schema_version"] == b"2"
 con = duckdb.connect()
 n, ids, scales, zmin, maxmass = con.execute(
     f"select count(*), count(distinct scene_id), count(distinct half_diagonal_m), "

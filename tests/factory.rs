@@ -343,3 +343,53 @@ fn a_worker_started_by_hand_outlives_a_coordinator_restart() {
     assert!(o.status.success(), "{}", stderr(&o));
     assert_same_dataset(&baseline, &out);
 }
+
+/// A mesh that turns unreadable after the catalog was built: the run still finishes, every
+/// attempt of that object is recorded as `invalid-input`, the others are untouched, and the
+/// worker's log names the file.
+#[test]
+fn a_corrupt_mesh_fails_its_attempts_and_the_run_finishes() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("run");
+    let st = Command::new(bin("hugs"))
+        .args(["scenes", "build", "--objects", "builtin:2", "--max-poses", "1", "--out"])
+        .arg(out.join("scenes.parquet"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .expect("hugs runs");
+    assert!(st.success());
+    let mut objs: Vec<PathBuf> = std::fs::read_dir(out.join("objects"))
+        .expect("objects")
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "obj"))
+        .collect();
+    objs.sort();
+    assert_eq!(objs.len(), 2);
+    std::fs::write(&objs[0], "v 0 0 nonsense\nf 1 2\n").expect("corrupt the mesh");
+    let o = Command::new(bin("hugs"))
+        .args(["run", "--objects", "builtin:2", "--max-poses", "1", "--modes", "single-two", "--budget", "1"])
+        .args(["--job-size", "4", "--workers", "2", "--optimizers", "1", "--out"])
+        .arg(&out)
+        .output()
+        .expect("hugs run ends");
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains(&objs[0].display().to_string()), "the log names the file:\n{}", stderr(&o));
+    let bad = objs[0].file_stem().expect("stem").to_string_lossy().into_owned();
+    let check = python_check(
+        r#"
+import sys, duckdb
+d, bad = sys.argv[1], sys.argv[2]
+rows = duckdb.sql(f"""select object_id = '{bad}', failure_reason, count(*) from read_parquet('{d}/grasps/*.parquet')
+  join read_parquet('{d}/scenes.parquet') using (scene_id) group by all""").fetchall()
+invalid = sum(n for is_bad, f, n in rows if is_bad and f == 'invalid-input')
+others = sum(n for is_bad, f, n in rows if not is_bad)
+assert invalid == 12 and others == 12, rows
+assert not any(f == 'invalid-input' for is_bad, f, n in rows if not is_bad), rows
+print('ok')
+"#,
+        &[&out, Path::new(&bad)],
+    );
+    assert_eq!(check, "ok");
+}

@@ -305,7 +305,15 @@ fn handle(ledger: &mut Ledger, config: &ServerConfig, event: Event) -> Result<()
         Event::Stop | Event::Commit(..) => {}
         Event::WorkerGone(worker) => {
             let n = ledger.release_worker(&worker)?;
-            tracing::info!(worker, requeued = n, "worker's liveliness token is gone");
+            if n > 0 {
+                tracing::info!(
+                    worker,
+                    requeued = n,
+                    "worker's liveliness token is gone; its jobs are back in the queue"
+                );
+            } else {
+                tracing::debug!(worker, "worker left");
+            }
         }
         Event::Claim(q) => {
             let answer = match decode_envelope::<ClaimRequest>(&payload(&q), "claim") {

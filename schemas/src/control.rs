@@ -236,7 +236,7 @@ mod tests {
         assert_eq!(back.worker_id, "w1");
         let reply = Envelope::new(ClaimReply::NoneYet);
         let text = serde_json::to_string(&reply).expect("serialize");
-        assert_eq!(text, r#"{"schema_version":1,"body":{"kind":"none-yet"}}"#);
+        assert_eq!(text, r#"{"schema_version":2,"body":{"kind":"none-yet"}}"#);
     }
 
     #[test]
@@ -251,8 +251,8 @@ mod tests {
     fn garbage_and_unknown_fields_are_malformed() {
         for bytes in [
             &b"\xff\x00garbage"[..],
-            br#"{"schema_version":1}"#,
-            br#"{"schema_version":1,"body":{"worker_id":"w","extra":1}}"#,
+            br#"{"schema_version":2}"#,
+            br#"{"schema_version":2,"body":{"worker_id":"w","extra":1}}"#,
         ] {
             let err = decode_envelope::<ClaimRequest>(bytes, "claim").expect_err("bad input");
             assert!(matches!(err, ControlError::Malformed { .. }), "{err}");

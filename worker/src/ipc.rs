@@ -206,3 +206,30 @@ impl Doorbell {
         Ok(n > 0)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hugs_schemas::{JobTicket, TicketKind};
+
+    #[test]
+    fn a_ticket_crosses_shared_memory_and_rings_the_doorbell() {
+        let names = Names::new(&format!("ipc-test-{}", std::process::id()));
+        let a = node(&format!("ipc-test-a-{}", std::process::id())).expect("node a");
+        let b = node(&format!("ipc-test-b-{}", std::process::id())).expect("node b");
+        let bell = Doorbell::open(&b, &names.bell("sink")).expect("doorbell");
+        let inbox: Inbox<JobTicket> = Inbox::open(&b, &names.tickets()).expect("inbox");
+        let outbox: Outbox<JobTicket> =
+            Outbox::open(&a, &names.tickets(), &[names.bell("sink")]).expect("outbox");
+        assert!(!bell.wait(Duration::from_millis(1)).expect("wait"), "nothing sent yet");
+        let mut t = JobTicket::new(TicketKind::Start, 7);
+        t.set_job_id("job-000007").expect("id");
+        t.set_scenes(&[3, 1, 4]).expect("scenes");
+        assert_eq!(outbox.send(t).expect("send"), 1, "one subscriber reached");
+        assert!(bell.wait(Duration::from_secs(1)).expect("wait"), "the doorbell rang");
+        let mut got = Vec::new();
+        inbox.drain(|x| got.push(*x)).expect("drain");
+        assert_eq!(got, vec![t]);
+        assert_eq!(inbox.drain(|_| {}).expect("drain"), 0);
+    }
+}

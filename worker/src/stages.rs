@@ -457,6 +457,8 @@ fn sink(
     let done: Outbox<JobDone> = Outbox::open(node, &names.done(), &[names.bell("supervisor")])?;
     let _ready = announce(names, node, StageKind::Sink, 0)?;
     let mut jobs: HashMap<u64, SinkJob> = HashMap::new();
+    // Jobs written or cancelled: late duplicates of their rows are dropped.
+    let mut closed: HashSet<u64> = HashSet::new();
     // Results that arrived before their ticket was read.
     let mut early: Vec<(u64, GraspPayload)> = Vec::new();
     loop {
@@ -465,6 +467,7 @@ fn sink(
         tickets.drain(|t| fresh.push(*t))?;
         for t in fresh {
             match t.kind() {
+                Some(TicketKind::Start) if closed.contains(&t.job_seq) => {}
                 Some(TicketKind::Start) => match jobs.get_mut(&t.job_seq) {
                     // A restart of the job: keep what arrived (rows are deterministic).
                     Some(j) => j.ticket.generation = j.ticket.generation.max(t.generation),
@@ -477,6 +480,7 @@ fn sink(
                 },
                 Some(TicketKind::Cancel) => {
                     jobs.remove(&t.job_seq);
+                    closed.insert(t.job_seq);
                 }
                 Some(TicketKind::Shutdown) => return Ok(()),
                 None => {}
@@ -493,12 +497,14 @@ fn sink(
                         complete.push(seq);
                     }
                 }
-                None if early.len() < 4 * crate::stages::WINDOW => early.push((seq, p)),
-                None => {}
+                None if closed.contains(&seq) => {}
+                None if early.len() < 4 * WINDOW => early.push((seq, p)),
+                None => tracing::warn!(job_seq = seq, "rows of an unknown job dropped"),
             }
         }
         for seq in complete {
             let Some(job) = jobs.remove(&seq) else { continue };
+            closed.insert(seq);
             let report = match write_shard(ctx, &job) {
                 Ok(rows) => {
                     tracing::info!(

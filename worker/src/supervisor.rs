@@ -316,11 +316,13 @@ pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
         }
         bell.wait(Duration::from_millis(100))?;
     };
-    // Stop the stages: a shutdown ticket, then a kill for any that lingers.
+    // Stop the stages: the prior and the sink read a shutdown ticket; the optimizers and the
+    // filter hold nothing that outlives a job and are stopped at once; a kill for any that lingers.
     let _ = tickets.send(JobTicket::new(TicketKind::Shutdown, 0));
     let deadline = Instant::now() + Duration::from_secs(3);
     for s in stages.iter_mut() {
-        while Instant::now() < deadline && matches!(s.child.try_wait(), Ok(None)) {
+        let reads_tickets = matches!(s.kind, StageKind::Prior | StageKind::Sink);
+        while reads_tickets && Instant::now() < deadline && matches!(s.child.try_wait(), Ok(None)) {
             std::thread::sleep(Duration::from_millis(20));
         }
         if matches!(s.child.try_wait(), Ok(None)) {

@@ -1,0 +1,162 @@
+//! End-to-end throughput of the factory against its stages measured alone.
+//!
+//! On one set of attempts (the first `SCENES` built-in scenes at their most stable pose, `BUDGET`
+//! attempts per scene over the four modes, seed 0):
+//! - each stage alone, in this process on one thread: the optimizer and the lift test of every
+//!   attempt, timed (the prior and the sink are microseconds per attempt);
+//! - `hugs run` with one worker of one optimizer process, and with two such workers (jobs of 6
+//!   scenes), wall time of the whole command (process start-up and shutdown included).
+//!
+//! A worker is a pipeline (optimizer ∥ filter), so one worker is bound by its slowest stage:
+//! efficiency = attempts/s ÷ (1 / the slowest stage's time per attempt). Two workers on C cores
+//! are bound by the CPU as well: C ÷ (optimizer + filter time per attempt).
+//!
+//! `cargo bench -p hugs-worker --bench factory_bench` (needs `cargo build --release --bins`).
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::Instant;
+
+use hugs_optim::{AttemptKey, Energy, Hands, SceneGeometry, optimize_attempt};
+use hugs_schemas::{ContactMode, JobTicket, PriorMethod, RunInfo, TicketKind};
+use hugs_sim::{LiftScene, SimHands, scene_pieces};
+use hugs_worker::context::RunContext;
+use hugs_worker::stages::plan_attempts;
+
+const SCENES: usize = 24;
+const BUDGET: u32 = 4;
+const MODES: [ContactMode; 4] =
+    [ContactMode::SingleTwo, ContactMode::SingleThree, ContactMode::SingleFull, ContactMode::BothFull];
+
+fn target_bin(name: &str) -> anyhow::Result<PathBuf> {
+    let exe = std::env::current_exe()?;
+    let p = exe.parent().and_then(|d| d.parent()).map(|d| d.join(name)).expect("target dir");
+    anyhow::ensure!(p.is_file(), "{} missing: cargo build --release --bins", p.display());
+    Ok(p)
+}
+
+fn run_args(out: &Path, workers: u32) -> Vec<String> {
+    let mut v: Vec<String> =
+        ["run", "--objects", "builtin:2", "--max-poses", "1", "--job-size", "6", "--optimizers", "1"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+    v.extend(["--max-scenes".into(), SCENES.to_string(), "--budget".into(), BUDGET.to_string()]);
+    v.extend(["--workers".into(), workers.to_string(), "--out".into(), out.display().to_string()]);
+    v
+}
+
+fn main() -> anyhow::Result<()> {
+    if std::env::args().any(|a| a == "--test" || a == "--list") {
+        return Ok(());
+    }
+    hugs_hand::route_mujoco_log_to_tracing();
+    let hugs = target_bin("hugs")?;
+    target_bin("hugs-worker")?;
+    let dir = tempfile::tempdir()?;
+    // The catalog the runs use (each run builds the same one in its own directory).
+    let first = dir.path().join("catalog");
+    let st = Command::new(&hugs)
+        .args(["scenes", "build", "--objects", "builtin:2", "--max-poses", "1", "--out"])
+        .arg(first.join("scenes.parquet"))
+        .stdout(Stdio::null())
+        .status()?;
+    anyhow::ensure!(st.success(), "hugs scenes build failed");
+    let info = RunInfo {
+        run_id: "bench".into(),
+        out_dir: first.display().to_string(),
+        catalog: first.join("scenes.parquet").display().to_string(),
+        hand: "shadow".into(),
+        modes: MODES.to_vec(),
+        budget_per_scene: BUDGET,
+        run_seed: 0,
+        prior: PriorMethod::HeurMulti,
+        optim_config: None,
+        sim_config: None,
+    };
+    let ctx = RunContext::load(info, "bench", None)?;
+    let mut ticket = JobTicket::new(TicketKind::Start, 1);
+    ticket.set_scenes(&(0..SCENES as u32).collect::<Vec<_>>()).map_err(anyhow::Error::msg)?;
+    ticket.set_modes(&MODES);
+    ticket.budget_per_scene = BUDGET;
+    ticket.prior_id = u32::from(PriorMethod::HeurMulti.id());
+    let attempts = plan_attempts(&ctx, &ticket)?;
+
+    // Stages alone, one thread.
+    let mut energy = Energy::new(&ctx.optim);
+    let (mut t_opt, mut t_sim) = (0.0, 0.0);
+    let mut last_scene = u32::MAX;
+    let mut geo = None;
+    let mut lift: Option<(LiftScene, LiftScene)> = None;
+    for a in &attempts {
+        let scene = &ctx.scenes[a.scene_index as usize];
+        let mode = ContactMode::from_id(a.mode_id).expect("mode");
+        let t = Instant::now();
+        if a.scene_index != last_scene {
+            geo = Some(SceneGeometry::from_scene(scene, &ctx.optim.grid)?);
+        }
+        let (right, left) = ctx.hands(mode)?;
+        let hands = left.map_or(Hands::Single(right), |l| Hands::Both(right, l));
+        let key = AttemptKey { run_seed: 0, scene_id: scene.scene_id.clone(), attempt: a.attempt_index };
+        let row =
+            optimize_attempt(hands, mode, geo.as_ref().expect("geometry"), &ctx.optim, &key, &mut energy)?
+                .row;
+        t_opt += t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        if a.scene_index != last_scene {
+            let pieces = scene_pieces(scene)?;
+            let single = LiftScene::build(SimHands::Single(&ctx.right), scene, &pieces, &ctx.sim)?;
+            let both = LiftScene::build(
+                SimHands::Both(&ctx.right, ctx.left.as_ref().expect("left")),
+                scene,
+                &pieces,
+                &ctx.sim,
+            )?;
+            lift = Some((single, both));
+        }
+        let (single, both) = lift.as_ref().expect("lift scenes");
+        let l = if mode.is_bimanual() { both } else { single };
+        let mut data = l.new_data();
+        std::hint::black_box(l.run(&mut data, &row));
+        t_sim += t.elapsed().as_secs_f64();
+        last_scene = a.scene_index;
+    }
+    let n = attempts.len() as f64;
+    let (opt, sim) = (t_opt / n, t_sim / n);
+    println!("{} attempts ({SCENES} scenes × {BUDGET}, four modes), Shadow, seed 0", attempts.len());
+    println!("optimizer alone: {:.1} ms/attempt ({:.2} attempts/s)", 1e3 * opt, 1.0 / opt);
+    println!(
+        "lift test alone (model build included): {:.1} ms/attempt ({:.2} attempts/s)",
+        1e3 * sim,
+        1.0 / sim
+    );
+
+    let mut rates = Vec::new();
+    for workers in [1u32, 2] {
+        let out = dir.path().join(format!("run-{workers}"));
+        let t = Instant::now();
+        let st = Command::new(&hugs)
+            .args(run_args(&out, workers))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .status()?;
+        anyhow::ensure!(st.success(), "hugs run with {workers} worker(s) failed");
+        let secs = t.elapsed().as_secs_f64();
+        rates.push(n / secs);
+        println!("hugs run, {workers} worker(s) × 1 optimizer: {secs:.1} s, {:.2} attempts/s", n / secs);
+    }
+    let cores = std::thread::available_parallelism().map(|c| c.get()).unwrap_or(1) as f64;
+    let slowest = opt.max(sim);
+    println!(
+        "pipeline efficiency, 1 worker: {:.2} (attempts/s ÷ 1/slowest stage = {:.2}; target ≥ 0.95)",
+        rates[0] * slowest,
+        1.0 / slowest
+    );
+    println!(
+        "2 workers ÷ 1 worker: {:.2}× on {cores} cores (target ≥ 1.85×); CPU bound for 2 workers: {:.2} attempts/s, efficiency {:.2}",
+        rates[1] / rates[0],
+        cores / (opt + sim),
+        rates[1] * (opt + sim) / cores
+    );
+    Ok(())
+}
