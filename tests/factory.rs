@@ -393,3 +393,76 @@ print('ok')
     );
     assert_eq!(check, "ok");
 }
+
+/// The scale-rule baselines end to end: rules fitted from a run's validated grasps
+/// (`hugs prior fit`), then a Heur-Single run spends each scene's whole budget on its bin's most
+/// frequent mode, as `hugs prior sample` says.
+#[test]
+fn heur_single_from_fitted_rules_spends_each_scene_on_its_bins_mode() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let first = dir.path().join("first");
+    run_to_end(&first);
+    let rules = dir.path().join("rules.json");
+    let fit = Command::new(bin("hugs"))
+        .args(["prior", "fit", "--data"])
+        .arg(format!("run:{}", first.display()))
+        .arg("--out")
+        .arg(&rules)
+        .output()
+        .expect("hugs prior fit runs");
+    assert!(fit.status.success(), "{}", stderr(&fit));
+    let out = dir.path().join("single");
+    let o = Command::new(bin("hugs"))
+        .args(RUN_ARGS)
+        .args(["--prior", "heur-single", "--prior-rules"])
+        .arg(&rules)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .expect("hugs run ends");
+    assert!(o.status.success(), "{}", stderr(&o));
+    // What `hugs prior sample` says for each scene is what the run did.
+    let scenes = python_check(
+        r#"
+import sys, duckdb
+print("\n".join(r[0] for r in duckdb.sql(f"select distinct scene_id from read_parquet('{sys.argv[1]}/grasps/*.parquet') order by 1").fetchall()))
+"#,
+        &[&out],
+    );
+    let mut expected = BTreeMap::new();
+    for scene in scenes.lines() {
+        let s = Command::new(bin("hugs"))
+            .args(["prior", "sample", "--prior", "heur-single", "--budget", "4", "--json", "--rules"])
+            .arg(&rules)
+            .arg("--scenes")
+            .arg(out.join("scenes.parquet"))
+            .args(["--scene", scene])
+            .output()
+            .expect("hugs prior sample runs");
+        assert!(s.status.success(), "{}", stderr(&s));
+        let v: serde_json::Value = serde_json::from_slice(&s.stdout).expect("json");
+        let budget = v["budget"].as_object().expect("budget");
+        let (mode, n) = budget.iter().find(|(_, n)| n.as_u64() > Some(0)).expect("one mode");
+        assert_eq!(n.as_u64(), Some(4), "{v}");
+        expected.insert(scene.to_string(), mode.clone());
+    }
+    let got = python_check(
+        r#"
+import sys, duckdb
+for s, m, n in duckdb.sql(f"select scene_id, mode, count(*) from read_parquet('{sys.argv[1]}/grasps/*.parquet') group by all order by 1").fetchall():
+    print(s, m, n)
+"#,
+        &[&out],
+    );
+    let got: Vec<(String, String, u64)> = got
+        .lines()
+        .map(|l| {
+            let v: Vec<&str> = l.split_whitespace().collect();
+            (v[0].to_string(), v[1].to_string(), v[2].parse().expect("count"))
+        })
+        .collect();
+    assert_eq!(got.len(), expected.len(), "one mode per scene: {got:?}");
+    for (scene, mode, n) in got {
+        assert_eq!((mode.as_str(), n), (expected[&scene].as_str(), 4), "{scene}");
+    }
+}

@@ -102,6 +102,8 @@ fn main() {
                 budget_per_scene: 1,
                 run_seed: 0,
                 prior: hugs_schemas::PriorMethod::HeurMulti,
+                prior_rules: None,
+                prior_threshold: 0.1,
                 optim_config: None,
                 sim_config: None,
             },

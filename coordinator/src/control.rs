@@ -224,11 +224,27 @@ fn payload(query: &Query) -> Vec<u8> {
     query.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default()
 }
 
+/// The committed jobs' statistics merged per (hand, mode, scale bin), kept up to date in memory
+/// so that a status query costs neither a ledger scan nor a pass over every job.
+struct Progress {
+    run_id: String,
+    merged: Vec<hugs_schemas::StatsRow>,
+}
+
+impl Progress {
+    fn add(&mut self, job: &[hugs_schemas::StatsRow]) {
+        self.merged = crate::stats::aggregate(&self.run_id, self.merged.iter().chain(job));
+    }
+}
+
 fn serve(
     mut ledger: Ledger,
     config: &ServerConfig,
     rx: &mpsc::Receiver<Event>,
 ) -> Result<(), ControlPlaneError> {
+    let jobs = ledger.committed()?;
+    let merged = crate::stats::aggregate(&config.run_id, jobs.iter().flat_map(|j| &j.record.stats));
+    let mut progress = Progress { run_id: config.run_id.clone(), merged };
     let mut last_expiry = std::time::Instant::now();
     loop {
         // Expired leases go back at least every 250 ms, busy or not.
@@ -256,10 +272,10 @@ fn serve(
             match event {
                 Event::Commit(q, req) => commits.push((q, req)),
                 Event::Stop => stop = true,
-                other => handle(&mut ledger, config, other)?,
+                other => handle(&mut ledger, config, &progress, other)?,
             }
         }
-        answer_commits(&mut ledger, commits)?;
+        answer_commits(&mut ledger, &mut progress, commits)?;
         if stop {
             return Ok(());
         }
@@ -268,6 +284,7 @@ fn serve(
 
 fn answer_commits(
     ledger: &mut Ledger,
+    progress: &mut Progress,
     commits: Vec<(Query, CommitRequest)>,
 ) -> Result<(), ControlPlaneError> {
     if commits.is_empty() {
@@ -287,9 +304,14 @@ fn answer_commits(
     let answers = ledger.commit_many(&batch)?;
     for ((q, req), answer) in commits.iter().zip(answers) {
         let body = match answer {
-            Ok(Committed::Recorded | Committed::AlreadyRecorded) => CommitReply::Committed,
+            Ok(Committed::AlreadyRecorded) => CommitReply::Committed,
+            Ok(Committed::Recorded) => {
+                progress.add(&req.stats);
+                CommitReply::Committed
+            }
             Ok(Committed::RecordedLate) => {
                 tracing::info!(job = req.job_id, "late commit of a re-leased job recorded");
+                progress.add(&req.stats);
                 CommitReply::Committed
             }
             Err(refused) => CommitReply::Refused { reason: refused.to_string() },
@@ -300,7 +322,12 @@ fn answer_commits(
 }
 
 /// Handles one event other than a commit or `Stop`.
-fn handle(ledger: &mut Ledger, config: &ServerConfig, event: Event) -> Result<(), ControlPlaneError> {
+fn handle(
+    ledger: &mut Ledger,
+    config: &ServerConfig,
+    progress: &Progress,
+    event: Event,
+) -> Result<(), ControlPlaneError> {
     match event {
         Event::Stop | Event::Commit(..) => {}
         Event::WorkerGone(worker) => {
@@ -344,8 +371,7 @@ fn handle(ledger: &mut Ledger, config: &ServerConfig, event: Event) -> Result<()
         }
         Event::Status(q) => {
             let c = ledger.counts()?;
-            let jobs = ledger.committed()?;
-            let stats = crate::stats::aggregate(&config.run_id, jobs.iter().flat_map(|j| &j.record.stats));
+            let stats = progress.merged.clone();
             let answer = StatusReply {
                 run_id: config.run_id.clone(),
                 jobs_total: c.total(),

@@ -8,6 +8,11 @@ use clap::Args;
 use hugs_coordinator::control::{Server, ServerConfig, zenoh_config};
 use hugs_coordinator::ledger::Opened;
 use hugs_coordinator::setup::{PreparedRun, RunSettings, parse_modes, prepare};
+
+/// Parses a list of mode names.
+pub fn modes(names: &[String]) -> anyhow::Result<Vec<hugs_schemas::ContactMode>> {
+    parse_modes(names)
+}
 use hugs_schemas::PriorMethod;
 use zenoh::Wait;
 
@@ -35,10 +40,18 @@ pub struct RunArgs {
     /// Run seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Prior that allots the budget: heur-multi (every mode an equal share) or heur-fix
-    /// (Single-Full only).
+    /// Prior that allots the budget: heur-multi (equal shares for the modes the scale rules
+    /// keep, or for every mode without rules), heur-single (the rules' most frequent mode per
+    /// scale bin; needs --prior-rules) or heur-fix (Single-Full only).
     #[arg(long, default_value = "heur-multi", value_parser = parse_prior)]
     pub prior: PriorMethod,
+    /// Scale rules for heur-single / heur-multi, as written by `hugs prior fit` [default for
+    /// heur-multi: every mode of --modes at every scale].
+    #[arg(long)]
+    pub prior_rules: Option<PathBuf>,
+    /// Heur-Multi keeps the modes whose share in the scene's scale bin reaches this.
+    #[arg(long, default_value_t = 0.1)]
+    pub prior_threshold: f64,
     /// Optimizer settings (TOML; every key optional, see hugs-optim's `OptimConfig`).
     #[arg(long)]
     pub optim_config: Option<PathBuf>,
@@ -50,7 +63,8 @@ pub struct RunArgs {
     pub lease_s: u64,
 }
 
-fn parse_prior(s: &str) -> Result<PriorMethod, String> {
+/// Parses a prior method name.
+pub fn parse_prior(s: &str) -> Result<PriorMethod, String> {
     PriorMethod::from_name(s).ok_or_else(|| {
         format!(
             "unknown prior `{s}`; expected one of {}",
@@ -87,6 +101,8 @@ impl RunArgs {
             budget: self.budget,
             seed: self.seed,
             prior: self.prior,
+            prior_rules: read_text(&self.prior_rules)?,
+            prior_threshold: self.prior_threshold,
             optim_config,
             sim_config,
         })

@@ -9,6 +9,7 @@ use clap::{Parser, Subcommand};
 mod coordinator_cmd;
 mod hand_cmd;
 mod optimize_cmd;
+mod prior_cmd;
 mod run_cmd;
 mod scenes_cmd;
 mod sim_cmd;
@@ -38,6 +39,9 @@ enum Command {
     Run(run_cmd::LocalRunArgs),
     /// Serve a run's jobs to workers over Zenoh (the factory's coordinator).
     Coordinator(coordinator_cmd::CoordinatorArgs),
+    /// Priors: fit scale rules from a run, sample a baseline prior for a scene.
+    #[command(subcommand)]
+    Prior(prior_cmd::PriorCommand),
     /// Simulation utilities.
     #[command(subcommand)]
     Sim(SimCommand),
@@ -80,6 +84,7 @@ fn main() -> ExitCode {
         Command::Filter(args) => sim_cmd::filter(args),
         Command::Coordinator(args) => coordinator_cmd::run(args),
         Command::Run(args) => run_cmd::run(args),
+        Command::Prior(cmd) => prior_cmd::run(cmd),
         Command::Sim(SimCommand::Export(args)) => sim_cmd::export(args),
     };
     match result {

@@ -35,6 +35,10 @@ pub struct RunSettings {
     pub seed: u64,
     /// Prior method.
     pub prior: PriorMethod,
+    /// Scale rules for Heur-Single / Heur-Multi (JSON text of `hugs prior fit`).
+    pub prior_rules: Option<String>,
+    /// Heur-Multi's share threshold.
+    pub prior_threshold: f64,
     /// Optimizer settings (TOML text).
     pub optim_config: Option<String>,
     /// Lift-test settings (TOML text).
@@ -86,6 +90,13 @@ pub fn prepare(s: &RunSettings) -> anyhow::Result<PreparedRun> {
     );
     anyhow::ensure!(s.budget > 0, "--budget must be at least 1");
     anyhow::ensure!(!s.modes.is_empty(), "--modes names no mode");
+    // A prior this build cannot run, or rules that do not parse, fail here, not on the workers.
+    let rules = s
+        .prior_rules
+        .as_deref()
+        .map(|t| hugs_prior::ScaleRules::from_json(t, "--prior-rules"))
+        .transpose()?;
+    hugs_prior::Baseline { method: s.prior, rules, threshold: s.prior_threshold }.modes(0.06, &s.modes)?;
     let mut scenes = hugs_scene::read_catalog(&s.catalog)
         .with_context(|| format!("reading catalog {}", s.catalog.display()))?;
     if let Some(n) = s.max_scenes {
@@ -110,6 +121,8 @@ pub fn prepare(s: &RunSettings) -> anyhow::Result<PreparedRun> {
     let mut h = Sha256::new();
     h.update(serde_json::to_vec(&jobs)?);
     h.update(s.prior.name());
+    h.update(s.prior_rules.as_deref().unwrap_or(""));
+    h.update(s.prior_threshold.to_le_bytes());
     h.update(s.optim_config.as_deref().unwrap_or(""));
     h.update([0]);
     h.update(s.sim_config.as_deref().unwrap_or(""));
@@ -140,6 +153,8 @@ pub fn prepare(s: &RunSettings) -> anyhow::Result<PreparedRun> {
         budget_per_scene: s.budget,
         run_seed: s.seed,
         prior: s.prior,
+        prior_rules: s.prior_rules.clone(),
+        prior_threshold: s.prior_threshold,
         optim_config: s.optim_config.clone(),
         sim_config: s.sim_config.clone(),
     };

@@ -106,6 +106,11 @@ pub struct RunInfo {
     pub run_seed: u64,
     /// Prior method that allots the budget and initializes the wrists.
     pub prior: PriorMethod,
+    /// Scale rules of Heur-Single / Heur-Multi (JSON of `hugs-prior`'s `ScaleRules`; None:
+    /// Heur-Multi spreads over every mode of the run).
+    pub prior_rules: Option<String>,
+    /// Heur-Multi keeps the modes whose share in the scene's bin reaches this.
+    pub prior_threshold: f64,
     /// Optimizer settings as TOML text (None: the defaults).
     pub optim_config: Option<String>,
     /// Lift-test settings as TOML text (None: the defaults).

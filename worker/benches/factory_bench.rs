@@ -71,6 +71,8 @@ fn main() -> anyhow::Result<()> {
         budget_per_scene: BUDGET,
         run_seed: 0,
         prior: PriorMethod::HeurMulti,
+        prior_rules: None,
+        prior_threshold: 0.1,
         optim_config: None,
         sim_config: None,
     };

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, bail};
 use hugs_hand::Hand;
 use hugs_optim::{GraspFileMeta, OptimConfig};
-use hugs_schemas::{ContactMode, PriorMethod, RunInfo, SceneRow};
+use hugs_schemas::{ContactMode, RunInfo, SceneRow};
 use hugs_sim::SimConfig;
 
 /// The run as one worker process sees it.
@@ -30,6 +30,8 @@ pub struct RunContext {
     pub right: Hand,
     /// The left hand, loaded when the run has a bimanual mode.
     pub left: Option<Hand>,
+    /// The prior that spreads each scene's budget over the modes.
+    pub baseline: hugs_prior::Baseline,
 }
 
 /// The run directory and catalog as this host sees them: `out` replaces the coordinator's run
@@ -61,12 +63,14 @@ fn load_hand(spec: &str, side: &str) -> anyhow::Result<Hand> {
 impl RunContext {
     /// Loads the catalog, hands and settings the run names.
     pub fn load(info: RunInfo, worker_id: &str, out: Option<&Path>) -> anyhow::Result<RunContext> {
-        if !matches!(info.prior, PriorMethod::HeurMulti | PriorMethod::HeurFix) {
-            bail!(
-                "prior `{}` is not available in this build: the learned prior is not implemented yet; use heur-multi or heur-fix",
-                info.prior.name()
-            );
-        }
+        let rules = info
+            .prior_rules
+            .as_deref()
+            .map(|t| hugs_prior::ScaleRules::from_json(t, "the run's scale rules"))
+            .transpose()?;
+        let baseline = hugs_prior::Baseline { method: info.prior, rules, threshold: info.prior_threshold };
+        // Fails now, with the reason, for a method this build cannot run.
+        baseline.modes(0.06, &info.modes)?;
         let (out_dir, catalog) = local_paths(&info, out);
         let scenes = hugs_scene::read_catalog(&catalog)
             .with_context(|| format!("reading the run's catalog {}", catalog.display()))?;
@@ -95,6 +99,7 @@ impl RunContext {
             sim,
             right,
             left,
+            baseline,
         })
     }
 
@@ -134,36 +139,10 @@ impl RunContext {
     }
 }
 
-/// Splits a scene's budget `b` over `modes` as the heuristic priors do: Heur-Multi gives every
-/// mode an equal share (the first modes get one more when `b` does not divide), Heur-Fix gives
-/// everything to Single-Full. Returns (mode, attempts) in mode order; attempt indices follow that
-/// order.
-pub fn heuristic_budget(prior: PriorMethod, modes: &[ContactMode], b: u32) -> Vec<(ContactMode, u32)> {
-    match prior {
-        PriorMethod::HeurFix => vec![(ContactMode::SingleFull, b)],
-        _ => {
-            if modes.is_empty() {
-                return Vec::new();
-            }
-            let n = modes.len() as u32;
-            modes.iter().enumerate().map(|(i, &m)| (m, b / n + u32::from((i as u32) < b % n))).collect()
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn heuristic_budget_sums_to_b_and_is_even() {
-        let modes = [ContactMode::SingleTwo, ContactMode::SingleThree, ContactMode::SingleFull];
-        let split = heuristic_budget(PriorMethod::HeurMulti, &modes, 40);
-        assert_eq!(split.iter().map(|s| s.1).sum::<u32>(), 40);
-        assert_eq!(split.iter().map(|s| s.1).collect::<Vec<_>>(), vec![14, 13, 13]);
-        assert_eq!(heuristic_budget(PriorMethod::HeurFix, &modes, 40), vec![(ContactMode::SingleFull, 40)]);
-        assert!(heuristic_budget(PriorMethod::HeurMulti, &[], 40).is_empty());
-    }
+    use hugs_schemas::PriorMethod;
 
     #[test]
     fn a_local_run_directory_moves_the_catalog_with_it() {
@@ -176,6 +155,8 @@ mod tests {
             budget_per_scene: 1,
             run_seed: 0,
             prior: PriorMethod::HeurMulti,
+            prior_rules: None,
+            prior_threshold: 0.1,
             optim_config: None,
             sim_config: None,
         };

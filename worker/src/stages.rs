@@ -20,7 +20,7 @@ use hugs_schemas::{
 };
 use hugs_sim::{ConvexPieces, LiftScene, SimHands, SimOutcome, scene_pieces};
 
-use crate::context::{RunContext, heuristic_budget};
+use crate::context::RunContext;
 use crate::ipc::{Doorbell, Inbox, Names, Outbox, node};
 
 /// Attempts one optimizer may hold (queued or in progress).
@@ -139,11 +139,14 @@ pub fn run_stage(ctx: &RunContext, kind: StageKind, index: u32, optimizers: u32)
 /// The attempts of a job's scenes as the heuristic prior plans them.
 pub fn plan_attempts(ctx: &RunContext, t: &JobTicket) -> anyhow::Result<Vec<AttemptSeed>> {
     let prior = PriorMethod::from_id(t.prior_id as u8).context("ticket names no known prior")?;
-    let split = heuristic_budget(prior, &t.modes(), t.budget_per_scene);
+    anyhow::ensure!(prior == ctx.baseline.method, "ticket prior {} is not the run's", prior.name());
     let mut out = Vec::with_capacity(t.attempts() as usize);
     for &si in t.scenes() {
         let scene =
             ctx.scenes.get(si as usize).with_context(|| format!("scene index {si} is not in the catalog"))?;
+        // The heuristic priors give each selected mode an equal share of the whole budget: no cap.
+        let split =
+            ctx.baseline.budget(scene.half_diagonal, &t.modes(), t.budget_per_scene, t.budget_per_scene)?;
         let mut attempt = 0u32;
         for &(mode, n) in &split {
             for _ in 0..n {
@@ -441,6 +444,8 @@ fn filter(
 
 struct SinkJob {
     ticket: JobTicket,
+    /// The job's planned attempts (what the prior plans for the ticket).
+    expected: usize,
     items: BTreeMap<(u32, u32), GraspPayload>,
     started: Instant,
 }
@@ -464,6 +469,7 @@ fn sink(
     loop {
         parent.check();
         let mut fresh = Vec::new();
+        let mut empty = Vec::new();
         tickets.drain(|t| fresh.push(*t))?;
         for t in fresh {
             match t.kind() {
@@ -472,10 +478,14 @@ fn sink(
                     // A restart of the job: keep what arrived (rows are deterministic).
                     Some(j) => j.ticket.generation = j.ticket.generation.max(t.generation),
                     None => {
-                        jobs.insert(
-                            t.job_seq,
-                            SinkJob { ticket: t, items: BTreeMap::new(), started: Instant::now() },
-                        );
+                        let expected = plan_attempts(ctx, &t)?.len();
+                        let job =
+                            SinkJob { ticket: t, expected, items: BTreeMap::new(), started: Instant::now() };
+                        jobs.insert(t.job_seq, job);
+                        if expected == 0 {
+                            // The prior gave this job's scenes nothing: an empty shard.
+                            empty.push(t.job_seq);
+                        }
                     }
                 },
                 Some(TicketKind::Cancel) => {
@@ -488,12 +498,12 @@ fn sink(
         }
         let mut arrived = std::mem::take(&mut early);
         inbox.drain(|b| arrived.extend(b.items().iter().map(|p| (b.job_seq, *p))))?;
-        let mut complete = Vec::new();
+        let mut complete = empty;
         for (seq, p) in arrived {
             match jobs.get_mut(&seq) {
                 Some(j) => {
                     j.items.insert((p.attempt.scene_index, p.attempt.attempt_index), p);
-                    if j.items.len() as u64 >= j.ticket.attempts() && !complete.contains(&seq) {
+                    if j.items.len() >= j.expected && !complete.contains(&seq) {
                         complete.push(seq);
                     }
                 }
