@@ -110,7 +110,8 @@ fn main() {
         },
     )
     .expect("server");
-    let clients = 4;
+    // Client sessions: `cargo bench -p hugs-coordinator --bench control_bench -- 8` for 8.
+    let clients: usize = std::env::args().skip(1).find_map(|a| a.parse().ok()).unwrap_or(4);
     let commits = std::sync::Arc::new(commits);
     let sessions: Vec<ControlClient> = (0..clients)
         .map(|_| {

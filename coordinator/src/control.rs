@@ -419,17 +419,19 @@ pub fn check_shard(out_dir: &Path, req: &CommitRequest) -> Result<(), String> {
             req.shard_sha256
         ));
     }
-    let (rows, _) = hugs_optim::read_grasps(&full).map_err(|e| e.to_string())?;
-    if rows.len() as u64 != req.rows {
+    // The footer, the schema and the `job_id` column; the worker decoded every row before it
+    // committed, and the sha256 says these are the bytes it decoded.
+    let summary = hugs_optim::inspect_grasps(&full).map_err(|e| e.to_string())?;
+    if summary.rows != req.rows {
         return Err(format!(
             "shard {} holds {} rows, the commit names {}",
             path.display(),
-            rows.len(),
+            summary.rows,
             req.rows
         ));
     }
-    if let Some(r) = rows.iter().find(|r| r.job_id != req.job_id) {
-        return Err(format!("shard {} holds a row of job {}, not {}", path.display(), r.job_id, req.job_id));
+    if let Some(other) = summary.job_ids.iter().find(|j| **j != req.job_id) {
+        return Err(format!("shard {} holds a row of job {other}, not {}", path.display(), req.job_id));
     }
     Ok(())
 }
