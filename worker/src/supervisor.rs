@@ -180,7 +180,8 @@ pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
         if cfg.exit_with_parent && std::os::unix::process::parent_id() != parent {
             break Err(anyhow::anyhow!("the process that started this worker is gone"));
         }
-        // Stages that died are restarted; their unfinished work is redone.
+        // Stages that died are restarted; their unfinished work is redone. More than 20 restarts
+        // without a commit in between end the worker.
         for s in stages.iter_mut() {
             if let Some(status) = s.child.try_wait()? {
                 s.restarts += 1;
@@ -232,11 +233,15 @@ pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
                 continue;
             }
             match commit(&client, &ctx, &h, d.rows) {
-                Ok(()) => last_contact = Instant::now(),
+                Ok(()) => {
+                    last_contact = Instant::now();
+                    // Progress: only stages that keep dying without any give up the worker.
+                    stages.iter_mut().for_each(|s| s.restarts = 0);
+                }
                 Err(e) => tracing::warn!(job = h.job.job_id, "commit failed: {e:#}; the job will be redone"),
             }
         }
-        // Heartbeats: renew each lease when a third of it is left.
+        // Heartbeats: renew each lease once a third of it has passed.
         let now = now_ms();
         let mut lost = Vec::new();
         for (seq, h) in held.iter_mut() {
@@ -298,7 +303,9 @@ pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
                     last_contact = Instant::now();
                     finished = true;
                 }
-                Ok(ClaimReply::Refused { reason }) => bail!("the coordinator refused this worker: {reason}"),
+                Ok(ClaimReply::Refused { reason }) => {
+                    break Err(anyhow::anyhow!("the coordinator refused this worker: {reason}"));
+                }
                 Err(e) => {
                     tracing::warn!("claim failed: {e}");
                     next_claim = Instant::now() + Duration::from_secs(1);
