@@ -106,7 +106,7 @@ enum Event {
 /// ledger. Dropping it (or [`Server::stop`]) ends the thread.
 pub struct Server {
     tx: mpsc::Sender<Event>,
-    thread: Option<std::thread::JoinHandle<Result<(), ControlPlaneError>>>,
+    thread: Option<std::thread::JoinHandle<Result<Ledger, ControlPlaneError>>>,
     _queryables: Vec<zenoh::query::Queryable<()>>,
     _liveliness: zenoh::pubsub::Subscriber<()>,
 }
@@ -187,20 +187,20 @@ impl Server {
     /// Waits until the server thread ends (it ends on its own only on a ledger error) and returns
     /// what ended it.
     pub fn join(mut self) -> Result<(), ControlPlaneError> {
-        match self.thread.take().map(std::thread::JoinHandle::join) {
-            Some(Ok(r)) => r,
-            Some(Err(_)) => Err(ControlPlaneError::Zenoh("the server thread panicked".into())),
-            None => Ok(()),
-        }
+        self.wait().map(|_| ())
     }
 
-    /// Stops the server and returns what ended it.
-    pub fn stop(mut self) -> Result<(), ControlPlaneError> {
+    /// Stops the server and hands the ledger back (with every commit recorded so far).
+    pub fn stop(mut self) -> Result<Ledger, ControlPlaneError> {
         let _ = self.tx.send(Event::Stop);
+        self.wait()
+    }
+
+    fn wait(&mut self) -> Result<Ledger, ControlPlaneError> {
         match self.thread.take().map(std::thread::JoinHandle::join) {
             Some(Ok(r)) => r,
             Some(Err(_)) => Err(ControlPlaneError::Zenoh("the server thread panicked".into())),
-            None => Ok(()),
+            None => Err(ControlPlaneError::Zenoh("the server was already stopped".into())),
         }
     }
 }
@@ -241,7 +241,7 @@ fn serve(
     mut ledger: Ledger,
     config: &ServerConfig,
     rx: &mpsc::Receiver<Event>,
-) -> Result<(), ControlPlaneError> {
+) -> Result<Ledger, ControlPlaneError> {
     let jobs = ledger.committed()?;
     let merged = crate::stats::aggregate(&config.run_id, jobs.iter().flat_map(|j| &j.record.stats));
     let mut progress = Progress { run_id: config.run_id.clone(), merged };
@@ -258,7 +258,7 @@ fn serve(
         let first = match rx.recv_timeout(Duration::from_millis(250)) {
             Ok(e) => e,
             Err(mpsc::RecvTimeoutError::Timeout) => continue,
-            Err(mpsc::RecvTimeoutError::Disconnected) => return Ok(()),
+            Err(mpsc::RecvTimeoutError::Disconnected) => return Ok(ledger),
         };
         // Everything queued behind it too: the commits of one batch share one disk wait (group
         // commit), and each is answered only after that transaction is on disk.
@@ -277,7 +277,7 @@ fn serve(
         }
         answer_commits(&mut ledger, &mut progress, commits)?;
         if stop {
-            return Ok(());
+            return Ok(ledger);
         }
     }
 }

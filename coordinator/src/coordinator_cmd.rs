@@ -8,11 +8,6 @@ use clap::Args;
 use hugs_coordinator::control::{Server, ServerConfig, zenoh_config};
 use hugs_coordinator::ledger::Opened;
 use hugs_coordinator::setup::{PreparedRun, RunSettings, parse_modes, prepare};
-
-/// Parses a list of mode names.
-pub fn modes(names: &[String]) -> anyhow::Result<Vec<hugs_schemas::ContactMode>> {
-    parse_modes(names)
-}
 use hugs_schemas::PriorMethod;
 use zenoh::Wait;
 

@@ -132,7 +132,7 @@ fn sample(args: SampleArgs) -> anyhow::Result<()> {
         )?),
         None => None,
     };
-    let modes = crate::coordinator_cmd::modes(&args.modes)?;
+    let modes = hugs_coordinator::setup::parse_modes(&args.modes)?;
     let scenes = hugs_scene::read_catalog(&args.scenes)
         .with_context(|| format!("reading {}", args.scenes.display()))?;
     let scene = scenes

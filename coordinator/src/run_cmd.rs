@@ -208,7 +208,7 @@ pub fn run(args: LocalRunArgs) -> anyhow::Result<()> {
             let _ = child.wait();
         }
     }
-    server.stop()?;
+    let ledger = server.stop()?;
     let attempts: u64 = st.stats.iter().map(|s| s.attempts).sum();
     eprintln!(
         "run {} finished: {} jobs, {attempts} attempts in {:.1} s",
@@ -216,8 +216,7 @@ pub fn run(args: LocalRunArgs) -> anyhow::Result<()> {
         st.jobs_total,
         started.elapsed().as_secs_f64()
     );
-    let reopened = prepare(&settings)?;
-    let jobs: Vec<StatsRow> = reopened.ledger.committed()?.into_iter().flat_map(|j| j.record.stats).collect();
+    let jobs: Vec<StatsRow> = ledger.committed()?.into_iter().flat_map(|j| j.record.stats).collect();
     finish(&args.out, &settings.run_id, &jobs)
 }
 

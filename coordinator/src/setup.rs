@@ -91,12 +91,13 @@ pub fn prepare(s: &RunSettings) -> anyhow::Result<PreparedRun> {
     anyhow::ensure!(s.budget > 0, "--budget must be at least 1");
     anyhow::ensure!(!s.modes.is_empty(), "--modes names no mode");
     // A prior this build cannot run, or rules that do not parse, fail here, not on the workers.
-    let rules = s
-        .prior_rules
-        .as_deref()
-        .map(|t| hugs_prior::ScaleRules::from_json(t, "--prior-rules"))
-        .transpose()?;
-    hugs_prior::Baseline { method: s.prior, rules, threshold: s.prior_threshold }.modes(0.06, &s.modes)?;
+    hugs_prior::Baseline::for_run(
+        s.prior,
+        s.prior_rules.as_deref(),
+        "--prior-rules",
+        s.prior_threshold,
+        &s.modes,
+    )?;
     let mut scenes = hugs_scene::read_catalog(&s.catalog)
         .with_context(|| format!("reading catalog {}", s.catalog.display()))?;
     if let Some(n) = s.max_scenes {

@@ -135,11 +135,6 @@ impl Loaded {
     }
 }
 
-/// Convex pieces of a scene's mesh: the ones that come with it, else the hull or VHACD.
-fn pieces_of(scene: &SceneRow) -> anyhow::Result<ConvexPieces> {
-    Ok(scene_pieces(scene)?)
-}
-
 /// Runs `hugs filter`.
 pub fn filter(args: FilterArgs) -> anyhow::Result<()> {
     let (config, loaded) = args.grasps.load()?;
@@ -154,7 +149,7 @@ pub fn filter(args: FilterArgs) -> anyhow::Result<()> {
     for (scene_id, _, _) in groups.keys() {
         let scene = loaded.scene(scene_id)?;
         if !pieces.contains_key(&scene.mesh_path) {
-            pieces.insert(scene.mesh_path.clone(), Arc::new(pieces_of(scene)?));
+            pieces.insert(scene.mesh_path.clone(), Arc::new(scene_pieces(scene)?));
         }
     }
     let bar = ProgressBar::new(loaded.rows.len() as u64);
@@ -220,7 +215,7 @@ pub fn export(args: ExportArgs) -> anyhow::Result<()> {
         );
     };
     let scene = loaded.scene(&row.scene_id)?;
-    let pieces = pieces_of(scene)?;
+    let pieces = scene_pieces(scene)?;
     let hands = loaded.sim_hands(row)?;
     let path = hugs_sim::export_scene(hands, scene, &pieces, &config, row, &args.out)
         .with_context(|| format!("exporting row {} to {}", args.row, args.out.display()))?;

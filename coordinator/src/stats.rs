@@ -16,9 +16,7 @@ use parquet::file::properties::WriterProperties;
 
 /// Whether an optimized row meets the convergence thresholds (the optimizer's own test).
 pub fn converged(row: &GraspRow, t: &Thresholds) -> bool {
-    row.fc_residual <= t.force_closure
-        && row.max_penetration_m <= t.penetration
-        && row.max_contact_distance_m <= t.contact_distance
+    t.met(row.fc_residual, row.max_penetration_m, row.max_contact_distance_m)
 }
 
 /// The pose vector of a grasp for the diversity measure: per hand used, the grasp wrist pose

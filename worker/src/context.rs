@@ -63,14 +63,13 @@ fn load_hand(spec: &str, side: &str) -> anyhow::Result<Hand> {
 impl RunContext {
     /// Loads the catalog, hands and settings the run names.
     pub fn load(info: RunInfo, worker_id: &str, out: Option<&Path>) -> anyhow::Result<RunContext> {
-        let rules = info
-            .prior_rules
-            .as_deref()
-            .map(|t| hugs_prior::ScaleRules::from_json(t, "the run's scale rules"))
-            .transpose()?;
-        let baseline = hugs_prior::Baseline { method: info.prior, rules, threshold: info.prior_threshold };
-        // Fails now, with the reason, for a method this build cannot run.
-        baseline.modes(0.06, &info.modes)?;
+        let baseline = hugs_prior::Baseline::for_run(
+            info.prior,
+            info.prior_rules.as_deref(),
+            "the run's scale rules",
+            info.prior_threshold,
+            &info.modes,
+        )?;
         let (out_dir, catalog) = local_paths(&info, out);
         let scenes = hugs_scene::read_catalog(&catalog)
             .with_context(|| format!("reading the run's catalog {}", catalog.display()))?;

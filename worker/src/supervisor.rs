@@ -8,7 +8,7 @@ use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
-use hugs_coordinator::control::{ControlClient, ControlPlaneError, key, sha256_file, zenoh_config};
+use hugs_coordinator::control::{ControlClient, ControlPlaneError, key, now_ms, sha256_file, zenoh_config};
 use hugs_schemas::{
     ClaimReply, CommitReply, CommitRequest, HeartbeatReply, Job, JobDone, JobTicket, RunInfo, StageReady,
     TicketKind,
@@ -75,10 +75,6 @@ fn spawn_stage(cfg: &WorkerConfig, info_json: &str, kind: StageKind, index: u32)
         cmd.arg("--out").arg(o);
     }
     cmd.spawn().with_context(|| format!("starting the {} stage", kind.name()))
-}
-
-fn now_ms() -> u64 {
-    hugs_coordinator::control::now_ms()
 }
 
 /// Waits for the run's description from the coordinator.

@@ -113,6 +113,16 @@ pub struct Thresholds {
     pub contact_distance: Real,
 }
 
+impl Thresholds {
+    /// Whether a grasp of this force-closure residual, largest penetration and largest contact
+    /// distance counts as converged.
+    pub fn met(&self, fc_residual: Real, max_penetration: Real, max_contact_distance: Real) -> bool {
+        fc_residual <= self.force_closure
+            && max_penetration <= self.penetration
+            && max_contact_distance <= self.contact_distance
+    }
+}
+
 impl Default for Thresholds {
     fn default() -> Self {
         Thresholds { force_closure: 0.5, penetration: 0.001, contact_distance: 0.002 }

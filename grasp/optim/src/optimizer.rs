@@ -725,9 +725,8 @@ pub fn optimize_attempt(
     energy.reset();
     let terms = energy.evaluate(&mut slots, geo, config, &Stage::new(0.0, 1.0), true);
     let quality = quality(&terms, &slots, geo);
-    let converged = quality.fc_residual <= config.thresholds.force_closure
-        && quality.max_penetration <= config.thresholds.penetration
-        && quality.max_contact_distance <= config.thresholds.contact_distance;
+    let converged =
+        config.thresholds.met(quality.fc_residual, quality.max_penetration, quality.max_contact_distance);
     let mut poses = Vec::new();
     for (i, s) in slots.iter().enumerate() {
         let (pb, pq) = &pregrasp[i];

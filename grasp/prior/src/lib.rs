@@ -168,6 +168,22 @@ pub struct Baseline {
 }
 
 impl Baseline {
+    /// The baseline a run names: `method`, its rules as JSON text (parsed; `origin` names them in
+    /// errors), its threshold. Fails, with the reason, when the rules do not parse or this build
+    /// cannot run `method` over `modes`.
+    pub fn for_run(
+        method: PriorMethod,
+        rules_json: Option<&str>,
+        origin: &str,
+        threshold: Real,
+        modes: &[ContactMode],
+    ) -> Result<Baseline, PriorError> {
+        let rules = rules_json.map(|t| ScaleRules::from_json(t, origin)).transpose()?;
+        let b = Baseline { method, rules, threshold };
+        b.modes(0.06, modes)?;
+        Ok(b)
+    }
+
     /// The mode probabilities of a scene of half-diagonal `half_diagonal`, over the modes in
     /// `allowed` (the run's modes): Heur-Fix puts everything on Single-Full; Heur-Single on the
     /// bin's most frequent allowed mode; Heur-Multi equal shares on the allowed modes whose share
