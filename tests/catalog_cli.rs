@@ -34,7 +34,7 @@ t = pq.read_table(path)
 names = t.schema.names
 assert names == ["scene_id", "object_id", "mesh_path", "pose_index", "pose_probability", "position",
                  "quaternion_wxyz", "half_diagonal_m", "scale_factor", "mass_kg"], names
-assert t.schema.metadata[b"hugs.schema_version"] == b"2"
+assert t.schema.metadata[b"hugs.schema_version"] == sys.argv[2].encode()
 con = duckdb.connect()
 n, ids, scales, zmin, maxmass = con.execute(
     f"select count(*), count(distinct scene_id), count(distinct half_diagonal_m), "
@@ -44,7 +44,13 @@ assert scales == 12, scales
 assert maxmass <= 0.5 + 1e-12, maxmass
 print(n)
 "#;
-    let py = Command::new(python()).arg("-c").arg(script).arg(&out).output().expect("python runs");
+    let py = Command::new(python())
+        .arg("-c")
+        .arg(script)
+        .arg(&out)
+        .arg(hugs_schemas::SCHEMA_VERSION.to_string())
+        .output()
+        .expect("python runs");
     assert!(py.status.success(), "{}", String::from_utf8_lossy(&py.stderr));
     let rows: usize = String::from_utf8_lossy(&py.stdout).trim().parse().expect("row count");
     assert_eq!(rows, scenes);

@@ -202,7 +202,9 @@ fn the_coordinator_serves_checks_commits_refuses_garbage_and_resumes() {
     // Garbage and another version on every key: refused, and the coordinator keeps serving.
     for kind in ["claim", "commit", "heartbeat"] {
         refused(&c.raw(kind, b"\xff\xfe not json".to_vec()).expect("reply"));
-        refused(&c.raw(kind, br#"{"schema_version":2,"body":{"nonsense":true}}"#.to_vec()).expect("reply"));
+        let nonsense =
+            format!(r#"{{"schema_version":{},"body":{{"nonsense":true}}}}"#, hugs_schemas::SCHEMA_VERSION);
+        refused(&c.raw(kind, nonsense.into_bytes()).expect("reply"));
         let text = refused(&c.raw(kind, br#"{"schema_version":99,"body":{}}"#.to_vec()).expect("reply"));
         assert!(
             text.contains("v99") && text.contains(&format!("v{}", hugs_schemas::SCHEMA_VERSION)),

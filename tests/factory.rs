@@ -466,3 +466,82 @@ for s, m, n in duckdb.sql(f"select scene_id, mode, count(*) from read_parquet('{
         assert_eq!((mode.as_str(), n), (expected[&scene].as_str(), 4), "{scene}");
     }
 }
+
+#[test]
+fn a_prior_trained_on_a_run_plans_the_next_run_deterministically() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let first = dir.path().join("first");
+    run_to_end(&first);
+    let prior = dir.path().join("prior");
+    let train = Command::new(bin("hugs"))
+        .args(["prior", "train", "--data"])
+        .arg(format!("run:{}", first.display()))
+        .args(["--mode-iterations", "10", "--pose-iterations", "20", "--batch", "16", "--out"])
+        .arg(&prior)
+        .output()
+        .expect("hugs prior train runs");
+    assert!(train.status.success(), "{}", stderr(&train));
+    assert!(prior.join("prior.safetensors").exists() && prior.join("loss.csv").exists());
+    // The learned prior needs its model, and only it takes one.
+    let o = Command::new(bin("hugs"))
+        .args(RUN_ARGS)
+        .args(["--prior", "hugs", "--out"])
+        .arg(dir.path().join("no-model"))
+        .output()
+        .expect("hugs run ends");
+    assert!(!o.status.success() && stderr(&o).contains("--prior-model"), "{}", stderr(&o));
+    let guided = |name: &str| {
+        let out = dir.path().join(name);
+        let o = Command::new(bin("hugs"))
+            .args(RUN_ARGS)
+            .args(["--prior", "hugs", "--prior-model"])
+            .arg(&prior)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .expect("hugs run ends");
+        assert!(o.status.success(), "{}", stderr(&o));
+        out
+    };
+    let (a, b) = (guided("hugs-a"), guided("hugs-b"));
+    // The prior travelled with the run; both runs planned the same attempts and made the same
+    // grasps from them.
+    assert!(a.join("prior/prior.safetensors").exists());
+    assert_same_dataset(&a, &b);
+    // Each scene's attempts per mode are what `hugs prior sample` plans for it.
+    let got = python_check(
+        r#"
+import sys, duckdb
+for s, m, n, p in duckdb.sql(f"select scene_id, mode, count(*), min(prior_method) from read_parquet('{sys.argv[1]}/grasps/*.parquet') group by all order by 1, 2").fetchall():
+    print(s, m, n, p)
+"#,
+        &[&a],
+    );
+    let mut planned: BTreeMap<String, BTreeMap<String, u64>> = BTreeMap::new();
+    for l in got.lines() {
+        let v: Vec<&str> = l.split_whitespace().collect();
+        assert_eq!(v[3], "hugs", "{l}");
+        planned.entry(v[0].to_string()).or_default().insert(v[1].to_string(), v[2].parse().expect("count"));
+    }
+    assert_eq!(planned.len(), 6, "{got}");
+    for (scene, modes) in &planned {
+        let s = Command::new(bin("hugs"))
+            .args(["prior", "sample", "--prior"])
+            .arg(&prior)
+            .args(["--budget", "4", "--json", "--scenes"])
+            .arg(a.join("scenes.parquet"))
+            .args(["--scene", scene])
+            .output()
+            .expect("hugs prior sample runs");
+        assert!(s.status.success(), "{}", stderr(&s));
+        let v: serde_json::Value = serde_json::from_slice(&s.stdout).expect("json");
+        let want: BTreeMap<String, u64> = v["budget"]
+            .as_object()
+            .expect("budget")
+            .iter()
+            .filter_map(|(m, n)| n.as_u64().filter(|n| *n > 0).map(|n| (m.clone(), n)))
+            .collect();
+        assert_eq!(&want, modes, "{scene}: {v}");
+        assert_eq!(v["attempts"].as_array().map(Vec::len), Some(4), "{v}");
+    }
+}

@@ -106,6 +106,8 @@ fn main() {
                 prior_threshold: 0.1,
                 optim_config: None,
                 sim_config: None,
+                prior_model: None,
+                prior_model_sha256: None,
             },
         },
     )

@@ -7,7 +7,7 @@ use anyhow::Context;
 use clap::Args;
 use hugs_coordinator::control::{Server, ServerConfig, zenoh_config};
 use hugs_coordinator::ledger::Opened;
-use hugs_coordinator::setup::{PreparedRun, RunSettings, parse_modes, prepare};
+use hugs_coordinator::setup::{PreparedRun, RunSettings, absolute, parse_modes, prepare};
 use hugs_schemas::PriorMethod;
 use zenoh::Wait;
 
@@ -37,7 +37,8 @@ pub struct RunArgs {
     pub seed: u64,
     /// Prior that allots the budget: heur-multi (equal shares for the modes the scale rules
     /// keep, or for every mode without rules), heur-single (the rules' most frequent mode per
-    /// scale bin; needs --prior-rules) or heur-fix (Single-Full only).
+    /// scale bin; needs --prior-rules), heur-fix (Single-Full only), or the learned prior: hugs
+    /// (modes and wrists from --prior-model) or hugs-single (its most probable mode only).
     #[arg(long, default_value = "heur-multi", value_parser = parse_prior)]
     pub prior: PriorMethod,
     /// Scale rules for heur-single / heur-multi, as written by `hugs prior fit` [default for
@@ -47,6 +48,9 @@ pub struct RunArgs {
     /// Heur-Multi keeps the modes whose share in the scene's scale bin reaches this.
     #[arg(long, default_value_t = 0.1)]
     pub prior_threshold: f64,
+    /// The trained prior of hugs / hugs-single (a directory written by `hugs prior train`).
+    #[arg(long)]
+    pub prior_model: Option<PathBuf>,
     /// Optimizer settings (TOML; every key optional, see hugs-optim's `OptimConfig`).
     #[arg(long)]
     pub optim_config: Option<PathBuf>,
@@ -98,6 +102,7 @@ impl RunArgs {
             prior: self.prior,
             prior_rules: read_text(&self.prior_rules)?,
             prior_threshold: self.prior_threshold,
+            prior_model: self.prior_model.as_deref().map(absolute).transpose()?,
             optim_config,
             sim_config,
         })

@@ -7,6 +7,12 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 
 mod coordinator_cmd;
+
+// The learned prior's tensors are large and short-lived: glibc returns them to the system on
+// every free, and the page faults and TLB shootdowns cost more than the arithmetic (prior_bench:
+// 0.58 → 0.35 s per pose-head iteration with mimalloc).
+#[global_allocator]
+static ALLOC: mimalloc::MiMalloc = mimalloc::MiMalloc;
 mod hand_cmd;
 mod optimize_cmd;
 mod prior_cmd;
@@ -39,7 +45,8 @@ enum Command {
     Run(run_cmd::LocalRunArgs),
     /// Serve a run's jobs to workers over Zenoh (the factory's coordinator).
     Coordinator(coordinator_cmd::CoordinatorArgs),
-    /// Priors: fit scale rules from a run, sample a baseline prior for a scene.
+    /// Priors: fit scale rules, train the learned prior, sample a prior for a scene, evaluate
+    /// mode prediction on held-out objects.
     #[command(subcommand)]
     Prior(prior_cmd::PriorCommand),
     /// Simulation utilities.

@@ -39,6 +39,9 @@ pub struct RunSettings {
     pub prior_rules: Option<String>,
     /// Heur-Multi's share threshold.
     pub prior_threshold: f64,
+    /// The trained prior of `hugs` / `hugs-single` (a directory written by `hugs prior train`).
+    #[serde(default)]
+    pub prior_model: Option<PathBuf>,
     /// Optimizer settings (TOML text).
     pub optim_config: Option<String>,
     /// Lift-test settings (TOML text).
@@ -74,7 +77,8 @@ pub fn parse_modes(names: &[String]) -> anyhow::Result<Vec<ContactMode>> {
         .collect()
 }
 
-fn absolute(p: &Path) -> anyhow::Result<PathBuf> {
+/// The canonical absolute path of an existing file or directory.
+pub fn absolute(p: &Path) -> anyhow::Result<PathBuf> {
     std::fs::canonicalize(p).with_context(|| format!("{} does not exist", p.display()))
 }
 
@@ -98,6 +102,19 @@ pub fn prepare(s: &RunSettings) -> anyhow::Result<PreparedRun> {
         s.prior_threshold,
         &s.modes,
     )?;
+    let learned = match (&s.prior_model, s.prior.is_learned()) {
+        (Some(dir), true) => {
+            let p = hugs_prior::learned::LearnedPrior::load(dir)
+                .with_context(|| format!("--prior-model {}", dir.display()))?;
+            Some((dir.clone(), p.sidecar.weights_sha256))
+        }
+        (None, true) => bail!(
+            "--prior {} needs --prior-model <dir> (a prior trained by `hugs prior train`)",
+            s.prior.name()
+        ),
+        (Some(_), false) => bail!("--prior-model is for --prior hugs or hugs-single, not {}", s.prior.name()),
+        (None, false) => None,
+    };
     let mut scenes = hugs_scene::read_catalog(&s.catalog)
         .with_context(|| format!("reading catalog {}", s.catalog.display()))?;
     if let Some(n) = s.max_scenes {
@@ -127,6 +144,10 @@ pub fn prepare(s: &RunSettings) -> anyhow::Result<PreparedRun> {
     h.update(s.optim_config.as_deref().unwrap_or(""));
     h.update([0]);
     h.update(s.sim_config.as_deref().unwrap_or(""));
+    if let Some((_, sha)) = &learned {
+        h.update([0]);
+        h.update(sha.as_bytes());
+    }
     let config_hash: String = h.finalize().iter().take(8).map(|b| format!("{b:02x}")).collect();
     std::fs::create_dir_all(&s.out).with_context(|| format!("creating {}", s.out.display()))?;
     let (mut ledger, opened) = Ledger::open(&s.out.join("ledger.sqlite"), &s.run_id, &config_hash, &jobs)?;
@@ -140,6 +161,12 @@ pub fn prepare(s: &RunSettings) -> anyhow::Result<PreparedRun> {
             redone.push(job.job_id);
         }
     }
+    // The prior travels with the run directory, as the catalog does (after the ledger accepted
+    // the settings: a refused rerun leaves the run's copy alone).
+    let prior_model = match &learned {
+        Some((src, sha)) => Some((copy_prior(src, &s.out.join("prior"), sha)?, sha.clone())),
+        None => None,
+    };
     let hand = if s.hand.ends_with(".toml") {
         absolute(Path::new(&s.hand))?.display().to_string()
     } else {
@@ -158,6 +185,25 @@ pub fn prepare(s: &RunSettings) -> anyhow::Result<PreparedRun> {
         prior_threshold: s.prior_threshold,
         optim_config: s.optim_config.clone(),
         sim_config: s.sim_config.clone(),
+        prior_model: prior_model.as_ref().map(|(p, _)| p.display().to_string()),
+        prior_model_sha256: prior_model.map(|(_, sha)| sha),
     };
     Ok(PreparedRun { ledger, opened, info, jobs, redone })
+}
+
+/// Copies a trained prior (weights and sidecar) into the run directory unless the copy there
+/// already has weights `sha`; returns the copy's absolute path.
+fn copy_prior(src: &Path, dest: &Path, sha: &str) -> anyhow::Result<PathBuf> {
+    use hugs_prior::learned::{SIDECAR_FILE, WEIGHTS_FILE};
+    let have = hugs_prior::learned::LearnedPrior::load(dest).ok().map(|p| p.sidecar.weights_sha256);
+    if have.as_deref() != Some(sha) {
+        std::fs::create_dir_all(dest).with_context(|| format!("creating {}", dest.display()))?;
+        for f in [WEIGHTS_FILE, SIDECAR_FILE] {
+            let tmp = dest.join(format!("{f}.tmp"));
+            std::fs::copy(src.join(f), &tmp)
+                .with_context(|| format!("copying {} to {}", src.join(f).display(), tmp.display()))?;
+            std::fs::rename(&tmp, dest.join(f))?;
+        }
+    }
+    absolute(dest)
 }

@@ -111,6 +111,11 @@ pub struct RunInfo {
     pub prior_rules: Option<String>,
     /// Heur-Multi keeps the modes whose share in the scene's bin reaches this.
     pub prior_threshold: f64,
+    /// The learned prior of `hugs` / `hugs-single`: its directory as the coordinator sees it
+    /// (`<out_dir>/prior`, a copy of what `hugs prior train` wrote).
+    pub prior_model: Option<String>,
+    /// SHA-256 of that prior's weights file.
+    pub prior_model_sha256: Option<String>,
     /// Optimizer settings as TOML text (None: the defaults).
     pub optim_config: Option<String>,
     /// Lift-test settings as TOML text (None: the defaults).
@@ -241,7 +246,7 @@ mod tests {
         assert_eq!(back.worker_id, "w1");
         let reply = Envelope::new(ClaimReply::NoneYet);
         let text = serde_json::to_string(&reply).expect("serialize");
-        assert_eq!(text, r#"{"schema_version":2,"body":{"kind":"none-yet"}}"#);
+        assert_eq!(text, format!(r#"{{"schema_version":{SCHEMA_VERSION},"body":{{"kind":"none-yet"}}}}"#));
     }
 
     #[test]
@@ -254,12 +259,13 @@ mod tests {
 
     #[test]
     fn garbage_and_unknown_fields_are_malformed() {
+        let v = SCHEMA_VERSION;
         for bytes in [
-            &b"\xff\x00garbage"[..],
-            br#"{"schema_version":2}"#,
-            br#"{"schema_version":2,"body":{"worker_id":"w","extra":1}}"#,
+            b"\xff\x00garbage".to_vec(),
+            format!(r#"{{"schema_version":{v}}}"#).into_bytes(),
+            format!(r#"{{"schema_version":{v},"body":{{"worker_id":"w","extra":1}}}}"#).into_bytes(),
         ] {
-            let err = decode_envelope::<ClaimRequest>(bytes, "claim").expect_err("bad input");
+            let err = decode_envelope::<ClaimRequest>(&bytes, "claim").expect_err("bad input");
             assert!(matches!(err, ControlError::Malformed { .. }), "{err}");
         }
     }

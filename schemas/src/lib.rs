@@ -29,7 +29,11 @@ pub use stats::{StatsRow, stats_schema, stats_to_batch};
 
 /// Version of every file layout and wire message defined here. Bump it on any incompatible change;
 /// peers with another version are refused with both versions named.
-pub const SCHEMA_VERSION: u32 = 2;
+pub const SCHEMA_VERSION: u32 = 3;
+
+/// Versions whose grasp files this build reads: the file layouts did not change from v2 to v3
+/// (v3 added the learned prior to the control plane's `RunInfo`).
+pub const READABLE_GRASP_VERSIONS: [u32; 2] = [2, 3];
 
 /// Floating-point type of all geometry, poses and energies.
 pub type Real = f64;

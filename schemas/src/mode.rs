@@ -92,6 +92,11 @@ impl PriorMethod {
         }
     }
 
+    /// Whether this is the learned prior (`hugs`, `hugs-single`), which needs a trained model.
+    pub fn is_learned(self) -> bool {
+        matches!(self, PriorMethod::Hugs | PriorMethod::HugsSingle)
+    }
+
     /// Every method.
     pub const ALL: [PriorMethod; 5] = [
         PriorMethod::HeurFix,

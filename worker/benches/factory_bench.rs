@@ -75,6 +75,8 @@ fn main() -> anyhow::Result<()> {
         prior_threshold: 0.1,
         optim_config: None,
         sim_config: None,
+        prior_model: None,
+        prior_model_sha256: None,
     };
     let ctx = RunContext::load(info, "bench", None)?;
     let mut ticket = JobTicket::new(TicketKind::Start, 1);

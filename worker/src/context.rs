@@ -48,6 +48,16 @@ pub fn local_paths(info: &RunInfo, out: Option<&Path>) -> (PathBuf, PathBuf) {
     }
 }
 
+/// A path of the run (`path`, as the coordinator sees it) as this host sees it: inside the run
+/// directory it moves with `out`.
+fn moved(path: &str, info: &RunInfo, out: Option<&Path>) -> PathBuf {
+    let p = PathBuf::from(path);
+    match out {
+        Some(o) => p.strip_prefix(&info.out_dir).map(|rel| o.join(rel)).unwrap_or(p.clone()),
+        None => p,
+    }
+}
+
 fn load_hand(spec: &str, side: &str) -> anyhow::Result<Hand> {
     if spec.ends_with(".toml") {
         if side == "left" {
@@ -100,6 +110,14 @@ impl RunContext {
             left,
             baseline,
         })
+    }
+
+    /// The learned prior's directory as this host sees it.
+    pub fn prior_dir(&self) -> anyhow::Result<PathBuf> {
+        let p = self.info.prior_model.as_deref().with_context(|| {
+            format!("prior `{}` needs a trained prior (--prior-model)", self.info.prior.name())
+        })?;
+        Ok(moved(p, &self.info, Some(&self.out_dir)))
     }
 
     /// The hand family written into grasp rows (`shadow` for `shadow-right`).
@@ -158,7 +176,11 @@ mod tests {
             prior_threshold: 0.1,
             optim_config: None,
             sim_config: None,
+            prior_model: Some("/srv/runs/r/prior".into()),
+            prior_model_sha256: None,
         };
+        let ctx_dir = moved(&info.prior_model.clone().expect("set"), &info, Some(Path::new("/mnt/r")));
+        assert_eq!(ctx_dir, PathBuf::from("/mnt/r/prior"));
         let (o, c) = local_paths(&info, Some(Path::new("/mnt/r")));
         assert_eq!((o, c), (PathBuf::from("/mnt/r"), PathBuf::from("/mnt/r/scenes.parquet")));
         let (o, c) = local_paths(&info, None);

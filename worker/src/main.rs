@@ -11,6 +11,10 @@ use hugs_worker::context::RunContext;
 use hugs_worker::stages::{StageKind, run_stage};
 use hugs_worker::supervisor::{WorkerConfig, run_worker};
 
+// See the `hugs` binary: mimalloc keeps the learned prior's tensors' pages in the process.
+#[global_allocator]
+static ALLOC: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 #[derive(Parser, Debug)]
 #[command(name = "hugs-worker", version, about = "A worker of the HUGS grasp factory")]
 struct Cli {

@@ -13,12 +13,14 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use hugs_optim::{AttemptKey, Energy, Hands, SceneGeometry, optimize_attempt};
+use hugs_optim::{AttemptKey, Energy, Hands, SceneGeometry, optimize_attempt_from};
+use hugs_prior::allocate;
 use hugs_schemas::{
-    AttemptSeed, ContactMode, FailureReason, GraspPayload, GraspRow, JobDone, JobTicket, PriorMethod,
-    ShmBatch, StageReady, TicketKind,
+    AttemptSeed, ContactMode, FailureReason, GraspPayload, GraspRow, JobDone, JobTicket, PriorMethod, Real,
+    SceneRow, ShmBatch, StageReady, TicketKind,
 };
 use hugs_sim::{ConvexPieces, LiftScene, SimHands, SimOutcome, scene_pieces};
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 
 use crate::context::RunContext;
 use crate::ipc::{Doorbell, Inbox, Names, Outbox, node};
@@ -136,37 +138,197 @@ pub fn run_stage(ctx: &RunContext, kind: StageKind, index: u32, optimizers: u32)
     }
 }
 
-/// The attempts of a job's scenes as the heuristic prior plans them.
+/// The attempts of a job's scenes as a heuristic prior plans them (learned priors go through
+/// [`Planner`]).
 pub fn plan_attempts(ctx: &RunContext, t: &JobTicket) -> anyhow::Result<Vec<AttemptSeed>> {
-    let prior = PriorMethod::from_id(t.prior_id as u8).context("ticket names no known prior")?;
-    anyhow::ensure!(prior == ctx.baseline.method, "ticket prior {} is not the run's", prior.name());
+    let prior = ticket_prior(ctx, t)?;
     let mut out = Vec::with_capacity(t.attempts() as usize);
     for &si in t.scenes() {
-        let scene =
-            ctx.scenes.get(si as usize).with_context(|| format!("scene index {si} is not in the catalog"))?;
+        let scene = scene_of(ctx, si)?;
         // The heuristic priors give each selected mode an equal share of the whole budget: no cap.
         let split =
             ctx.baseline.budget(scene.half_diagonal, &t.modes(), t.budget_per_scene, t.budget_per_scene)?;
-        let mut attempt = 0u32;
-        for &(mode, n) in &split {
-            for _ in 0..n {
-                let key =
-                    AttemptKey { run_seed: ctx.info.run_seed, scene_id: scene.scene_id.clone(), attempt };
-                out.push(AttemptSeed {
-                    scene_index: si,
-                    attempt_index: attempt,
-                    mode_id: mode.id(),
-                    prior_id: prior.id(),
-                    wrist_given: 0,
-                    _pad: [0; 5],
-                    seed: key.seed(),
-                    wrist: [[0.0; 7]; 2],
-                });
-                attempt += 1;
-            }
-        }
+        push_attempts(
+            ctx,
+            &mut out,
+            si,
+            prior,
+            split.iter().flat_map(|&(m, n)| std::iter::repeat_n((m, None), n as usize)),
+        );
     }
     Ok(out)
+}
+
+/// How many attempts the prior plans for a job (what its shard must hold), without running a
+/// learned prior: those give every scene exactly its budget.
+pub fn planned_count(ctx: &RunContext, t: &JobTicket) -> anyhow::Result<usize> {
+    if ticket_prior(ctx, t)?.is_learned() {
+        Ok(t.scenes().len() * t.budget_per_scene as usize)
+    } else {
+        Ok(plan_attempts(ctx, t)?.len())
+    }
+}
+
+fn ticket_prior(ctx: &RunContext, t: &JobTicket) -> anyhow::Result<PriorMethod> {
+    let prior = PriorMethod::from_id(t.prior_id as u8).context("ticket names no known prior")?;
+    anyhow::ensure!(prior == ctx.baseline.method, "ticket prior {} is not the run's", prior.name());
+    Ok(prior)
+}
+
+fn scene_of(ctx: &RunContext, si: u32) -> anyhow::Result<&SceneRow> {
+    ctx.scenes.get(si as usize).with_context(|| format!("scene index {si} is not in the catalog"))
+}
+
+/// Appends a scene's attempts, numbered from 0 in the order given; `Some(bases)` are the given
+/// initial base poses.
+fn push_attempts(
+    ctx: &RunContext,
+    out: &mut Vec<AttemptSeed>,
+    si: u32,
+    prior: PriorMethod,
+    attempts: impl Iterator<Item = (ContactMode, Option<Vec<Isometry3<Real>>>)>,
+) {
+    let scene_id = &ctx.scenes[si as usize].scene_id;
+    for (attempt, (mode, bases)) in attempts.enumerate() {
+        let key =
+            AttemptKey { run_seed: ctx.info.run_seed, scene_id: scene_id.clone(), attempt: attempt as u32 };
+        let mut wrist = [[0.0; 7]; 2];
+        if let Some(b) = &bases {
+            for (h, pose) in b.iter().take(2).enumerate() {
+                wrist[h] = pose7(pose);
+            }
+        }
+        out.push(AttemptSeed {
+            scene_index: si,
+            attempt_index: attempt as u32,
+            mode_id: mode.id(),
+            prior_id: prior.id(),
+            wrist_given: u8::from(bases.is_some()),
+            _pad: [0; 5],
+            seed: key.seed(),
+            wrist,
+        });
+    }
+}
+
+/// `[x y z qw qx qy qz]` of a pose.
+fn pose7(p: &Isometry3<Real>) -> [Real; 7] {
+    let t = p.translation.vector;
+    let q = p.rotation.quaternion();
+    [t.x, t.y, t.z, q.w, q.i, q.j, q.k]
+}
+
+/// The pose of `[x y z qw qx qy qz]`.
+fn pose_from7(w: &[Real; 7]) -> Isometry3<Real> {
+    Isometry3::from_parts(
+        Translation3::new(w[0], w[1], w[2]),
+        UnitQuaternion::from_quaternion(Quaternion::new(w[3], w[4], w[5], w[6])),
+    )
+}
+
+/// Plans jobs' attempts in the prior stage: the heuristic priors, or the learned prior (loaded
+/// once) with the scenes' meshes cached.
+pub struct Planner {
+    learned: Option<hugs_prior::learned::LearnedPrior>,
+    meshes: Lru<String, Result<Arc<hugs_scene::Mesh>, String>>,
+}
+
+impl Planner {
+    /// Loads the run's learned prior when it names one.
+    pub fn new(ctx: &RunContext) -> anyhow::Result<Planner> {
+        let learned = if ctx.info.prior.is_learned() {
+            let dir = ctx.prior_dir()?;
+            let p = hugs_prior::learned::LearnedPrior::load(&dir)
+                .with_context(|| format!("loading the run's prior {}", dir.display()))?;
+            if let Some(want) = &ctx.info.prior_model_sha256 {
+                anyhow::ensure!(
+                    &p.sidecar.weights_sha256 == want,
+                    "the prior in {} (weights sha256 {}) is not the run's ({want})",
+                    dir.display(),
+                    p.sidecar.weights_sha256
+                );
+            }
+            Some(p)
+        } else {
+            None
+        };
+        Ok(Planner { learned, meshes: Lru::new(8) })
+    }
+
+    /// A job's attempts.
+    pub fn plan(&mut self, ctx: &RunContext, t: &JobTicket) -> anyhow::Result<Vec<AttemptSeed>> {
+        let Some(learned) = &self.learned else { return plan_attempts(ctx, t) };
+        let prior = ticket_prior(ctx, t)?;
+        let modes = t.modes();
+        let mut out = Vec::with_capacity(t.attempts() as usize);
+        for &si in t.scenes() {
+            let scene = scene_of(ctx, si)?;
+            let mesh = self
+                .meshes
+                .get_or_try(scene.mesh_path.clone(), || {
+                    Ok::<_, anyhow::Error>(
+                        hugs_scene::Mesh::load(std::path::Path::new(&scene.mesh_path))
+                            .and_then(|m| m.prepare(&scene.object_id))
+                            .map(|m| Arc::new(m.0))
+                            .map_err(|e| e.to_string()),
+                    )
+                })?
+                .clone();
+            let budget = t.budget_per_scene;
+            let mesh = match mesh {
+                Ok(m) => m,
+                Err(e) => {
+                    // No cloud, no query: the attempts go ahead without wrists and the optimizer
+                    // records the scene's failure on each (invalid-input).
+                    tracing::warn!(scene = scene.scene_id, "the prior cannot read the mesh: {e}");
+                    let per = allocate(&modes.iter().map(|&m| (m, 1.0)).collect::<Vec<_>>(), budget, budget);
+                    push_attempts(
+                        ctx,
+                        &mut out,
+                        si,
+                        prior,
+                        per.iter().flat_map(|&(m, n)| std::iter::repeat_n((m, None), n as usize)),
+                    );
+                    continue;
+                }
+            };
+            let seed = hugs_optim::stable_hash(&[scene.scene_id.as_bytes(), b"points"]);
+            let points = hugs_prior::plan::scene_cloud(scene, &mesh, seed);
+            let params = hugs_prior::learned::QueryParams {
+                seed: hugs_optim::stable_hash(&[
+                    scene.scene_id.as_bytes(),
+                    b"prior",
+                    &ctx.info.run_seed.to_le_bytes(),
+                ]),
+                ..Default::default()
+            };
+            let plan = hugs_prior::plan::plan_scene(
+                learned,
+                prior,
+                &points,
+                &modes,
+                budget,
+                &ctx.right,
+                ctx.left.as_ref(),
+                &params,
+            )
+            .with_context(|| format!("the prior on scene {}", scene.scene_id))?;
+            anyhow::ensure!(
+                plan.attempts.len() == budget as usize,
+                "the prior planned {} attempts for scene {} (budget {budget})",
+                plan.attempts.len(),
+                scene.scene_id
+            );
+            push_attempts(
+                ctx,
+                &mut out,
+                si,
+                prior,
+                plan.attempts.into_iter().map(|a| (a.mode, Some(a.bases))),
+            );
+        }
+        Ok(out)
+    }
 }
 
 fn prior(
@@ -183,6 +345,7 @@ fn prior(
     let outs: Vec<Outbox<AttemptBatch>> = (0..optimizers)
         .map(|k| Outbox::open(node, &names.attempts(k), &[names.bell(&StageKind::Optimize.bell(k))]))
         .collect::<anyhow::Result<_>>()?;
+    let mut planner = Planner::new(ctx)?;
     let _ready = announce(names, node, StageKind::Prior, 0)?;
     let mut queue: VecDeque<(u64, AttemptSeed)> = VecDeque::new();
     let mut generation: HashMap<u64, u32> = HashMap::new();
@@ -210,7 +373,7 @@ fn prior(
                         queue.retain(|(seq, _)| *seq != t.job_seq);
                     }
                     generation.insert(t.job_seq, t.generation);
-                    for a in plan_attempts(ctx, &t)? {
+                    for a in planner.plan(ctx, &t)? {
                         queue.push_back((t.job_seq, a));
                     }
                     tracing::debug!(job = t.job_id(), attempts = t.attempts(), "planned");
@@ -345,7 +508,18 @@ fn optimize(
                         scene_id: scene.scene_id.clone(),
                         attempt: a.attempt_index,
                     };
-                    match optimize_attempt(hands, mode, &geo, &ctx.optim, &key, &mut energy) {
+                    let given: Option<Vec<Isometry3<Real>>> = (a.wrist_given == 1).then(|| {
+                        a.wrist[..if mode.is_bimanual() { 2 } else { 1 }].iter().map(pose_from7).collect()
+                    });
+                    match optimize_attempt_from(
+                        hands,
+                        mode,
+                        &geo,
+                        &ctx.optim,
+                        &key,
+                        &mut energy,
+                        given.as_deref(),
+                    ) {
                         Ok(attempt) => attempt.row,
                         Err(e) => {
                             tracing::warn!(
@@ -478,7 +652,7 @@ fn sink(
                     // A restart of the job: keep what arrived (rows are deterministic).
                     Some(j) => j.ticket.generation = j.ticket.generation.max(t.generation),
                     None => {
-                        let expected = plan_attempts(ctx, &t)?.len();
+                        let expected = planned_count(ctx, &t)?;
                         let job =
                             SinkJob { ticket: t, expected, items: BTreeMap::new(), started: Instant::now() };
                         jobs.insert(t.job_seq, job);

@@ -74,6 +74,11 @@ fn spawn_stage(cfg: &WorkerConfig, info_json: &str, kind: StageKind, index: u32)
     if let Some(o) = &cfg.out {
         cmd.arg("--out").arg(o);
     }
+    if kind == StageKind::Prior {
+        // The learned prior's networks run on one thread: the optimizers have the cores, and a
+        // fixed thread count keeps the matrix products, so the planned wrists, reproducible.
+        cmd.env("RAYON_NUM_THREADS", "1");
+    }
     cmd.spawn().with_context(|| format!("starting the {} stage", kind.name()))
 }
 

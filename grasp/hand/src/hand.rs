@@ -350,6 +350,13 @@ impl Hand {
         (self.palm_link, self.palm_outward)
     }
 
+    /// The palm-outward direction in the base frame, at the open hand (preshape).
+    pub fn palm_outward_in_base(&self) -> Vector3<Real> {
+        let mut st = self.model.new_state();
+        self.model.forward(&Isometry3::identity(), self.preshape_qpos(), &mut st);
+        st.link_pose(self.palm_link).rotation * self.palm_outward.into_inner()
+    }
+
     /// Position gain of the finger actuators in simulation: the config's `[actuators] kp`, else
     /// [`DEFAULT_FINGER_KP`].
     pub fn finger_kp(&self) -> Real {

@@ -5,7 +5,7 @@ use std::path::Path;
 
 use hugs_scene::{Hull, Mesh, POINT_CLOUD_SIZE, SdfGrid, sample_surface};
 use hugs_schemas::SceneRow;
-use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, Vector3};
 use parry3d_f64::query::PointQuery;
 use parry3d_f64::shape::{TriMesh, TriMeshFlags};
 
@@ -75,14 +75,7 @@ impl SceneGeometry {
 
     /// Places an already checked object-frame mesh as `scene` says.
     pub fn from_mesh(scene: &SceneRow, mesh: &Mesh, grid: &GridParams) -> Result<SceneGeometry, OptimError> {
-        let [w, x, y, z] = scene.quaternion;
-        let rot = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
-        let tr = Vector3::new(scene.position[0], scene.position[1], scene.position[2]);
-        let f = scene.scale_factor;
-        let world = Mesh {
-            vertices: mesh.vertices.iter().map(|v| rot * (v * f) + tr).collect(),
-            faces: mesh.faces.clone(),
-        };
+        let world = hugs_scene::place(scene, mesh);
         let com = world.mass_properties().com;
         let err = |message: String| OptimError::Scene { scene: scene.scene_id.clone(), message };
         let padding = (grid.padding_fraction * scene.half_diagonal).max(grid.padding_min);

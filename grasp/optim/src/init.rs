@@ -175,6 +175,20 @@ fn pick(
     (best.1, best.2)
 }
 
+/// Initial placements from given base poses (the learned prior's wrists), jittered, open hands.
+pub fn given_initial(
+    hands: &[&Hand],
+    bases: &[Isometry3<Real>],
+    params: &InitParams,
+    rng: &mut ChaCha8Rng,
+) -> Vec<HandPlacement> {
+    hands
+        .iter()
+        .zip(bases)
+        .map(|(h, b)| HandPlacement { base: jitter(b, params, rng), q: h.preshape_qpos().to_vec() })
+        .collect()
+}
+
 /// Initial placements for the attempt's hands (right first).
 pub fn sample_initial(
     hands: &[&Hand],

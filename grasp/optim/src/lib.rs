@@ -22,7 +22,10 @@ pub use config::{InitParams, OptimConfig, Rates, Stage, Thresholds, Weights};
 pub use fc::{FcContact, FcEval, FcParams, ForceClosure, pure_forces};
 pub use geometry::{GridParams, SceneGeometry, stable_hash};
 pub use io::{GraspFileError, GraspFileMeta, ShardSummary, inspect_grasps, read_grasps, write_grasps};
-pub use optimizer::{Attempt, AttemptKey, Energy, Hands, Quality, Slot, Terms, measure, optimize_attempt};
+pub use optimizer::{
+    Attempt, AttemptKey, Energy, Hands, Quality, Slot, Terms, measure, optimize_attempt,
+    optimize_attempt_from,
+};
 
 /// Scalar type.
 pub type Real = f64;

@@ -12,7 +12,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::config::{OptimConfig, Stage};
 use crate::fc::{FcContact, FcEval, ForceClosure, pure_forces};
 use crate::geometry::{SceneGeometry, stable_hash};
-use crate::init::{HandPlacement, sample_initial};
+use crate::init::{HandPlacement, given_initial, sample_initial};
 use crate::{OptimError, Real};
 
 /// The hands of an attempt: one (single-hand modes) or a right and a left (bimanual).
@@ -629,6 +629,20 @@ pub fn optimize_attempt(
     key: &AttemptKey,
     energy: &mut Energy,
 ) -> Result<Attempt, OptimError> {
+    optimize_attempt_from(hands, mode, geo, config, key, energy, None)
+}
+
+/// [`optimize_attempt`] from given initial base poses (one per hand, right first: the learned
+/// prior's wrists), jittered for each probe; `None`: the heuristic initialization.
+pub fn optimize_attempt_from(
+    hands: Hands<'_>,
+    mode: ContactMode,
+    geo: &SceneGeometry,
+    config: &OptimConfig,
+    key: &AttemptKey,
+    energy: &mut Energy,
+    initial: Option<&[Isometry3<Real>]>,
+) -> Result<Attempt, OptimError> {
     let start = Instant::now();
     let list = hands.list();
     if mode.is_bimanual() != (list.len() == 2) {
@@ -654,7 +668,17 @@ pub fn optimize_attempt(
     // attempt continues from the one with the lowest energy (all from the attempt's own seed).
     let mut best: Option<(Real, Real, Vec<Slot<'_>>, Vec<Adam>)> = None;
     for _ in 0..probes {
-        let placements: Vec<HandPlacement> = sample_initial(&list, mode, geo, &config.init, &mut rng);
+        let placements: Vec<HandPlacement> = match initial {
+            Some(bases) if bases.len() == list.len() => given_initial(&list, bases, &config.init, &mut rng),
+            Some(bases) => {
+                return Err(OptimError::Input(format!(
+                    "{} initial wrist pose(s) for {} hand(s)",
+                    bases.len(),
+                    list.len()
+                )));
+            }
+            None => sample_initial(&list, mode, geo, &config.init, &mut rng),
+        };
         let mut slots: Vec<Slot<'_>> = list
             .iter()
             .zip(placements)

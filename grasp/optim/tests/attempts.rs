@@ -158,3 +158,50 @@ fn pregrasp_is_about_a_centimetre_out_and_squeeze_closes_further() {
     }
     assert!(checked >= 4, "only {checked} converged attempts to check");
 }
+
+fn wrist_pose(w: &[f64; 7]) -> nalgebra::Isometry3<f64> {
+    nalgebra::Isometry3::from_parts(
+        nalgebra::Translation3::new(w[0], w[1], w[2]),
+        nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w[3], w[4], w[5], w[6])),
+    )
+}
+
+#[test]
+fn given_initial_wrists_are_where_the_attempt_starts() {
+    // Two grasps of the heuristic initialization on different sides of the object; started from
+    // their wrists (as the learned prior gives them), new attempts end near those wrists.
+    let geo = scene("box_90x60x30mm", 0.08);
+    let right = Hand::shipped("shadow-right").expect("hand");
+    let mode = ContactMode::SingleFull;
+    let ends: Vec<[f64; 7]> = (0..8)
+        .map(|k| run(Hands::Single(&right), mode, &geo, k).row.right.expect("right").grasp_wrist)
+        .collect();
+    let far = |a: &[f64; 7], b: &[f64; 7]| {
+        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+    };
+    let (i, j) = (0..8)
+        .flat_map(|i| (0..8).map(move |j| (i, j)))
+        .max_by(|a, b| far(&ends[a.0], &ends[a.1]).total_cmp(&far(&ends[b.0], &ends[b.1])))
+        .expect("pairs");
+    assert!(far(&ends[i], &ends[j]) > 0.05, "the heuristic put every grasp in one place");
+    let cfg = OptimConfig::default();
+    let from = |given: &[nalgebra::Isometry3<f64>]| {
+        let mut energy = Energy::new(&cfg);
+        let key = AttemptKey { run_seed: 7, scene_id: geo.scene_id.clone(), attempt: 100 };
+        hugs_optim::optimize_attempt_from(
+            Hands::Single(&right),
+            mode,
+            &geo,
+            &cfg,
+            &key,
+            &mut energy,
+            Some(given),
+        )
+    };
+    for start in [ends[i], ends[j]] {
+        let end = from(&[wrist_pose(&start)]).expect("attempt").row.right.expect("right").grasp_wrist;
+        assert!(far(&end, &start) < 0.03, "started at {start:?}, ended {:.3} m away", far(&end, &start));
+    }
+    // One pose for a one-hand mode, not two.
+    assert!(from(&[wrist_pose(&ends[i]), wrist_pose(&ends[j])]).is_err());
+}

@@ -8,7 +8,16 @@
 //!   mode whose share in the bin reaches a threshold, equal budget). Heur-Fix (Single-Full always)
 //!   needs no data.
 //!
-//! The learned prior (point encoder, mode head, wrist-pose diffusion) is not here yet.
+//! - The learned prior ([`learned`], networks in [`net`], demonstrations in [`data`]): a point
+//!   encoder with a mode head, π(c|o), and a mode-conditioned wrist-pose diffusion, π(T0|c,o),
+//!   trained on HUGS-Human files or on a factory run's validated grasps.
+//! - [`mode_metrics`]: KL(q‖p), soft precision and soft recall of a predicted mode distribution
+//!   (the paper's appendix).
+
+pub mod data;
+pub mod learned;
+pub mod net;
+pub mod plan;
 
 use std::collections::BTreeMap;
 
@@ -126,6 +135,18 @@ impl ScaleRules {
         }
     }
 
+    /// Like [`ScaleRules::fit`], with each half-diagonal first snapped to the nearest point of the
+    /// geometric grid 0.02 · ratio^k m (the catalog's scales lie on it for ratio 15^(1/11)), so
+    /// that continuous sizes (human demonstrations) share bins.
+    pub fn fit_binned(
+        source: &str,
+        demos: impl IntoIterator<Item = (Real, ContactMode)>,
+        ratio: Real,
+    ) -> ScaleRules {
+        let snap = |s: Real| 0.02 * ratio.powf(((s.max(1e-9) / 0.02).ln() / ratio.ln()).round());
+        Self::fit(source, demos.into_iter().map(|(s, m)| (snap(s), m)))
+    }
+
     /// Reads rules written by [`ScaleRules::to_json`].
     pub fn from_json(text: &str, path: &str) -> Result<ScaleRules, PriorError> {
         let r: ScaleRules = serde_json::from_str(text)
@@ -180,7 +201,9 @@ impl Baseline {
     ) -> Result<Baseline, PriorError> {
         let rules = rules_json.map(|t| ScaleRules::from_json(t, origin)).transpose()?;
         let b = Baseline { method, rules, threshold };
-        b.modes(0.06, modes)?;
+        if !method.is_learned() {
+            b.modes(0.06, modes)?;
+        }
         Ok(b)
     }
 
@@ -224,7 +247,7 @@ impl Baseline {
                 }
             },
             m => Err(PriorError::Unsupported(format!(
-                "prior `{}` (the learned prior) is not implemented yet; use heur-fix, heur-single or heur-multi",
+                "prior `{}` is the learned prior: its modes come from the trained model (learned::LearnedPrior)",
                 m.name()
             ))),
         }
@@ -240,6 +263,22 @@ impl Baseline {
     ) -> Result<Vec<(ContactMode, u32)>, PriorError> {
         Ok(allocate(&self.modes(half_diagonal, allowed)?, budget, cap))
     }
+}
+
+/// KL(q‖p), soft precision and soft recall of a predicted mode distribution `p` against the
+/// empirical `q` (the paper's appendix): KL = Σ q log(q/p) with p floored at 1e-6 and
+/// renormalized; SoftPrec = Σ_{t: q_t > 0} p_t; SoftRec = Σ of q over the |{t: q_t > 0}| modes
+/// of largest p (ties to the lower id).
+pub fn mode_metrics(p: &[Real; 5], q: &[Real; 5]) -> [Real; 3] {
+    let floor: Vec<Real> = p.iter().map(|v| v.max(1e-6)).collect();
+    let z: Real = floor.iter().sum();
+    let kl = q.iter().zip(&floor).filter(|(q, _)| **q > 0.0).map(|(q, p)| q * (q / (p / z)).ln()).sum();
+    let prec = p.iter().zip(q).filter(|(_, q)| **q > 0.0).map(|(p, _)| *p).sum();
+    let k = q.iter().filter(|v| **v > 0.0).count();
+    let mut order: Vec<usize> = (0..5).collect();
+    order.sort_by(|&a, &b| p[b].total_cmp(&p[a]).then(a.cmp(&b)));
+    let rec = order.iter().take(k).map(|&i| q[i]).sum();
+    [kl, prec, rec]
 }
 
 #[cfg(test)]

@@ -191,6 +191,16 @@ pub fn scene_id(object: &str, pose: u32, half_diagonal: Real) -> String {
     format!("{object}/pose{pose:03}/scale{:03}", (half_diagonal * 1000.0).round() as i64)
 }
 
+/// The object-frame `mesh` of `scene` scaled, rotated and translated into the world as the
+/// scene says.
+pub fn place(scene: &SceneRow, mesh: &Mesh) -> Mesh {
+    let [w, x, y, z] = scene.quaternion;
+    let rot = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
+    let tr = nalgebra::Vector3::new(scene.position[0], scene.position[1], scene.position[2]);
+    let f = scene.scale_factor;
+    Mesh { vertices: mesh.vertices.iter().map(|v| rot * (v * f) + tr).collect(), faces: mesh.faces.clone() }
+}
+
 /// Density rule of DESIGN.md §7: d(s) = 700 (s / 0.06)^-2 kg/m³.
 pub fn density(half_diagonal: Real) -> Real {
     700.0 * (half_diagonal / 0.06).powi(-2)

@@ -8,6 +8,7 @@
 mod catalog;
 mod dgn;
 mod mesh;
+pub mod npy;
 mod poses;
 mod procedural;
 mod sample;
@@ -15,7 +16,7 @@ mod sdf;
 
 pub use catalog::{
     Catalog, CatalogError, CatalogOptions, ObjectReport, ObjectSource, PreparedObject, Skipped,
-    build_catalog, density, object_mass, read_catalog, sanitize, scene_id, write_catalog,
+    build_catalog, density, object_mass, place, read_catalog, sanitize, scene_id, write_catalog,
 };
 pub use dgn::read_scene_rotation;
 pub use mesh::{MassProperties, Mesh, MeshError, Repairs};

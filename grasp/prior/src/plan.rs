@@ -1,0 +1,125 @@
+//! A scene's attempts under the learned prior (DESIGN.md §5): π(c|o) → B_c by largest remainder
+//! with a per-mode cap of ⌈B/2⌉ (`hugs`) or the whole budget on the most probable mode
+//! (`hugs-single`); each attempt of mode c takes retained wrist j mod K of c, mapped from the
+//! index-MCP frame to the robot's base (bimanual: pushed 10 cm palm-outward). The same code
+//! serves the factory's prior stage and `hugs prior sample`, so both give the same plan.
+
+use hugs_hand::Hand;
+use hugs_schemas::{ContactMode, PriorMethod, Real, SceneRow};
+use nalgebra::{Isometry3, Translation3, Vector3};
+
+use crate::PriorError;
+use crate::learned::{LearnedPrior, QueryParams, Wrist};
+
+/// How far bimanual initial wrists are pushed along their palm-outward direction, metres.
+pub const BIMANUAL_PUSH: Real = 0.10;
+
+/// One planned attempt.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlannedAttempt {
+    /// Its mode.
+    pub mode: ContactMode,
+    /// Initial base pose per hand (right first).
+    pub bases: Vec<Isometry3<Real>>,
+    /// Which retained wrist of the mode it starts from.
+    pub wrist: usize,
+}
+
+/// A scene's plan.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScenePlan {
+    /// π(c|o) over the run's modes.
+    pub modes: Vec<(ContactMode, Real)>,
+    /// Attempts per mode.
+    pub budget: Vec<(ContactMode, u32)>,
+    /// The retained wrists per mode (index-MCP frames, world frame).
+    pub wrists: Vec<(ContactMode, Vec<Wrist>)>,
+    /// The attempts, mode by mode in [`ContactMode::ALL`] order.
+    pub attempts: Vec<PlannedAttempt>,
+}
+
+/// The cloud the prior sees of a scene: its placed mesh sampled with the scene's seed (the same
+/// points the optimizer's scene geometry holds).
+pub fn scene_cloud(scene: &SceneRow, mesh: &hugs_scene::Mesh, seed: u64) -> Vec<Vector3<Real>> {
+    hugs_scene::sample_surface(&hugs_scene::place(scene, mesh), hugs_scene::POINT_CLOUD_SIZE, seed)
+}
+
+/// The robot base pose that puts `hand`'s index-MCP frame at `wrist` (world frame).
+pub fn base_of(
+    hand: &Hand,
+    wrist: &(nalgebra::UnitQuaternion<Real>, Vector3<Real>),
+    push: Real,
+) -> Isometry3<Real> {
+    let mcp = Isometry3::from_parts(Translation3::from(wrist.1), wrist.0);
+    let mut base = hand.base_from_index_mcp(&mcp);
+    if push != 0.0 {
+        base.translation.vector += base.rotation * hand.palm_outward_in_base() * push;
+    }
+    base
+}
+
+/// Plans a scene's `budget` attempts over `allowed` with the learned prior.
+#[allow(clippy::too_many_arguments)]
+pub fn plan_scene(
+    prior: &LearnedPrior,
+    method: PriorMethod,
+    points: &[Vector3<Real>],
+    allowed: &[ContactMode],
+    budget: u32,
+    right: &Hand,
+    left: Option<&Hand>,
+    params: &QueryParams,
+) -> Result<ScenePlan, PriorError> {
+    let ratio = right.scale_ratio();
+    let all = prior.mode_distribution(points, ratio)?;
+    let total: Real = allowed.iter().map(|&m| all[m as usize]).sum();
+    let modes: Vec<(ContactMode, Real)> =
+        allowed.iter().map(|&m| (m, if total > 0.0 { all[m as usize] / total } else { 0.0 })).collect();
+    let split = match method {
+        PriorMethod::Hugs => crate::allocate(&modes, budget, budget.div_ceil(2)),
+        PriorMethod::HugsSingle => {
+            let best = modes.iter().max_by(|a, b| a.1.total_cmp(&b.1).then(b.0.cmp(&a.0))).map(|m| m.0);
+            modes.iter().map(|&(m, _)| (m, if Some(m) == best { budget } else { 0 })).collect()
+        }
+        m => return Err(PriorError::Unsupported(format!("`{}` is not a learned prior", m.name()))),
+    };
+    let sample: Vec<ContactMode> = split.iter().filter(|(_, n)| *n > 0).map(|(m, _)| *m).collect();
+    if sample.iter().any(|m| m.is_bimanual()) && left.is_none() {
+        return Err(PriorError::Unsupported("bimanual modes need a left hand".into()));
+    }
+    let answer = prior.query(points, ratio, allowed, &sample, params)?;
+    let c = answer.centroid;
+    let wrists: Vec<(ContactMode, Vec<Wrist>)> = answer
+        .wrists
+        .into_iter()
+        .map(|(m, list)| {
+            let world = list
+                .into_iter()
+                .map(|w| Wrist {
+                    right: (w.right.0, w.right.1 + c),
+                    left: w.left.map(|l| (l.0, l.1 + c)),
+                    score: w.score,
+                })
+                .collect();
+            (m, world)
+        })
+        .collect();
+    let mut attempts = Vec::new();
+    for &(mode, n) in &split {
+        let Some((_, list)) = wrists.iter().find(|(m, _)| *m == mode) else { continue };
+        if list.is_empty() {
+            continue;
+        }
+        for j in 0..n as usize {
+            let w = &list[j % list.len()];
+            let bases = match (mode.is_bimanual(), left, &w.left) {
+                (true, Some(lh), Some(lw)) => {
+                    vec![base_of(right, &w.right, BIMANUAL_PUSH), base_of(lh, lw, BIMANUAL_PUSH)]
+                }
+                _ => vec![base_of(right, &w.right, 0.0)],
+            };
+            attempts.push(PlannedAttempt { mode, bases, wrist: j % list.len() });
+        }
+    }
+    Ok(ScenePlan { modes, budget: split, wrists, attempts })
+}

@@ -1,0 +1,69 @@
+#!/usr/bin/env bash
+# The learned prior's fidelity figure: the bootstrap loop on the built-in objects, split 8:2 by
+# object (every fifth built-in object, in name order, is held out):
+#   1. a Heur-Multi run on the 38 training objects (every mode at every scale, equal budget);
+#   2. `hugs prior train` on that run's validated grasps;
+#   3. `hugs` (the learned prior) and `heur-multi` runs on the 10 held-out objects, same budget;
+#   4. per scale bin: success rate per attempt and validated grasps per scene of both, and the
+#      mode prediction on the held-out objects (`hugs prior eval`: KL, soft precision, soft
+#      recall against the empirical mode distribution of their Heur-Multi validated grasps, with
+#      scale rules fitted on the training run as the baseline).
+# Idempotent: every step resumes or skips what is done. Output under $OUT (default
+# out/bootstrap); BUDGET (default 8) attempts per scene; extra arguments go to every `hugs run`.
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+bash scripts/setup.sh
+cargo build --release --locked --workspace --bins
+OUT=${OUT:-out/bootstrap}
+BUDGET=${BUDGET:-8}
+H=./target/release/hugs
+PY=.deps/venv/bin/python
+mkdir -p "$OUT"
+if [ ! -d "$OUT/objects-test" ]; then
+    "$H" scenes build --objects builtin --max-poses 1 --out "$OUT/all/scenes.parquet"
+    rm -rf "$OUT/objects-train" "$OUT/objects-test.tmp"
+    mkdir -p "$OUT/objects-train" "$OUT/objects-test.tmp"
+    i=0
+    for f in $(find "$OUT/all/objects" -name '*.obj' | sort); do
+        if (( i % 5 == 0 )); then cp "$f" "$OUT/objects-test.tmp/"; else cp "$f" "$OUT/objects-train/"; fi
+        i=$((i + 1))
+    done
+    mv "$OUT/objects-test.tmp" "$OUT/objects-test"
+fi
+find "$OUT/objects-test" -name '*.obj' -printf '%f\n' | sed 's/\.obj$//' | sort > "$OUT/test-objects.txt"
+common=(--max-poses 1 --budget "$BUDGET" --job-size 2 --workers 2 "$@")
+"$H" run --objects "$OUT/objects-train" --prior heur-multi "${common[@]}" --out "$OUT/train-heur-multi"
+if [ ! -f "$OUT/prior/prior.json" ]; then
+    "$H" prior train --data "run:$OUT/train-heur-multi" --out "$OUT/prior"
+fi
+"$H" run --objects "$OUT/objects-test" --prior heur-multi "${common[@]}" --out "$OUT/test-heur-multi"
+"$H" run --objects "$OUT/objects-test" --prior hugs --prior-model "$OUT/prior" "${common[@]}" --out "$OUT/test-hugs"
+"$H" prior eval --prior "$OUT/prior" --data "run:$OUT/train-heur-multi" --data "run:$OUT/test-heur-multi" \
+    --split "$OUT/test-objects.txt"
+"$PY" - "$OUT" <<'PY'
+import sys, duckdb
+out = sys.argv[1]
+rows = {}
+for method in ["heur-multi", "hugs"]:
+    q = f"""
+      select round(s.half_diagonal_m * 1000) as hd_mm, count(*) as attempts,
+             count(*) filter (where g.success) as ok, count(distinct g.scene_id) as scenes
+      from read_parquet('{out}/test-{method}/grasps/*.parquet') g
+      join read_parquet('{out}/test-{method}/scenes.parquet') s using (scene_id)
+      group by all order by 1"""
+    for hd, n, ok, scenes in duckdb.sql(q).fetchall():
+        rows.setdefault(hd, {})[method] = (n, ok, scenes)
+print("| half-diagonal (mm) | heur-multi: success / attempt | hugs: success / attempt | heur-multi: validated / scene | hugs: validated / scene |")
+print("| --- | --- | --- | --- | --- |")
+tot = {m: [0, 0, 0] for m in ["heur-multi", "hugs"]}
+for hd in sorted(rows):
+    cells = []
+    for m in ["heur-multi", "hugs"]:
+        n, ok, sc = rows[hd].get(m, (0, 0, 0))
+        for k, v in enumerate((n, ok, sc)):
+            tot[m][k] += v
+        cells.append((f"{100 * ok / max(n, 1):.1f} % ({ok}/{n})", f"{ok / max(sc, 1):.2f}"))
+    print(f"| {hd:.0f} | {cells[0][0]} | {cells[1][0]} | {cells[0][1]} | {cells[1][1]} |")
+c = [(f"{100 * t[1] / max(t[0], 1):.1f} % ({t[1]}/{t[0]})", f"{t[1] / max(t[2], 1):.2f}") for t in tot.values()]
+print(f"| all | {c[0][0]} | {c[1][0]} | {c[0][1]} | {c[1][1]} |")
+PY
