@@ -1,7 +1,8 @@
 //! A scene's attempts under the learned prior (DESIGN.md §5): π(c|o) → B_c by largest remainder
 //! with a per-mode cap of ⌈B/2⌉ (`hugs`) or the whole budget on the most probable mode
 //! (`hugs-single`); each attempt of mode c takes retained wrist j mod K of c, mapped from the
-//! index-MCP frame to the robot's base (bimanual: pushed 10 cm palm-outward). The same code
+//! index-MCP frame to the robot's base (bimanual: backed off 10 cm, away from the side the palm
+//! faces). The same code
 //! serves the factory's prior stage and `hugs prior sample`, so both give the same plan.
 
 use hugs_hand::Hand;
@@ -11,7 +12,8 @@ use nalgebra::{Isometry3, Translation3, Vector3};
 use crate::PriorError;
 use crate::learned::{LearnedPrior, QueryParams, Wrist};
 
-/// How far bimanual initial wrists are pushed along their palm-outward direction, metres.
+/// How far bimanual initial wrists are pushed back from the object, metres: along the back of
+/// the hand, against the palm normal (which points out of the palm, towards the object).
 pub const BIMANUAL_PUSH: Real = 0.10;
 
 /// One planned attempt.
@@ -53,7 +55,7 @@ pub fn base_of(
     let mcp = Isometry3::from_parts(Translation3::from(wrist.1), wrist.0);
     let mut base = hand.base_from_index_mcp(&mcp);
     if push != 0.0 {
-        base.translation.vector += base.rotation * hand.palm_outward_in_base() * push;
+        base.translation.vector -= base.rotation * hand.palm_outward_in_base() * push;
     }
     base
 }
