@@ -1,5 +1,5 @@
 //! A scene's attempts under the learned prior (DESIGN.md §5): π(c|o) → B_c by largest remainder
-//! with a per-mode cap of ⌈B/2⌉ (`hugs`) or the whole budget on the most probable mode
+//! with a per-mode cap of ⌈B/2⌉ (`hugs`; lifted where the other modes cannot take the rest) or the whole budget on the most probable mode
 //! (`hugs-single`); each attempt of mode c takes retained wrist j mod K of c, mapped from the
 //! index-MCP frame to the robot's base (bimanual: backed off 10 cm, away from the side the palm
 //! faces). The same code
@@ -78,7 +78,17 @@ pub fn plan_scene(
     let modes: Vec<(ContactMode, Real)> =
         allowed.iter().map(|&m| (m, if total > 0.0 { all[m as usize] / total } else { 0.0 })).collect();
     let split = match method {
-        PriorMethod::Hugs => crate::allocate(&modes, budget, budget.div_ceil(2)),
+        PriorMethod::Hugs => {
+            // The cap spreads the budget; where the modes that may have attempts cannot hold it
+            // (one allowed mode, or probabilities that underflowed to 0), the scene still gets
+            // its whole budget.
+            let capped = crate::allocate(&modes, budget, budget.div_ceil(2));
+            if capped.iter().map(|m| m.1).sum::<u32>() == budget {
+                capped
+            } else {
+                crate::allocate(&modes, budget, budget)
+            }
+        }
         PriorMethod::HugsSingle => {
             let best = modes.iter().max_by(|a, b| a.1.total_cmp(&b.1).then(b.0.cmp(&a.0))).map(|m| m.0);
             modes.iter().map(|&(m, _)| (m, if Some(m) == best { budget } else { 0 })).collect()

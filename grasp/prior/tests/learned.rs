@@ -319,3 +319,39 @@ np.save(g + "/003.npy", {{"hand": {{"right": {{"contacts": np.ones(5, dtype=bool
     assert!((p(2, 0) - (Vector3::new(0.0, 0.1, 0.0) - c)).norm() < 1e-6);
     assert!((p(2, 1) - (Vector3::new(0.0, -0.1, 0.0) - c)).norm() < 1e-6);
 }
+
+#[test]
+fn a_scene_plan_spends_the_whole_budget_even_with_one_mode() {
+    let ds = rods_and_cubes();
+    let cfg = TrainConfig {
+        arch: small_arch(),
+        mode_iterations: 3,
+        pose_iterations: 3,
+        batch: 8,
+        points: 64,
+        ..TrainConfig::default()
+    };
+    let (prior, _) = train(&ds, &cfg, None, |_| {}).expect("training");
+    let right = hugs_hand::Hand::shipped("shadow-right").expect("hand");
+    let left = hugs_hand::Hand::shipped("shadow-left").expect("hand");
+    let pts: Vec<Vector3<Real>> =
+        ds.objects[0].points.iter().map(|p| Vector3::new(p[0], p[1], p[2] + 0.05).cast()).collect();
+    let params = QueryParams { candidates: 10, keep: 4, seed: 2 };
+    for (method, modes) in [
+        (hugs_schemas::PriorMethod::Hugs, vec![ContactMode::SingleFull]),
+        (hugs_schemas::PriorMethod::Hugs, ContactMode::ALL.to_vec()),
+        (hugs_schemas::PriorMethod::HugsSingle, ContactMode::ALL.to_vec()),
+    ] {
+        let plan =
+            hugs_prior::plan::plan_scene(&prior, method, &pts, &modes, 8, &right, Some(&left), &params)
+                .expect("plan");
+        assert_eq!(plan.attempts.len(), 8, "{method:?} over {modes:?}");
+        assert_eq!(plan.budget.iter().map(|b| b.1).sum::<u32>(), 8);
+        if method == hugs_schemas::PriorMethod::Hugs && modes.len() > 1 {
+            assert!(plan.budget.iter().all(|b| b.1 <= 4), "cap ⌈B/2⌉: {:?}", plan.budget);
+        }
+        for a in &plan.attempts {
+            assert_eq!(a.bases.len(), if a.mode.is_bimanual() { 2 } else { 1 });
+        }
+    }
+}
