@@ -1,7 +1,6 @@
 //! `hugs hand`: inspect a hand model and run its forward kinematics.
 
 use std::collections::BTreeMap;
-use std::path::Path;
 
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand, ValueEnum};
@@ -65,11 +64,7 @@ pub fn run(args: HandArgs) -> anyhow::Result<()> {
 }
 
 fn load(name: &str) -> anyhow::Result<Hand> {
-    if name.ends_with(".toml") {
-        Hand::from_config_file(Path::new(name)).with_context(|| format!("loading hand config {name}"))
-    } else {
-        Hand::shipped(name).with_context(|| format!("loading hand {name}"))
-    }
+    crate::optimize_cmd::load_hand_reference(name)
 }
 
 fn info(hand: &Hand, as_json: bool) -> anyhow::Result<()> {

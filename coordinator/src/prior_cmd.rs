@@ -17,6 +17,7 @@ use hugs_schemas::{ContactMode, PriorMethod};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::coordinator_cmd::parse_prior;
+use crate::optimize_cmd::load_hand_reference;
 
 /// `hugs prior …`.
 #[derive(Subcommand, Debug)]
@@ -194,12 +195,7 @@ fn sample(args: SampleArgs) -> anyhow::Result<()> {
         None => None,
     };
     let modes = hugs_coordinator::setup::parse_modes(&args.modes)?;
-    let scenes = hugs_scene::read_catalog(&args.scenes)
-        .with_context(|| format!("reading {}", args.scenes.display()))?;
-    let scene = scenes
-        .iter()
-        .find(|s| s.scene_id == args.scene)
-        .with_context(|| format!("no scene `{}` in {}", args.scene, args.scenes.display()))?;
+    let scene = args.scene()?;
     let prior = Baseline { method, rules, threshold: args.threshold };
     let probs = prior.modes(scene.half_diagonal, &modes)?;
     let budget = hugs_prior::allocate(&probs, args.budget, args.cap);
@@ -248,14 +244,6 @@ pub fn load_data(specs: &[String]) -> anyhow::Result<Dataset> {
     Ok(all)
 }
 
-fn load_hand_spec(spec: &str) -> anyhow::Result<Hand> {
-    if spec.ends_with(".toml") {
-        Hand::from_config_file(Path::new(spec)).with_context(|| format!("loading hand config {spec}"))
-    } else {
-        Hand::shipped(spec).with_context(|| format!("loading hand {spec}"))
-    }
-}
-
 /// The grasp shards of a factory run directory, sorted.
 fn run_shards(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     let mut shards: Vec<PathBuf> = std::fs::read_dir(dir.join("grasps"))
@@ -284,7 +272,7 @@ pub fn load_run(dir: &Path) -> anyhow::Result<Dataset> {
             if let Some(spec) = meta.hands.get(side)
                 && !hands.contains_key(spec)
             {
-                hands.insert(spec.clone(), load_hand_spec(spec)?);
+                hands.insert(spec.clone(), load_hand_reference(spec)?);
             }
         }
         let right_spec = meta
@@ -298,14 +286,11 @@ pub fn load_run(dir: &Path) -> anyhow::Result<Dataset> {
             })?;
             if !objects.contains_key(&scene.scene_id) {
                 if !meshes.contains_key(&scene.mesh_path) {
-                    let m = hugs_scene::Mesh::load(Path::new(&scene.mesh_path))
-                        .and_then(|m| m.prepare(&scene.object_id))
-                        .with_context(|| format!("mesh of scene {}", scene.scene_id))?
-                        .0;
+                    let m = hugs_scene::load_scene_mesh(scene)
+                        .with_context(|| format!("mesh of scene {}", scene.scene_id))?;
                     meshes.insert(scene.mesh_path.clone(), m);
                 }
-                let seed = hugs_optim::stable_hash(&[scene.scene_id.as_bytes(), b"points"]);
-                let mut pts = hugs_prior::plan::scene_cloud(scene, &meshes[&scene.mesh_path], seed);
+                let mut pts = hugs_prior::plan::scene_cloud(scene, &meshes[&scene.mesh_path]);
                 let c = hugs_scene::centre(&mut pts);
                 ds.objects.push(PosedObject {
                     id: scene.scene_id.clone(),
@@ -485,32 +470,24 @@ fn sample_learned(args: SampleArgs) -> anyhow::Result<()> {
     anyhow::ensure!(args.method.is_learned(), "--method must be hugs or hugs-single with a trained prior");
     let prior = LearnedPrior::load(&dir)?;
     let modes = hugs_coordinator::setup::parse_modes(&args.modes)?;
-    let scenes = hugs_scene::read_catalog(&args.scenes)
-        .with_context(|| format!("reading {}", args.scenes.display()))?;
-    let scene = scenes
-        .iter()
-        .find(|s| s.scene_id == args.scene)
-        .with_context(|| format!("no scene `{}` in {}", args.scene, args.scenes.display()))?;
+    let scene = args.scene()?;
     let (rname, lname) = if args.hand.ends_with(".toml") {
         (args.hand.clone(), None)
     } else {
         (format!("{}-right", args.hand), Some(format!("{}-left", args.hand)))
     };
-    let right = load_hand_spec(&rname)?;
+    let right = load_hand_reference(&rname)?;
     let left = match (&lname, modes.iter().any(|m| m.is_bimanual())) {
-        (Some(l), true) => Some(load_hand_spec(l)?),
+        (Some(l), true) => Some(load_hand_reference(l)?),
         _ => None,
     };
-    let mesh = hugs_scene::Mesh::load(Path::new(&scene.mesh_path))
-        .and_then(|m| m.prepare(&scene.object_id))
-        .with_context(|| format!("mesh of scene {}", scene.scene_id))?
-        .0;
-    let points = hugs_prior::plan::scene_cloud(
-        scene,
-        &mesh,
-        hugs_optim::stable_hash(&[scene.scene_id.as_bytes(), b"points"]),
-    );
-    let params = QueryParams { seed: args.seed_of(scene), ..QueryParams::default() };
+    let mesh =
+        hugs_scene::load_scene_mesh(&scene).with_context(|| format!("mesh of scene {}", scene.scene_id))?;
+    let points = hugs_prior::plan::scene_cloud(&scene, &mesh);
+    let params = QueryParams {
+        seed: hugs_prior::plan::query_seed(&scene.scene_id, args.run_seed),
+        ..QueryParams::default()
+    };
     let plan = hugs_prior::plan::plan_scene(
         &prior,
         args.method,
@@ -572,8 +549,12 @@ fn sample_learned(args: SampleArgs) -> anyhow::Result<()> {
 }
 
 impl SampleArgs {
-    /// The query seed the factory uses for `scene` (run seed 0 unless --run-seed).
-    fn seed_of(&self, scene: &hugs_schemas::SceneRow) -> u64 {
-        hugs_optim::stable_hash(&[scene.scene_id.as_bytes(), b"prior", &self.run_seed.to_le_bytes()])
+    /// The scene `--scene` names in the catalog `--scenes`.
+    fn scene(&self) -> anyhow::Result<hugs_schemas::SceneRow> {
+        hugs_scene::read_catalog(&self.scenes)
+            .with_context(|| format!("reading {}", self.scenes.display()))?
+            .into_iter()
+            .find(|s| s.scene_id == self.scene)
+            .with_context(|| format!("no scene `{}` in {}", self.scene, self.scenes.display()))
     }
 }

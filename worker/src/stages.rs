@@ -148,15 +148,16 @@ pub fn plan_attempts(ctx: &RunContext, t: &JobTicket) -> anyhow::Result<Vec<Atte
         // The heuristic priors give each selected mode an equal share of the whole budget: no cap.
         let split =
             ctx.baseline.budget(scene.half_diagonal, &t.modes(), t.budget_per_scene, t.budget_per_scene)?;
-        push_attempts(
-            ctx,
-            &mut out,
-            si,
-            prior,
-            split.iter().flat_map(|&(m, n)| std::iter::repeat_n((m, None), n as usize)),
-        );
+        push_attempts(ctx, &mut out, si, prior, unguided(&split));
     }
     Ok(out)
+}
+
+/// A budget per mode as attempts without given wrists (the optimizer initializes them).
+fn unguided(
+    split: &[(ContactMode, u32)],
+) -> impl Iterator<Item = (ContactMode, Option<Vec<Isometry3<Real>>>)> + '_ {
+    split.iter().flat_map(|&(m, n)| std::iter::repeat_n((m, None), n as usize))
 }
 
 /// How many attempts the prior plans for a job (what its shard must hold), without running a
@@ -267,10 +268,7 @@ impl Planner {
                 .meshes
                 .get_or_try(scene.mesh_path.clone(), || {
                     Ok::<_, anyhow::Error>(
-                        hugs_scene::Mesh::load(std::path::Path::new(&scene.mesh_path))
-                            .and_then(|m| m.prepare(&scene.object_id))
-                            .map(|m| Arc::new(m.0))
-                            .map_err(|e| e.to_string()),
+                        hugs_scene::load_scene_mesh(scene).map(Arc::new).map_err(|e| e.to_string()),
                     )
                 })?
                 .clone();
@@ -282,24 +280,13 @@ impl Planner {
                     // records the scene's failure on each (invalid-input).
                     tracing::warn!(scene = scene.scene_id, "the prior cannot read the mesh: {e}");
                     let per = allocate(&modes.iter().map(|&m| (m, 1.0)).collect::<Vec<_>>(), budget, budget);
-                    push_attempts(
-                        ctx,
-                        &mut out,
-                        si,
-                        prior,
-                        per.iter().flat_map(|&(m, n)| std::iter::repeat_n((m, None), n as usize)),
-                    );
+                    push_attempts(ctx, &mut out, si, prior, unguided(&per));
                     continue;
                 }
             };
-            let seed = hugs_optim::stable_hash(&[scene.scene_id.as_bytes(), b"points"]);
-            let points = hugs_prior::plan::scene_cloud(scene, &mesh, seed);
+            let points = hugs_prior::plan::scene_cloud(scene, &mesh);
             let params = hugs_prior::learned::QueryParams {
-                seed: hugs_optim::stable_hash(&[
-                    scene.scene_id.as_bytes(),
-                    b"prior",
-                    &ctx.info.run_seed.to_le_bytes(),
-                ]),
+                seed: hugs_prior::plan::query_seed(&scene.scene_id, ctx.info.run_seed),
                 ..Default::default()
             };
             let plan = hugs_prior::plan::plan_scene(

@@ -1,9 +1,8 @@
 //! The object of one scene in the world (table) frame: posed and scaled mesh, signed-distance
 //! grid, surface point cloud, convex hull, exact distance queries for the final metrics.
 
-use std::path::Path;
-
-use hugs_scene::{Hull, Mesh, POINT_CLOUD_SIZE, SdfGrid, sample_surface};
+pub use hugs_scene::stable_hash;
+use hugs_scene::{Hull, Mesh, SdfGrid, scene_points};
 use hugs_schemas::SceneRow;
 use nalgebra::{Matrix3, Vector3};
 use parry3d_f64::query::PointQuery;
@@ -48,28 +47,11 @@ impl Default for GridParams {
     }
 }
 
-/// A stable 64-bit FNV-1a hash (seeds must not depend on the Rust version's hasher).
-pub fn stable_hash(parts: &[&[u8]]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for part in parts {
-        for &b in *part {
-            h ^= b as u64;
-            h = h.wrapping_mul(0x0000_0100_0000_01b3);
-        }
-        // Separator so ("ab", "c") and ("a", "bc") differ.
-        h ^= 0xff;
-        h = h.wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    h
-}
-
 impl SceneGeometry {
     /// Loads the scene's mesh file, checks it as the catalog did, and places it.
     pub fn from_scene(scene: &SceneRow, grid: &GridParams) -> Result<SceneGeometry, OptimError> {
-        let mesh = Mesh::load(Path::new(&scene.mesh_path))
-            .and_then(|m| m.prepare(&scene.object_id))
-            .map_err(|e| OptimError::Scene { scene: scene.scene_id.clone(), message: e.to_string() })?
-            .0;
+        let mesh = hugs_scene::load_scene_mesh(scene)
+            .map_err(|e| OptimError::Scene { scene: scene.scene_id.clone(), message: e.to_string() })?;
         Self::from_mesh(scene, &mesh, grid)
     }
 
@@ -84,8 +66,7 @@ impl SceneGeometry {
             world.vertices.iter().map(|v| parry3d_f64::math::Vector::new(v.x, v.y, v.z)).collect();
         let exact = TriMesh::with_flags(verts, world.faces.clone(), TriMeshFlags::ORIENTED)
             .map_err(|e| err(e.to_string()))?;
-        let seed = stable_hash(&[scene.scene_id.as_bytes(), b"points"]);
-        let points = sample_surface(&world, POINT_CLOUD_SIZE, seed);
+        let points = scene_points(&scene.scene_id, &world);
         let hull = Hull::of(&world);
         Ok(SceneGeometry {
             scene_id: scene.scene_id.clone(),

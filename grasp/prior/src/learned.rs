@@ -224,6 +224,8 @@ pub fn train(
     for it in 0..cfg.mode_iterations {
         let lr = cosine_lr(cfg.lr, it, cfg.mode_iterations);
         opt.set_learning_rate(lr);
+        // Small demonstration sets: at most four (differently augmented) copies of each posed
+        // object per batch.
         let n = cfg.batch.min(labelled.len().max(1) * 4).max(1);
         let pick: Vec<usize> = (0..n).map(|_| rng.random_range(0..labelled.len())).collect();
         let objs: Vec<usize> = pick.iter().map(|&k| labelled[k].0).collect();
@@ -352,13 +354,16 @@ pub struct Wrist {
     pub score: Real,
 }
 
+/// Retained wrists, per mode.
+pub type ModeWrists = Vec<(ContactMode, Vec<Wrist>)>;
+
 /// What the learned prior says about one scene.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Answer {
     /// π(c|o) over the allowed modes (renormalized).
     pub modes: Vec<(ContactMode, Real)>,
     /// The retained wrists per mode, for the modes with probability > 0 that were asked for.
-    pub wrists: Vec<(ContactMode, Vec<Wrist>)>,
+    pub wrists: ModeWrists,
     /// The cloud's centroid (the wrists are relative to it).
     pub centroid: Vector3<Real>,
 }
@@ -453,18 +458,41 @@ impl LearnedPrior {
         sample: &[ContactMode],
         params: &QueryParams,
     ) -> Result<Answer, PriorError> {
-        let (x, centroid) = Self::cloud(points, scale_ratio)?;
-        let all = self.mode_distribution(points, scale_ratio)?;
-        let total: Real = allowed.iter().map(|&m| all[m as usize]).sum();
-        let modes: Vec<(ContactMode, Real)> =
-            allowed.iter().map(|&m| (m, if total > 0.0 { all[m as usize] / total } else { 0.0 })).collect();
+        let modes = self.modes(points, scale_ratio, allowed)?;
         let wanted: Vec<ContactMode> =
             sample.iter().copied().filter(|m| modes.iter().any(|(k, p)| k == m && *p > 0.0)).collect();
+        let (wrists, centroid) = self.wrists(points, scale_ratio, &wanted, params)?;
+        Ok(Answer { modes, wrists, centroid })
+    }
+
+    /// π(c|o) of a cloud over `allowed`, renormalized (all zeros if the allowed modes have none).
+    pub fn modes(
+        &self,
+        points: &[Vector3<Real>],
+        scale_ratio: Real,
+        allowed: &[ContactMode],
+    ) -> Result<Vec<(ContactMode, Real)>, PriorError> {
+        let all = self.mode_distribution(points, scale_ratio)?;
+        let total: Real = allowed.iter().map(|&m| all[m as usize]).sum();
+        Ok(allowed.iter().map(|&m| (m, if total > 0.0 { all[m as usize] / total } else { 0.0 })).collect())
+    }
+
+    /// The retained wrists of each mode of `sample` for a cloud (world frame, robot metres;
+    /// the wrists relative to the returned centroid): N candidates, the better half by score,
+    /// K by farthest-pose selection.
+    pub fn wrists(
+        &self,
+        points: &[Vector3<Real>],
+        scale_ratio: Real,
+        sample: &[ContactMode],
+        params: &QueryParams,
+    ) -> Result<(ModeWrists, Vector3<Real>), PriorError> {
+        let (x, centroid) = Self::cloud(points, scale_ratio)?;
         let n = params.candidates.max(1);
         let mut wrists = Vec::new();
-        if !wanted.is_empty() {
-            let drawn = self.draw(&x, &wanted, n, params.seed)?;
-            for (k, &m) in wanted.iter().enumerate() {
+        if !sample.is_empty() {
+            let drawn = self.draw(&x, sample, n, params.seed)?;
+            for (k, &m) in sample.iter().enumerate() {
                 let mut order: Vec<usize> = (k * n..(k + 1) * n).collect();
                 order.sort_by(|&a, &b| drawn.score[b].total_cmp(&drawn.score[a]).then(a.cmp(&b)));
                 order.truncate(n.div_ceil(2));
@@ -472,7 +500,7 @@ impl LearnedPrior {
                 wrists.push((m, chosen.into_iter().map(|i| drawn.wrist(i, m, scale_ratio)).collect()));
             }
         }
-        Ok(Answer { modes, wrists, centroid })
+        Ok((wrists, centroid))
     }
 
     /// `n` wrist candidates of mode `mode` for a cloud (robot metres), as drawn, unranked.

@@ -13,7 +13,7 @@
 //! The two networks are trained separately, as in the paper (the mode head converges faster and
 //! overfits more easily), each with its own encoder.
 
-use candle_core::{D, DType, Device, Module, Result, Tensor};
+use candle_core::{D, Module, Result, Tensor};
 use candle_nn::{Embedding, Linear, VarBuilder};
 use serde::{Deserialize, Serialize};
 
@@ -248,19 +248,10 @@ pub fn smooth_l1(a: &Tensor, b: &Tensor) -> Result<Tensor> {
     (&q * (&d - (&q * 0.5)?)?)?.mean_all()
 }
 
-/// A fresh variable map and builder on the CPU.
-pub fn cpu_vars() -> (candle_nn::VarMap, Device) {
-    (candle_nn::VarMap::new(), Device::Cpu)
-}
-
-/// A builder over `map` (f32, CPU).
-pub fn builder(map: &candle_nn::VarMap) -> VarBuilder<'_> {
-    VarBuilder::from_varmap(map, DType::F32, &Device::Cpu)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use candle_core::Device;
 
     #[test]
     fn schedule_and_sampler_are_consistent() {

@@ -40,10 +40,16 @@ pub struct ScenePlan {
     pub attempts: Vec<PlannedAttempt>,
 }
 
-/// The cloud the prior sees of a scene: its placed mesh sampled with the scene's seed (the same
-/// points the optimizer's scene geometry holds).
-pub fn scene_cloud(scene: &SceneRow, mesh: &hugs_scene::Mesh, seed: u64) -> Vec<Vector3<Real>> {
-    hugs_scene::sample_surface(&hugs_scene::place(scene, mesh), hugs_scene::POINT_CLOUD_SIZE, seed)
+/// The cloud the prior sees of a scene: the points the optimizer's scene geometry holds
+/// ([`hugs_scene::scene_points`] of the placed mesh).
+pub fn scene_cloud(scene: &SceneRow, mesh: &hugs_scene::Mesh) -> Vec<Vector3<Real>> {
+    hugs_scene::scene_points(&scene.scene_id, &hugs_scene::place(scene, mesh))
+}
+
+/// The seed of a scene's prior query in a run: the factory's prior stage and `hugs prior sample
+/// --run-seed` draw the same candidates.
+pub fn query_seed(scene_id: &str, run_seed: u64) -> u64 {
+    hugs_scene::stable_hash(&[scene_id.as_bytes(), b"prior", &run_seed.to_le_bytes()])
 }
 
 /// The robot base pose that puts `hand`'s index-MCP frame at `wrist` (world frame).
@@ -73,10 +79,7 @@ pub fn plan_scene(
     params: &QueryParams,
 ) -> Result<ScenePlan, PriorError> {
     let ratio = right.scale_ratio();
-    let all = prior.mode_distribution(points, ratio)?;
-    let total: Real = allowed.iter().map(|&m| all[m as usize]).sum();
-    let modes: Vec<(ContactMode, Real)> =
-        allowed.iter().map(|&m| (m, if total > 0.0 { all[m as usize] / total } else { 0.0 })).collect();
+    let modes = prior.modes(points, ratio, allowed)?;
     let split = match method {
         PriorMethod::Hugs => {
             // The cap spreads the budget; where the modes that may have attempts cannot hold it
@@ -99,10 +102,8 @@ pub fn plan_scene(
     if sample.iter().any(|m| m.is_bimanual()) && left.is_none() {
         return Err(PriorError::Unsupported("bimanual modes need a left hand".into()));
     }
-    let answer = prior.query(points, ratio, allowed, &sample, params)?;
-    let c = answer.centroid;
-    let wrists: Vec<(ContactMode, Vec<Wrist>)> = answer
-        .wrists
+    let (wrists, c) = prior.wrists(points, ratio, &sample, params)?;
+    let wrists: Vec<(ContactMode, Vec<Wrist>)> = wrists
         .into_iter()
         .map(|(m, list)| {
             let world = list

@@ -191,6 +191,11 @@ pub fn scene_id(object: &str, pose: u32, half_diagonal: Real) -> String {
     format!("{object}/pose{pose:03}/scale{:03}", (half_diagonal * 1000.0).round() as i64)
 }
 
+/// The scene's object-frame mesh, loaded from its file and checked as the catalog did.
+pub fn load_scene_mesh(scene: &SceneRow) -> Result<Mesh, MeshError> {
+    Ok(Mesh::load(Path::new(&scene.mesh_path))?.prepare(&scene.object_id)?.0)
+}
+
 /// The object-frame `mesh` of `scene` scaled, rotated and translated into the world as the
 /// scene says.
 pub fn place(scene: &SceneRow, mesh: &Mesh) -> Mesh {

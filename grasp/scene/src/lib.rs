@@ -16,7 +16,8 @@ mod sdf;
 
 pub use catalog::{
     Catalog, CatalogError, CatalogOptions, ObjectReport, ObjectSource, PreparedObject, Skipped,
-    build_catalog, density, object_mass, place, read_catalog, sanitize, scene_id, write_catalog,
+    build_catalog, density, load_scene_mesh, object_mass, place, read_catalog, sanitize, scene_id,
+    write_catalog,
 };
 pub use dgn::read_scene_rotation;
 pub use mesh::{MassProperties, Mesh, MeshError, Repairs};
@@ -25,7 +26,7 @@ pub use procedural::{
     BuiltinObject, DEFAULT_BUILTIN_COUNT, builtin_objects, builtin_objects_n, capsule, cone, cuboid,
     cylinder, ellipsoid, mug, revolve, superquadric, torus,
 };
-pub use sample::{POINT_CLOUD_SIZE, centre, sample_surface};
+pub use sample::{POINT_CLOUD_SIZE, centre, sample_surface, scene_points, stable_hash};
 pub use sdf::{SdfError, SdfGrid};
 
 /// Floating-point type of all geometry.

@@ -33,6 +33,28 @@ pub fn sample_surface(mesh: &Mesh, n: usize, seed: u64) -> Vec<Vector3<Real>> {
         .collect()
 }
 
+/// A stable 64-bit FNV-1a hash (seeds must not depend on the Rust version's hasher).
+pub fn stable_hash(parts: &[&[u8]]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for part in parts {
+        for &b in *part {
+            h ^= b as u64;
+            h = h.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+        // Separator so ("ab", "c") and ("a", "bc") differ.
+        h ^= 0xff;
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
+}
+
+/// The cloud of scene `scene_id`'s placed mesh: [`POINT_CLOUD_SIZE`] points seeded by the scene
+/// id. The optimizer's scene geometry and the prior both take their points from here, so the
+/// prior sees the points the optimizer works with.
+pub fn scene_points(scene_id: &str, placed: &Mesh) -> Vec<Vector3<Real>> {
+    sample_surface(placed, POINT_CLOUD_SIZE, stable_hash(&[scene_id.as_bytes(), b"points"]))
+}
+
 /// Subtracts the centroid of the points (the prior's input is a centred cloud).
 pub fn centre(points: &mut [Vector3<Real>]) -> Vector3<Real> {
     let c = points.iter().sum::<Vector3<Real>>() / points.len().max(1) as Real;

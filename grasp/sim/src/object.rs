@@ -162,11 +162,10 @@ pub fn convex_pieces(
 /// catalog did.
 pub fn scene_pieces(scene: &hugs_schemas::SceneRow) -> Result<ConvexPieces, SimError> {
     let path = std::path::Path::new(&scene.mesh_path);
-    let (mesh, _) =
-        Mesh::load(path).and_then(|m| m.prepare(&scene.object_id)).map_err(|e| SimError::Object {
-            object: scene.object_id.clone(),
-            message: format!("loading the mesh {}: {e}", path.display()),
-        })?;
+    let mesh = hugs_scene::load_scene_mesh(scene).map_err(|e| SimError::Object {
+        object: scene.object_id.clone(),
+        message: format!("loading the mesh {}: {e}", path.display()),
+    })?;
     if let Some(given) = given_pieces(&scene.object_id, path, &mesh)? {
         return Ok(given);
     }
