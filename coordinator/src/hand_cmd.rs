@@ -114,18 +114,22 @@ fn info(hand: &Hand, as_json: bool) -> anyhow::Result<()> {
             "links": model.links().len(),
             "spheres": model.spheres().len(),
             "self_pairs": model.self_pairs().len(),
+            "surface_points": model.surface_points().len(),
+            "surface_pairs": model.surface_pairs().len(),
         });
         println!("{}", serde_json::to_string_pretty(&v)?);
         return Ok(());
     }
     println!("hand {}  ({})", hand.name(), hand.description().display());
     println!(
-        "dof {}  links {}  collision geoms {}  proxy spheres {}  self-collision pairs {}  scale ratio {}",
+        "dof {}  links {}  collision geoms {}  proxy spheres {} ({} pairs)  surface points {} ({} link pairs)  scale ratio {}",
         model.dof(),
         model.links().len(),
         model.geoms().len(),
         model.spheres().len(),
         model.self_pairs().len(),
+        model.surface_points().len(),
+        model.surface_pairs().len(),
         hand.scale_ratio()
     );
     println!("joints:");

@@ -60,6 +60,30 @@ fn main() -> Result<(), hugs_hand::HandError> {
             model.update_spheres(&mut st);
             black_box(&st);
         });
+        let surface = time_ns(50_000, || {
+            model.update_surface(&mut st);
+            black_box(&st);
+        });
+        model.update_surface(&mut st);
+        let mut found = Vec::new();
+        let surface_self = time_ns(20_000, || {
+            black_box(model.surface_self_contacts(black_box(&st), 0.0, &mut found));
+        });
+        let t = std::time::Instant::now();
+        let loads = 5;
+        for _ in 0..loads {
+            black_box(Hand::shipped(name)?);
+        }
+        let load_ms = t.elapsed().as_secs_f64() * 1e3 / loads as f64;
+        println!(
+            "{name}: {} surface points, {} surface pairs | surface points to world {:.0} ns | surface self collision {:.0} ns ({} points inside another link) | loading the hand {:.0} ms",
+            model.surface_points().len(),
+            model.surface_pairs().len(),
+            surface,
+            surface_self,
+            found.len(),
+            load_ms
+        );
         println!(
             "{name}: dof {}, {} contacts, {} spheres, {} self pairs | FK {:.0} ns | FK + contact Jacobians (points + normals) {:.0} ns | self-collision {:.0} ns | all spheres to world (for hand-object queries) {:.0} ns",
             model.dof(),

@@ -1,11 +1,12 @@
-//! Robot hand models for the HUGS factory: MJCF/URDF hand description + TOML config in, kinematic tree with allocation-free FK and Jacobians, sphere collision proxies, per-mode fingertip contacts, index-MCP transfer and the bimanual composite out.
+//! Robot hand models for the HUGS factory: MJCF/URDF hand description + TOML config in, kinematic tree with allocation-free FK and Jacobians, sphere collision proxies and surface points of the collision geoms, per-mode fingertip contacts, index-MCP transfer and the bimanual composite out.
 //!
 //! In: a hand description (MJCF compiled by MuJoCo 3.17.0 itself, with the root free joint
 //! treated as the floating base, or URDF through urdf-rs) and a hand config (TOML; four shipped:
 //! `shadow-right`, `shadow-left`, `leap-right`, `leap-left`).
 //! Out: a [`Hand`] whose [`KinematicModel`] computes link poses ([`KinematicModel::forward`],
 //! equal to MuJoCo's `mj_kinematics`), Jacobians of points and directions, contact frames per
-//! mode, and sphere-proxy self collision; a [`Bimanual`] composite of two hands.
+//! mode, sphere proxies, and surface points of the real collision geoms with exact signed
+//! distances (self and hand–hand collision as MuJoCo sees it); a [`Bimanual`] composite of two hands.
 //!
 //! ```no_run
 //! # fn main() -> Result<(), hugs_hand::HandError> {
@@ -28,6 +29,7 @@ mod hand;
 mod mjcf;
 mod model;
 mod spheres;
+mod surface;
 mod urdf;
 
 /// The scalar type of geometry and kinematics.
@@ -42,11 +44,12 @@ pub use hand::{
 };
 pub use mjcf::{MujocoKinematics, check_mujoco_version, load_mjcf, simulation_spec};
 pub use model::{
-    CollisionGeom, Coupling, Joint, JointKind, KinematicModel, KinematicState, Link, SelfCollision, Shape,
-    Site, Sphere,
+    CollisionGeom, Coupling, Joint, JointKind, KinematicModel, KinematicState, Link, SelfCollision,
+    SelfContact, Shape, Site, Sphere,
 };
 /// MuJoCo's model-editing API, as the filter uses it with [`simulation_spec`].
 pub use mujoco_rs;
+pub use surface::SurfacePoint;
 pub use urdf::load_urdf;
 
 /// The linear-algebra crate of this API (poses, points, Jacobians).

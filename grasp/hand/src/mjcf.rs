@@ -219,7 +219,15 @@ fn from_compiled(model: &MjModel, source: PathBuf) -> Result<KinematicModel> {
         });
     }
 
-    KinematicModel::new(source, links, joints, geoms, sites, couplings)
+    let mut out = KinematicModel::new(source, links, joints, geoms, sites, couplings)?;
+    // The file's `<contact><exclude>` pairs: MuJoCo never collides them, so neither do we.
+    for &sig in model.exclude_signature() {
+        let (b1, b2) = ((sig >> 16) as usize, (sig & 0xffff) as usize);
+        if b1 > 0 && b2 > 0 {
+            out.excluded.push((b1 - 1, b2 - 1));
+        }
+    }
+    Ok(out)
 }
 
 /// A hand's description as a MuJoCo model specification for simulation: the root free joint,
@@ -284,9 +292,8 @@ impl MujocoKinematics {
         self.model.ffi().nq as usize
     }
 
-    /// Runs `mj_kinematics` for `qpos` and returns (body name, world pose) for every body but
-    /// the world body.
-    pub fn body_poses(&self, qpos: &[Real]) -> Result<Vec<(String, Isometry3<Real>)>> {
+    /// Fresh data with `qpos` set (checked against nq).
+    fn data_at(&self, qpos: &[Real]) -> Result<MjData<&MjModel>> {
         if qpos.len() != self.nq() {
             return Err(HandError::BadJointVector(format!(
                 "has {} entries, MuJoCo's model has nq = {}",
@@ -296,6 +303,13 @@ impl MujocoKinematics {
         }
         let mut data = self.model.make_data();
         data.qpos_mut().copy_from_slice(qpos);
+        Ok(data)
+    }
+
+    /// Runs `mj_kinematics` for `qpos` and returns (body name, world pose) for every body but
+    /// the world body.
+    pub fn body_poses(&self, qpos: &[Real]) -> Result<Vec<(String, Isometry3<Real>)>> {
+        let mut data = self.data_at(qpos)?;
         data.kinematics();
         let nbody = self.model.ffi().nbody as usize;
         Ok((1..nbody)
@@ -306,6 +320,19 @@ impl MujocoKinematics {
                 )
             })
             .collect())
+    }
+
+    /// Runs `mj_forward` (collision included) for `qpos` and returns MuJoCo's contacts between
+    /// two bodies of the hand: (body, body, penetration depth in metres, positive when they
+    /// overlap). MuJoCo's own filters apply (parent–child pairs, the file's excludes).
+    pub fn self_contacts(&self, qpos: &[Real]) -> Result<Vec<(String, String, Real)>> {
+        let mut data = self.data_at(qpos)?;
+        data.forward();
+        let body = |g: i32| {
+            let b = self.model.geom_bodyid()[g as usize] as usize;
+            name_of(&self.model, MjtObjBase::mjOBJ_BODY, b, "body")
+        };
+        Ok(data.contact().iter().map(|c| (body(c.geom[0]), body(c.geom[1]), -c.dist)).collect())
     }
 
     /// Converts this compiled model into a [`KinematicModel`].

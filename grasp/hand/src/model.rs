@@ -9,6 +9,7 @@ use nalgebra::{Isometry3, Matrix3xX, Point3, Translation3, Unit, UnitQuaternion,
 use crate::Real;
 use crate::error::{HandError, Result};
 use crate::spheres;
+use crate::surface::{Surface, SurfacePoint};
 
 /// Kind of a one-degree-of-freedom joint.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -159,6 +160,12 @@ pub struct KinematicModel {
     link_bounds: Vec<(Point3<Real>, Real)>,
     /// Per link: its range in `spheres` (spheres are stored link by link).
     link_spheres: Vec<Range<usize>>,
+    /// Surface points of the collision geoms and their solids, link by link.
+    pub(crate) surface: Surface,
+    /// Link pairs checked for self collision with surface points (lower index first).
+    pub(crate) surface_pairs: Vec<(u32, u32)>,
+    /// Link pairs the description file excludes from collision (MJCF `<contact><exclude>`).
+    pub(crate) excluded: Vec<(usize, usize)>,
 }
 
 /// A pair of links whose sphere pairs are `self_pairs[range]`.
@@ -179,6 +186,9 @@ pub struct KinematicState {
     sphere_centers: Vec<Point3<Real>>,
     bound_centers: Vec<Point3<Real>>,
     link_moved: Vec<bool>,
+    surface_world: Vec<Point3<Real>>,
+    cluster_world: Vec<Point3<Real>>,
+    solid_world: Vec<Point3<Real>>,
 }
 
 impl KinematicState {
@@ -196,6 +206,32 @@ impl KinematicState {
     pub fn sphere_centers(&self) -> &[Point3<Real>] {
         &self.sphere_centers
     }
+
+    /// World positions of the surface points, after [`KinematicModel::update_surface`].
+    pub fn surface_points(&self) -> &[Point3<Real>] {
+        &self.surface_world
+    }
+}
+
+/// A surface point of one link within `margin` of (or inside) another link of the same model,
+/// from [`KinematicModel::surface_self_contacts`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SelfContact {
+    /// The link the surface point belongs to.
+    pub link: usize,
+    /// The link it is close to or inside.
+    pub other: usize,
+    /// World position of the point.
+    pub point: Point3<Real>,
+    /// Signed distance of the point to `other`'s geometry (negative inside).
+    pub distance: Real,
+    /// World unit direction out of `other` at the point (the distance's gradient).
+    pub normal: Vector3<Real>,
+    /// Index of the point in [`KinematicModel::surface_points`].
+    pub index: usize,
+    /// The feature of `other` the distance was measured to (a face, edge region …): the
+    /// distance has a kink where it changes.
+    pub feature: u32,
 }
 
 /// Result of a sphere-proxy self-collision query.
@@ -244,6 +280,7 @@ impl KinematicModel {
             chain_ranges.push(start..chain.len());
         }
         let spheres = spheres::fit_links(&geoms, links.len());
+        let surface = Surface::build(&geoms, links.len());
         Ok(Self {
             source,
             links,
@@ -258,6 +295,9 @@ impl KinematicModel {
             link_pairs: Vec::new(),
             link_bounds: Vec::new(),
             link_spheres: Vec::new(),
+            surface,
+            surface_pairs: Vec::new(),
+            excluded: Vec::new(),
         })
     }
 
@@ -335,6 +375,9 @@ impl KinematicModel {
             sphere_centers: vec![Point3::origin(); self.spheres.len()],
             bound_centers: vec![Point3::origin(); self.links.len()],
             link_moved: vec![false; self.links.len()],
+            surface_world: vec![Point3::origin(); self.surface.points.len()],
+            cluster_world: vec![Point3::origin(); self.surface.clusters.len()],
+            solid_world: vec![Point3::origin(); self.surface.solids.len()],
         }
     }
 
@@ -474,6 +517,201 @@ impl KinematicModel {
         }
     }
 
+    /// Surface points of the collision geoms (link frames), stored link by link: the geometry
+    /// MuJoCo collides (corners and edges included), about one point per 6 × 6 mm of surface,
+    /// 16 to 128 per link.
+    pub fn surface_points(&self) -> &[SurfacePoint] {
+        &self.surface.points
+    }
+
+    /// The range of `link`'s points in [`KinematicModel::surface_points`].
+    pub fn link_surface(&self, link: usize) -> Range<usize> {
+        self.surface.link_points[link].clone()
+    }
+
+    /// Bounding sphere of `link`'s surface points: centre in the link frame, radius.
+    pub fn link_surface_bound(&self, link: usize) -> (Point3<Real>, Real) {
+        self.surface.bounds[link]
+    }
+
+    /// Link pairs checked by [`KinematicModel::surface_self_contacts`].
+    pub fn surface_pairs(&self) -> &[(u32, u32)] {
+        &self.surface_pairs
+    }
+
+    /// Moves the surface points to the link poses of `state` (after [`KinematicModel::forward`]).
+    pub fn update_surface(&self, state: &mut KinematicState) {
+        for (link, range) in self.surface.link_points.iter().enumerate() {
+            let pose = &state.poses[link];
+            let rot = pose.rotation.to_rotation_matrix();
+            for k in range.clone() {
+                state.surface_world[k] =
+                    Point3::from(rot * self.surface.points[k].point.coords + pose.translation.vector);
+            }
+            for c in self.surface.link_clusters[link].clone() {
+                state.cluster_world[c] =
+                    Point3::from(rot * self.surface.clusters[c].1.coords + pose.translation.vector);
+            }
+            for k in self.surface.link_solids[link].clone() {
+                state.solid_world[k] =
+                    Point3::from(rot * self.surface.solid_bounds[k].0.coords + pose.translation.vector);
+            }
+        }
+    }
+
+    /// Surface points of `link` (this model, at `state`) closer than `margin` to link `other` of
+    /// `other_model` (at `other_state`), appended to `out`; returns the deepest penetration.
+    /// Point clusters are culled against the bounding spheres of the other link's solids.
+    #[allow(clippy::too_many_arguments)]
+    fn link_contacts(
+        &self,
+        state: &KinematicState,
+        link: usize,
+        other_model: &KinematicModel,
+        other_state: &KinematicState,
+        other: usize,
+        margin: Real,
+        out: &mut Vec<SelfContact>,
+    ) -> Real {
+        const MAX_CANDIDATES: usize = 32;
+        let mut deepest: Real = 0.0;
+        let pose = &other_state.poses[other];
+        let rot = *pose.rotation.to_rotation_matrix().matrix();
+        let origin = pose.translation.vector;
+        let solids = other_model.surface.link_solids[other].clone();
+        let bounds = &other_model.surface.solid_bounds;
+        for c in self.surface.link_clusters[link].clone() {
+            let (range, _, rc) = &self.surface.clusters[c];
+            let cw = state.cluster_world[c];
+            // The other link's solids this cluster can reach (all of them if too many).
+            let mut cand = [0usize; MAX_CANDIDATES];
+            let mut n = 0;
+            let mut overflow = false;
+            for k in solids.clone() {
+                let reach = bounds[k].1 + rc + margin;
+                if (cw - other_state.solid_world[k]).norm_squared() <= reach * reach {
+                    if n == MAX_CANDIDATES {
+                        overflow = true;
+                        break;
+                    }
+                    cand[n] = k;
+                    n += 1;
+                }
+            }
+            if n == 0 {
+                continue;
+            }
+            for k in range.clone() {
+                let x = state.surface_world[k];
+                let local = Point3::from(rot.tr_mul(&(x.coords - origin)));
+                let mut best: Option<(Real, Vector3<Real>, u32)> = None;
+                if overflow {
+                    best = other_model.surface.link_distance_within(other, &local, margin);
+                } else {
+                    for &sk in &cand[..n] {
+                        let reach = bounds[sk].1 + margin;
+                        if (x - other_state.solid_world[sk]).norm_squared() > reach * reach {
+                            continue;
+                        }
+                        if let Some((d, g, f)) =
+                            other_model.surface.solids[sk].distance_within(&local, margin)
+                            && best.is_none_or(|(b, _, _)| d < b)
+                        {
+                            best = Some((d, g, (sk - solids.start) as u32 * 4096 + f));
+                        }
+                    }
+                }
+                if let Some((d, g, feature)) = best {
+                    deepest = deepest.max(-d);
+                    out.push(SelfContact {
+                        link,
+                        other,
+                        point: x,
+                        distance: d,
+                        normal: rot * g,
+                        index: k,
+                        feature,
+                    });
+                }
+            }
+        }
+        deepest
+    }
+
+    /// Signed distance of the world point `p` to `link`'s collision geometry at the pose of
+    /// `state` (negative inside), with the world outward direction; `None` for a link without
+    /// collision geometry.
+    pub fn surface_distance(
+        &self,
+        state: &KinematicState,
+        link: usize,
+        p: &Point3<Real>,
+    ) -> Option<(Real, Vector3<Real>)> {
+        let pose = &state.poses[link];
+        let local = pose.inverse_transform_point(p);
+        self.surface.link_distance(link, &local).map(|(d, g, _)| (d, pose.rotation * g))
+    }
+
+    /// Surface points of this model's links closer than `margin` to (or inside) a link of
+    /// `other` (another hand), into `out` (cleared first): `link` is this model's, `other` the
+    /// other model's link. Both states after `forward` and `update_surface`. Returns the
+    /// largest penetration depth found (0 if none). Call it both ways for the symmetric check.
+    pub fn surface_contacts_with(
+        &self,
+        state: &KinematicState,
+        other: &KinematicModel,
+        other_state: &KinematicState,
+        margin: Real,
+        out: &mut Vec<SelfContact>,
+    ) -> Real {
+        out.clear();
+        let mut deepest: Real = 0.0;
+        for la in 0..self.links.len() {
+            if self.surface.link_points[la].is_empty() {
+                continue;
+            }
+            let (ca, ra) = self.surface.bounds[la];
+            let ca_w = state.poses[la] * ca;
+            for lb in 0..other.links.len() {
+                if other.surface.link_solids[lb].is_empty() {
+                    continue;
+                }
+                let (cb, rb) = other.surface.bounds[lb];
+                if (ca_w - other_state.poses[lb] * cb).norm() - ra - rb > margin {
+                    continue;
+                }
+                deepest = deepest.max(self.link_contacts(state, la, other, other_state, lb, margin, out));
+            }
+        }
+        deepest
+    }
+
+    /// Surface points of one link closer than `margin` to another link of the pair list
+    /// [`KinematicModel::surface_pairs`] (both directions), into `out` (cleared first), at the
+    /// pose of `state` after [`KinematicModel::forward`] and [`KinematicModel::update_surface`].
+    /// Returns the largest penetration depth found (0 if none).
+    pub fn surface_self_contacts(
+        &self,
+        state: &KinematicState,
+        margin: Real,
+        out: &mut Vec<SelfContact>,
+    ) -> Real {
+        out.clear();
+        let mut deepest: Real = 0.0;
+        for &(a, b) in &self.surface_pairs {
+            let (a, b) = (a as usize, b as usize);
+            let (ca, ra) = self.surface.bounds[a];
+            let (cb, rb) = self.surface.bounds[b];
+            let gap = (state.poses[a] * ca - state.poses[b] * cb).norm() - ra - rb;
+            if gap > margin {
+                continue;
+            }
+            deepest = deepest.max(self.link_contacts(state, a, self, state, b, margin, out));
+            deepest = deepest.max(self.link_contacts(state, b, self, state, a, margin, out));
+        }
+        deepest
+    }
+
     /// Sphere-proxy self-collision over [`KinematicModel::self_pairs`] for the link poses of
     /// `state` (after [`KinematicModel::forward`]; moves the spheres it needs itself). Link
     /// pairs whose bounding spheres are apart and farther than the closest pair so far are
@@ -598,7 +836,7 @@ impl KinematicModel {
                 mark(i, p);
             }
         }
-        for &(a, b) in excluded {
+        for &(a, b) in excluded.iter().chain(&self.excluded) {
             mark(a, b);
         }
         let mut state = self.new_state();
@@ -626,6 +864,28 @@ impl KinematicModel {
         }
         self.self_pairs = pairs;
         self.group_pairs();
+        // Surface pairs: the same rules with the exact geometry; a pair closer than `margin`
+        // at the open hand touches by design and is left out.
+        self.update_surface(&mut state);
+        let mut surface_pairs = Vec::new();
+        let mut probe = Vec::new();
+        for a in 0..n_links {
+            for b in a + 1..n_links {
+                if skip[a * n_links + b]
+                    || self.surface.link_points[a].is_empty()
+                    || self.surface.link_points[b].is_empty()
+                {
+                    continue;
+                }
+                let saved = std::mem::replace(&mut self.surface_pairs, vec![(a as u32, b as u32)]);
+                self.surface_self_contacts(&state, margin, &mut probe);
+                self.surface_pairs = saved;
+                if probe.is_empty() {
+                    surface_pairs.push((a as u32, b as u32));
+                }
+            }
+        }
+        self.surface_pairs = surface_pairs;
     }
 
     /// Appends `other` under a new root link `root_name` that carries 6 base joints (slide x, y,
@@ -727,6 +987,21 @@ impl KinematicModel {
         }
         rebuilt.self_pairs = pairs;
         rebuilt.group_pairs();
+        rebuilt.surface = Surface::build(&rebuilt.geoms, rebuilt.links.len());
+        let old_links = link_offset - 1;
+        let mut surface_pairs = std::mem::take(&mut self.surface_pairs);
+        surface_pairs.extend(
+            other.surface_pairs.iter().map(|&(a, b)| (a + link_offset as u32, b + link_offset as u32)),
+        );
+        for a in 0..old_links {
+            for b in 0..other.links.len() {
+                surface_pairs.push((a as u32, (b + link_offset) as u32));
+            }
+        }
+        rebuilt.surface_pairs = surface_pairs;
+        let mut excluded = std::mem::take(&mut self.excluded);
+        excluded.extend(other.excluded.iter().map(|&(a, b)| (a + link_offset, b + link_offset)));
+        rebuilt.excluded = excluded;
         *self = rebuilt;
         Ok(())
     }
@@ -747,6 +1022,9 @@ impl KinematicModel {
             link_pairs: Vec::new(),
             link_bounds: Vec::new(),
             link_spheres: Vec::new(),
+            surface: Surface::default(),
+            surface_pairs: Vec::new(),
+            excluded: Vec::new(),
         }
     }
 

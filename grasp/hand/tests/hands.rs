@@ -226,3 +226,109 @@ fn fingertip_pads_are_outermost_along_their_normals() {
         }
     }
 }
+
+/// The surface points lie on their link's collision geometry, and the open hand has no surface
+/// self contact on the checked pairs.
+#[test]
+fn surface_points_lie_on_the_collision_geometry() {
+    for (name, _) in HANDS {
+        let hand = Hand::shipped(name).expect("hand");
+        let model = hand.model();
+        assert!(model.surface_points().len() > 16 * 10, "{name}");
+        let mut st = model.new_state();
+        let base = Isometry3::from_parts(
+            Translation3::new(0.1, -0.2, 0.3),
+            UnitQuaternion::from_euler_angles(0.4, -0.3, 1.1),
+        );
+        model.forward(&base, &model.random_qpos(7), &mut st);
+        model.update_surface(&mut st);
+        for (k, p) in model.surface_points().iter().enumerate() {
+            let (d, n) = model.surface_distance(&st, p.link, &st.surface_points()[k]).expect("geometry");
+            // On the union of the link's solids: 0, or up to 0.1 mm inside a neighbouring solid
+            // of the same link (points deeper than that are dropped when sampling).
+            assert!(d.abs() <= 1e-4, "{name}: point {k} of {} at {d}", model.links()[p.link].name);
+            assert!((n.norm() - 1.0).abs() < 1e-9);
+        }
+        model.forward(&Isometry3::identity(), hand.open_qpos(), &mut st);
+        model.update_surface(&mut st);
+        let mut contacts = Vec::new();
+        let depth = model.surface_self_contacts(&st, 0.0, &mut contacts);
+        assert!(contacts.is_empty(), "{name}: open hand {contacts:?}");
+        assert_eq!(depth, 0.0);
+        assert!(!model.surface_pairs().is_empty());
+    }
+}
+
+/// Over random finger configurations, the surface-point self collision agrees with MuJoCo's own
+/// collision detection on the same description file: link pairs MuJoCo finds overlapping by more
+/// than 1 mm (the lift test's self-collision limit) are seen overlapping, and pairs seen
+/// overlapping by more than 1 mm are MuJoCo contacts. The sphere proxies, inscribed in the links, see far fewer of MuJoCo's overlaps.
+#[test]
+fn surface_self_collision_agrees_with_mujoco() {
+    for name in ["shadow-right", "leap-right"] {
+        let hand = Hand::shipped(name).expect("hand");
+        let model = hand.model();
+        let mj = hugs_hand::MujocoKinematics::load(hand.description()).expect("mujoco");
+        let link = |n: &str| model.link_index(n).expect("link");
+        let pairs: std::collections::HashSet<(usize, usize)> =
+            model.surface_pairs().iter().map(|&(a, b)| (a as usize, b as usize)).collect();
+        let mut st = model.new_state();
+        let mut contacts = Vec::new();
+        let (mut mj_deep, mut seen, mut ours_deep, mut confirmed) = (0, 0, 0, 0);
+        for seed in 0..300u64 {
+            // Random fingers, the locked joints at their open values.
+            let mut q = model.random_qpos(seed);
+            for &j in hand.locked_joints() {
+                q[j] = hand.open_qpos()[j];
+            }
+            hand.project_feasible(&mut q);
+            model.forward(&Isometry3::identity(), &q, &mut st);
+            model.update_surface(&mut st);
+            model.surface_self_contacts(&st, 0.0, &mut contacts);
+            let mut ours: std::collections::HashMap<(usize, usize), f64> = Default::default();
+            for c in &contacts {
+                let key = (c.link.min(c.other), c.link.max(c.other));
+                let e = ours.entry(key).or_default();
+                *e = e.max(-c.distance);
+            }
+            let mut theirs: std::collections::HashMap<(usize, usize), f64> = Default::default();
+            for (a, b, depth) in mj.self_contacts(&q).expect("contacts") {
+                let (a, b) = (link(&a), link(&b));
+                let key = (a.min(b), a.max(b));
+                if pairs.contains(&key) {
+                    let e = theirs.entry(key).or_default();
+                    *e = e.max(depth);
+                }
+            }
+            for (key, depth) in &theirs {
+                if *depth > 0.001 {
+                    mj_deep += 1;
+                    if ours.get(key).is_some_and(|d| *d > 0.0) {
+                        seen += 1;
+                    }
+                }
+            }
+            for (key, depth) in &ours {
+                if *depth > 0.001 {
+                    ours_deep += 1;
+                    if theirs.contains_key(key) {
+                        confirmed += 1;
+                    } else if std::env::var("HUGS_TEST_VERBOSE").is_ok() {
+                        println!(
+                            "  unconfirmed {}-{} {:.1} mm",
+                            model.links()[key.0].name,
+                            model.links()[key.1].name,
+                            depth * 1e3
+                        );
+                    }
+                }
+            }
+        }
+        println!(
+            "{name}: MuJoCo overlaps > 1 mm seen {seen}/{mj_deep}; ours > 1 mm confirmed {confirmed}/{ours_deep}"
+        );
+        assert!(mj_deep >= 20, "{name}: the random configurations must collide ({mj_deep})");
+        assert!(seen as f64 >= 0.95 * mj_deep as f64, "{name}: seen {seen} of {mj_deep}");
+        assert!(confirmed as f64 >= 0.95 * ours_deep as f64, "{name}: confirmed {confirmed} of {ours_deep}");
+    }
+}

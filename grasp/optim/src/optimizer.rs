@@ -170,6 +170,8 @@ pub struct Energy {
     cache: Vec<Option<(FcEval, Vec<FcContact>)>>,
     /// Wall time spent per part, seconds: [QP, SDF+contacts, FK, collisions].
     pub profile: [f64; 4],
+    /// Scratch for the surface self contacts of one hand.
+    self_contacts: Vec<hugs_hand::SelfContact>,
 }
 
 /// Width of the quadratic core of the contact-distance energy, metres.
@@ -203,7 +205,12 @@ impl ContactData {
 impl Energy {
     /// An evaluator for `config`.
     pub fn new(config: &OptimConfig) -> Self {
-        Energy { fc: ForceClosure::new(config.fc, pure_forces()), cache: Vec::new(), profile: [0.0; 4] }
+        Energy {
+            fc: ForceClosure::new(config.fc, pure_forces()),
+            cache: Vec::new(),
+            profile: [0.0; 4],
+            self_contacts: Vec::new(),
+        }
     }
 
     /// QP solves so far.
@@ -246,6 +253,7 @@ impl Energy {
             }
             model.forward(&s.base, &s.q, &mut s.state);
             model.update_spheres(&mut s.state);
+            model.update_surface(&mut s.state);
         }
         let t1 = Instant::now();
         self.profile[2] += (t1 - t0).as_secs_f64();
@@ -379,64 +387,52 @@ impl Energy {
                 }
             }
         }
-        // Self penetration per hand.
+        // Self penetration per hand: surface points of one link inside another link's real
+        // collision geometry (the link pairs MuJoCo collides that are apart in the open hand).
+        // The sphere proxies are inscribed in the links and miss most of this (the real
+        // surface reaches 2–15 mm beyond them), so the lift test used to find fingers
+        // overlapping where the proxies saw a gap. Touching is allowed; overlap is not.
         for s in slots.iter_mut() {
             let model = s.hand.model();
-            let margin = s.hand.config().self_collision_margin;
-            let sc = model.self_collision(&mut s.state);
-            if sc.min_distance >= margin {
-                continue;
-            }
-            let spheres = model.spheres();
-            for &(a, b) in model.self_pairs() {
-                let (a, b) = (a as usize, b as usize);
-                let ca = s.state.sphere_centers()[a].coords;
-                let cb = s.state.sphere_centers()[b].coords;
-                let v = ca - cb;
-                let dist = v.norm().max(1e-12);
-                let pen = margin - (dist - spheres[a].radius - spheres[b].radius);
-                if pen > 0.0 {
-                    terms.self_penetration += w.self_penetration * pen * pen * inv_l2;
-                    let u = v / dist;
-                    let ga = -2.0 * w.self_penetration * pen * inv_l2 * u;
-                    s.add_point_grad(spheres[a].link, &ca, &ga);
-                    s.add_point_grad(spheres[b].link, &cb, &(-ga));
-                }
+            model.surface_self_contacts(&s.state, 0.0, &mut self.self_contacts);
+            for c in &self.self_contacts {
+                let (e, g) = overlap_penalty(c, w.self_penetration, inv_l2);
+                terms.self_penetration += e;
+                s.add_point_grad(c.link, &c.point.coords, &g);
+                s.add_point_grad(c.other, &c.point.coords, &(-g));
             }
         }
-        // Hand–hand penetration.
+        // Hand–hand penetration: surface points of either hand inside the other's links.
         if slots.len() == 2 {
             let (left, right) = slots.split_at_mut(1);
             let (a, b) = (&mut left[0], &mut right[0]);
-            let sa = a.hand.model().spheres();
-            let sb = b.hand.model().spheres();
-            let mut pairs = Vec::new();
-            for (i, si) in sa.iter().enumerate() {
-                let ci = a.state.sphere_centers()[i].coords;
-                for (j, sj) in sb.iter().enumerate() {
-                    let cj = b.state.sphere_centers()[j].coords;
-                    let v = ci - cj;
-                    let reach = si.radius + sj.radius;
-                    if v.norm_squared() < reach * reach {
-                        pairs.push((i, j));
-                    }
+            for flip in [false, true] {
+                let (p, q) = if flip { (&mut *b, &mut *a) } else { (&mut *a, &mut *b) };
+                p.hand.model().surface_contacts_with(
+                    &p.state,
+                    q.hand.model(),
+                    &q.state,
+                    0.0,
+                    &mut self.self_contacts,
+                );
+                for c in &self.self_contacts {
+                    let (e, g) = overlap_penalty(c, w.self_penetration, inv_l2);
+                    terms.self_penetration += e;
+                    p.add_point_grad(c.link, &c.point.coords, &g);
+                    q.add_point_grad(c.other, &c.point.coords, &(-g));
                 }
-            }
-            for (i, j) in pairs {
-                let ci = a.state.sphere_centers()[i].coords;
-                let cj = b.state.sphere_centers()[j].coords;
-                let v = ci - cj;
-                let dist = v.norm().max(1e-12);
-                let pen = sa[i].radius + sb[j].radius - dist;
-                terms.self_penetration += w.self_penetration * pen * pen * inv_l2;
-                let g = -2.0 * w.self_penetration * pen * inv_l2 * v / dist;
-                a.add_point_grad(sa[i].link, &ci, &g);
-                b.add_point_grad(sb[j].link, &cj, &(-g));
             }
         }
         self.profile[3] += t3.elapsed().as_secs_f64();
         terms
     }
+}
+
+/// Energy w·depth²/l² of a surface point `depth` inside another link, and its gradient with
+/// respect to the point (on the point's link; the other link gets the opposite).
+fn overlap_penalty(c: &hugs_hand::SelfContact, w: Real, inv_l2: Real) -> (Real, Vector3<Real>) {
+    let pen = -c.distance;
+    (w * pen * pen * inv_l2, -2.0 * w * pen * inv_l2 * c.normal)
 }
 
 /// Measured quality of a configuration (exact distances to the mesh).
@@ -450,6 +446,10 @@ pub struct Quality {
     pub max_penetration: Real,
     /// Largest |distance| of an active fingertip pad point from the surface, metres.
     pub max_contact_distance: Real,
+    /// Deepest point of one link of a hand inside another link of the same hand (the real
+    /// collision geoms), metres (0 if none). Reported, not a convergence criterion: a grasp
+    /// row has no column for it, and statistics recount convergence from the rows.
+    pub max_self_penetration: Real,
 }
 
 /// Result of one attempt.
@@ -584,6 +584,10 @@ fn quality(terms: &Terms, slots: &[Slot<'_>], geo: &SceneGeometry) -> Quality {
                 q.max_penetration = q.max_penetration.max(pen);
             }
         }
+        let model = s.hand.model();
+        let mut contacts = Vec::new();
+        let depth = model.surface_self_contacts(&s.state, 0.0, &mut contacts);
+        q.max_self_penetration = q.max_self_penetration.max(depth);
         for &k in &s.contacts {
             let tip = &s.hand.fingertips()[k];
             let x = (s.state.link_pose(tip.link) * tip.point).coords;

@@ -90,10 +90,30 @@ fn check(slots: &mut Vec<Slot<'_>>, geo: &SceneGeometry, cfg: &OptimConfig, what
     nonzero
 }
 
-/// Grid cells of every contact point and sphere centre.
+/// Grid cells of every contact point and sphere centre, and the features of the links that
+/// surface points are inside of (the self-penetration distance has kinks where they change).
 fn grid_cells(slots: &[Slot<'_>], geo: &SceneGeometry) -> Vec<[usize; 3]> {
     let mut out = Vec::new();
+    let mut contacts = Vec::new();
     for s in slots {
+        s.hand.model().surface_self_contacts(s.state(), 0.0, &mut contacts);
+        for c in &contacts {
+            out.push([c.index, c.other, c.feature as usize]);
+        }
+        for t in slots {
+            if !std::ptr::eq(s, t) {
+                s.hand.model().surface_contacts_with(
+                    s.state(),
+                    t.hand.model(),
+                    t.state(),
+                    0.0,
+                    &mut contacts,
+                );
+                for c in &contacts {
+                    out.push([c.index, 1000 + c.other, c.feature as usize]);
+                }
+            }
+        }
         for &k in &s.contacts {
             let tip = &s.hand.fingertips()[k];
             out.push(geo.grid().cell_of(&(s.state().link_pose(tip.link) * tip.point).coords));

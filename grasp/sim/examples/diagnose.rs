@@ -2,8 +2,9 @@
 //! quality, the verdict, and at the end of each phase the object height, the hand links touching
 //! the object (penetration in mm), any self contact, the largest finger actuator force, the summed
 //! contact normal force and the base actuator forces. With `HUGS_DIAG_JOINTS=1` also every finger
-//! joint's grasp and squeeze value in the row and its position, target and force after the
-//! squeeze.
+//! joint's grasp and squeeze value in the row and every actuator's position, target and force
+//! after the squeeze and after the lift; with `HUGS_DIAG_ALL=1` every contact (body pair and
+//! depth in mm) at the end of each phase.
 //!
 //! ```text
 //! cargo run --release -p hugs-sim --example diagnose -- <object> <half-diagonal m> <mode> <attempts> [shadow|leap]
@@ -93,9 +94,9 @@ fn main() {
             c.dedup();
             let sc: Vec<String> =
                 lift.self_contacts(d).iter().map(|(a, b, dep)| format!("{a}-{b}:{:.1}", dep * 1e3)).collect();
-            if std::env::var("HUGS_DIAG_JOINTS").is_ok() && phase == 1 {
+            if std::env::var("HUGS_DIAG_JOINTS").is_ok() && (phase == 1 || phase == 2) {
                 let m = lift.model();
-                for a in 6..m.ffi().nu as usize {
+                for a in 0..m.ffi().nu as usize {
                     let j = m.actuator_trnid()[a][0] as usize;
                     let adr = m.jnt_qposadr()[j] as usize;
                     println!(
@@ -106,6 +107,19 @@ fn main() {
                         d.actuator_force()[a]
                     );
                 }
+            }
+            if std::env::var("HUGS_DIAG_ALL").is_ok() {
+                let m = lift.model();
+                let body = |g: i32| {
+                    let b = m.geom_bodyid()[g as usize] as usize;
+                    m.id_to_name(hugs_hand::mujoco_rs::prelude::MjtObjBase::mjOBJ_BODY, b).unwrap_or("world").to_string()
+                };
+                let all: Vec<String> = d
+                    .contact()
+                    .iter()
+                    .map(|c| format!("{}-{}:{:.1}", body(c.geom[0]), body(c.geom[1]), -c.dist * 1e3))
+                    .collect();
+                println!("    phase {phase} all contacts [{}]", all.join(" "));
             }
             let af = d.actuator_force();
             let fmax = af.iter().skip(6).fold(0.0f64, |m, v| m.max(v.abs()));
