@@ -58,12 +58,20 @@ fn main() {
     for tip in hand.fingertips() {
         let x = st.link_pose(tip.link) * tip.point;
         match model.surface_distance(&st, tip.link, &x) {
-            Some((d, _)) => println!(
-                "pad {} on {}: {:+.2} mm from the link's collision surface",
-                tip.name,
-                model.links()[tip.link].name,
-                d * 1e3
-            ),
+            Some((d, _)) => {
+                println!(
+                    "pad {} on {}: {:+.2} mm from the link's collision surface",
+                    tip.name,
+                    model.links()[tip.link].name,
+                    d * 1e3
+                );
+                if let Some(p) = pad_on_surface(&hand, &st, tip) {
+                    println!(
+                        "    on the surface along its normal: point = [{:.5}, {:.5}, {:.5}]",
+                        p.x, p.y, p.z
+                    );
+                }
+            }
             None => println!(
                 "pad {} on {}: the link has no collision geometry",
                 tip.name,
@@ -71,4 +79,37 @@ fn main() {
             ),
         }
     }
+}
+
+/// The pad point moved along its normal (towards the finger when outside, out of it when
+/// inside) onto the link's collision surface, in the link frame; `None` if none within 2 cm.
+fn pad_on_surface(
+    hand: &Hand,
+    st: &hugs_hand::KinematicState,
+    tip: &hugs_hand::ContactPoint,
+) -> Option<nalgebra::Point3<f64>> {
+    let model = hand.model();
+    let pose = st.link_pose(tip.link);
+    let n = tip.normal.into_inner();
+    let d = |t: f64| model.surface_distance(st, tip.link, &(pose * (tip.point - n * t))).map(|(d, _)| d);
+    let d0 = d(0.0)?;
+    // Step towards the surface in 0.1 mm steps, then bisect.
+    let dir = if d0 > 0.0 { 1.0 } else { -1.0 };
+    let (mut lo, mut hi) = (0.0, f64::NAN);
+    for k in 1..=200 {
+        let t = dir * k as f64 * 1e-4;
+        if d(t)? * d0 <= 0.0 {
+            hi = t;
+            break;
+        }
+        lo = t;
+    }
+    if hi.is_nan() {
+        return None;
+    }
+    for _ in 0..40 {
+        let mid = 0.5 * (lo + hi);
+        if d(mid)? * d0 > 0.0 { lo = mid } else { hi = mid }
+    }
+    Some(tip.point - n * hi)
 }
