@@ -262,7 +262,8 @@ fn surface_points_lie_on_the_collision_geometry() {
 /// Over random finger configurations, the surface-point self collision agrees with MuJoCo's own
 /// collision detection on the same description file: link pairs MuJoCo finds overlapping by more
 /// than 1 mm (the lift test's self-collision limit) are seen overlapping, and pairs seen
-/// overlapping by more than 1 mm are MuJoCo contacts. The sphere proxies, inscribed in the links, see far fewer of MuJoCo's overlaps.
+/// overlapping by more than 1 mm are MuJoCo contacts, and no pair left out of the check (touching
+/// in the open hand, excluded by the config) overlaps by more than 1 mm in MuJoCo. The sphere proxies, inscribed in the links, see far fewer of MuJoCo's overlaps.
 #[test]
 fn surface_self_collision_agrees_with_mujoco() {
     for name in ["shadow-right", "leap-right"] {
@@ -275,6 +276,9 @@ fn surface_self_collision_agrees_with_mujoco() {
         let mut st = model.new_state();
         let mut contacts = Vec::new();
         let (mut mj_deep, mut seen, mut ours_deep, mut confirmed) = (0, 0, 0, 0);
+        // MuJoCo overlaps on pairs left out (touching in the open hand, or the config's
+        // `exclude_contacts`, which the lift test also drops).
+        let mut unchecked = 0;
         for seed in 0..300u64 {
             // Random fingers, the locked joints at their open values.
             let mut q = model.random_qpos(seed);
@@ -298,6 +302,16 @@ fn surface_self_collision_agrees_with_mujoco() {
                 if pairs.contains(&key) {
                     let e = theirs.entry(key).or_default();
                     *e = e.max(depth);
+                } else if depth > 0.001 {
+                    unchecked += 1;
+                    if std::env::var("HUGS_TEST_VERBOSE").is_ok() {
+                        println!(
+                            "  not a surface pair: {}-{} {:.1} mm",
+                            model.links()[key.0].name,
+                            model.links()[key.1].name,
+                            depth * 1e3
+                        );
+                    }
                 }
             }
             for (key, depth) in &theirs {
@@ -325,10 +339,11 @@ fn surface_self_collision_agrees_with_mujoco() {
             }
         }
         println!(
-            "{name}: MuJoCo overlaps > 1 mm seen {seen}/{mj_deep}; ours > 1 mm confirmed {confirmed}/{ours_deep}"
+            "{name}: MuJoCo overlaps > 1 mm seen {seen}/{mj_deep}; ours > 1 mm confirmed {confirmed}/{ours_deep}; on pairs not checked {unchecked}"
         );
         assert!(mj_deep >= 20, "{name}: the random configurations must collide ({mj_deep})");
         assert!(seen as f64 >= 0.95 * mj_deep as f64, "{name}: seen {seen} of {mj_deep}");
         assert!(confirmed as f64 >= 0.95 * ours_deep as f64, "{name}: confirmed {confirmed} of {ours_deep}");
+        assert_eq!(unchecked, 0, "{name}: MuJoCo overlaps on link pairs the surface check leaves out");
     }
 }
