@@ -877,9 +877,9 @@ impl KinematicModel {
                 {
                     continue;
                 }
-                let saved = std::mem::replace(&mut self.surface_pairs, vec![(a as u32, b as u32)]);
-                self.surface_self_contacts(&state, margin, &mut probe);
-                self.surface_pairs = saved;
+                probe.clear();
+                self.link_contacts(&state, a, self, &state, b, margin, &mut probe);
+                self.link_contacts(&state, b, self, &state, a, margin, &mut probe);
                 if probe.is_empty() {
                     surface_pairs.push((a as u32, b as u32));
                 }
@@ -976,29 +976,22 @@ impl KinematicModel {
         let mut spheres = std::mem::take(&mut self.spheres);
         spheres.extend(other.spheres.iter().map(|s| Sphere { link: s.link + link_offset, ..*s }));
         rebuilt.spheres = spheres;
-        let mut pairs = std::mem::take(&mut self.self_pairs);
-        pairs.extend(
-            other.self_pairs.iter().map(|&(a, b)| (a + sphere_offset as u32, b + sphere_offset as u32)),
+        rebuilt.self_pairs = merged_pairs(
+            std::mem::take(&mut self.self_pairs),
+            &other.self_pairs,
+            old_spheres,
+            sphere_offset,
+            other.spheres.len(),
         );
-        for a in 0..old_spheres {
-            for b in 0..other.spheres.len() {
-                pairs.push((a as u32, (b + sphere_offset) as u32));
-            }
-        }
-        rebuilt.self_pairs = pairs;
         rebuilt.group_pairs();
         rebuilt.surface = Surface::build(&rebuilt.geoms, rebuilt.links.len());
-        let old_links = link_offset - 1;
-        let mut surface_pairs = std::mem::take(&mut self.surface_pairs);
-        surface_pairs.extend(
-            other.surface_pairs.iter().map(|&(a, b)| (a + link_offset as u32, b + link_offset as u32)),
+        rebuilt.surface_pairs = merged_pairs(
+            std::mem::take(&mut self.surface_pairs),
+            &other.surface_pairs,
+            link_offset - 1,
+            link_offset,
+            other.links.len(),
         );
-        for a in 0..old_links {
-            for b in 0..other.links.len() {
-                surface_pairs.push((a as u32, (b + link_offset) as u32));
-            }
-        }
-        rebuilt.surface_pairs = surface_pairs;
         let mut excluded = std::mem::take(&mut self.excluded);
         excluded.extend(other.excluded.iter().map(|&(a, b)| (a + link_offset, b + link_offset)));
         rebuilt.excluded = excluded;
@@ -1034,6 +1027,24 @@ impl KinematicModel {
         self.joints[j].limits = Some((lo, hi));
         Ok(())
     }
+}
+
+/// The pair list of a composite: `mine` (indices below `n_mine`), `theirs` shifted by `offset`,
+/// then every cross pair of one of mine with one of their `n_theirs`.
+fn merged_pairs(
+    mut mine: Vec<(u32, u32)>,
+    theirs: &[(u32, u32)],
+    n_mine: usize,
+    offset: usize,
+    n_theirs: usize,
+) -> Vec<(u32, u32)> {
+    mine.extend(theirs.iter().map(|&(a, b)| (a + offset as u32, b + offset as u32)));
+    for a in 0..n_mine {
+        for b in 0..n_theirs {
+            mine.push((a as u32, (b + offset) as u32));
+        }
+    }
+    mine
 }
 
 /// Rejects inverted or non-finite limits.

@@ -387,14 +387,7 @@ impl Surface {
     /// feature measured to (solid index in the link × 4096 + the solid's feature); `None` for
     /// a link without solids.
     pub(crate) fn link_distance(&self, link: usize, p: &Point3<Real>) -> Option<(Real, Vector3<Real>, u32)> {
-        let mut best: Option<(Real, Vector3<Real>, u32)> = None;
-        for (i, sol) in self.solids[self.link_solids[link].clone()].iter().enumerate() {
-            let (d, g, f) = sol.distance_feature(p);
-            if best.is_none_or(|(b, _, _)| d < b) {
-                best = Some((d, g, i as u32 * 4096 + f));
-            }
-        }
-        best
+        self.link_distance_within(link, p, Real::INFINITY)
     }
 }
 
