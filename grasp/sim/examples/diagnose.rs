@@ -3,8 +3,12 @@
 //! the object (penetration in mm), any self contact, the largest finger actuator force, the summed
 //! contact normal force and the base actuator forces. With `HUGS_DIAG_JOINTS=1` also every finger
 //! joint's grasp and squeeze value in the row and every actuator's position, target and force
-//! after the squeeze and after the lift; with `HUGS_DIAG_ALL=1` every contact (body pair and
-//! depth in mm) at the end of each phase.
+//! after the squeeze and after the lift; with `HUGS_DIAG_ALL=1` every contact (geom pair and
+//! depth in mm, its position relative to the object's centre, normal, normal force and the
+//! vertical force on the object) at the end of each phase. `HUGS_DIAG_SIM` takes lift-test
+//! settings as TOML (`"friction = [1.5, 0.02, 0.0001]"`), `HUGS_DIAG_LIFT=<m>` stops the lift at
+//! that height (at the default speed) to see the state part way up, and
+//! `HUGS_DIAG_BODIES=object,palm,...` prints those bodies' poses.
 //!
 //! ```text
 //! cargo run --release -p hugs-sim --example diagnose -- <object> <half-diagonal m> <mode> <attempts> [shadow|leap]
@@ -34,7 +38,16 @@ fn main() {
     } else {
         (Hands::Single(&r), SimHands::Single(&r))
     };
-    let lift = f.lift(sh);
+    // HUGS_DIAG_SIM: lift-test settings as TOML (e.g. "friction = [1.5, 0.02, 0.0001]");
+    // HUGS_DIAG_LIFT: a lift height, with the lift duration scaled to keep the default speed, to
+    // see the state part way up.
+    let mut config: hugs_sim::SimConfig =
+        toml::from_str(&std::env::var("HUGS_DIAG_SIM").unwrap_or_default()).expect("HUGS_DIAG_SIM");
+    if let Some(height) = std::env::var("HUGS_DIAG_LIFT").ok().and_then(|v| v.parse::<f64>().ok()) {
+        config.lift_s *= height / config.lift_height;
+        config.lift_height = height;
+    }
+    let lift = hugs_sim::LiftScene::build(sh, &f.scene, &f.pieces, &config).expect("lift scene");
     let rows = f.optimize(h, mode, 0, n);
     let mut data = lift.new_data();
     // Kinematic agreement of the simulated hand with the optimizer's at the first grasp.
@@ -114,12 +127,53 @@ fn main() {
                     let b = m.geom_bodyid()[g as usize] as usize;
                     m.id_to_name(hugs_hand::mujoco_rs::prelude::MjtObjBase::mjOBJ_BODY, b).unwrap_or("world").to_string()
                 };
+                let geom = |g: i32| {
+                    m.id_to_name(hugs_hand::mujoco_rs::prelude::MjtObjBase::mjOBJ_GEOM, g as usize)
+                        .map(str::to_string)
+                        .unwrap_or_else(|| body(g))
+                };
                 let all: Vec<String> = d
                     .contact()
                     .iter()
-                    .map(|c| format!("{}-{}:{:.1}", body(c.geom[0]), body(c.geom[1]), -c.dist * 1e3))
+                    .enumerate()
+                    .map(|(k, c)| {
+                        let o = lift.body_pose(d, "object").map(|p| p.translation.vector).unwrap_or_default();
+                        format!(
+                            "{}-{}:{:.1} at [{:.0} {:.0} {:.0}] mm n [{:.2} {:.2} {:.2}] f {:.2} fz {:.2}",
+                            geom(c.geom[0]),
+                            geom(c.geom[1]),
+                            -c.dist * 1e3,
+                            (c.pos[0] - o[0]) * 1e3,
+                            (c.pos[1] - o[1]) * 1e3,
+                            (c.pos[2] - o[2]) * 1e3,
+                            c.frame[0],
+                            c.frame[1],
+                            c.frame[2],
+                            d.contact_force(k)[0],
+                            {
+                                // World force on geom 1 from geom 0: frame rows are normal,
+                                // tangent 1, tangent 2.
+                                let f = d.contact_force(k);
+                                let fr = c.frame;
+                                (0..3).map(|r| f[r] * fr[3 * r + 2]).sum::<f64>()
+                            }
+                        )
+                    })
                     .collect();
                 println!("    phase {phase} all contacts [{}]", all.join(" "));
+                if let Ok(links) = std::env::var("HUGS_DIAG_BODIES") {
+                    for name in links.split(',') {
+                        if let Some(p) = lift.body_pose(d, name) {
+                            let t = p.translation.vector * 1e3;
+                            let r = p.rotation.to_rotation_matrix();
+                            let (x, y, z) = (r.matrix().column(0), r.matrix().column(1), r.matrix().column(2));
+                            println!(
+                                "    phase {phase} {name} at [{:.1} {:.1} {:.1}] mm x [{:.2} {:.2} {:.2}] y [{:.2} {:.2} {:.2}] z [{:.2} {:.2} {:.2}]",
+                                t[0], t[1], t[2], x[0], x[1], x[2], y[0], y[1], y[2], z[0], z[1], z[2]
+                            );
+                        }
+                    }
+                }
             }
             let af = d.actuator_force();
             let fmax = af.iter().skip(6).fold(0.0f64, |m, v| m.max(v.abs()));

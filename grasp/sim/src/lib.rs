@@ -103,6 +103,11 @@ pub struct SimConfig {
     pub friction: [Real; 3],
     /// Contact dimensionality of object and table contacts (4: sliding + torsional friction).
     pub condim: i32,
+    /// Solver reference (time constant s, damping ratio) of object and table contacts; they
+    /// have geom priority, so this and `solimp` hold for every contact with the object or table.
+    pub solref: [Real; 2],
+    /// Solver impedance (d0, dwidth, width m, midpoint, power) of object and table contacts.
+    pub solimp: [Real; 5],
     /// Duration of pregrasp → grasp, s.
     pub close_s: Real,
     /// Duration of grasp → squeeze, s.
@@ -148,6 +153,8 @@ impl Default for SimConfig {
             ccd_tolerance: 1e-6,
             friction: [0.8, 0.02, 0.0001],
             condim: 4,
+            solref: [0.02, 1.0],
+            solimp: [0.9, 0.95, 0.001, 0.5, 2.0],
             close_s: 1.0,
             squeeze_s: 0.5,
             lift_s: 1.0,

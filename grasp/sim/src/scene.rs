@@ -230,7 +230,8 @@ fn hand_spec(
             .with_type(if slide { MjtJoint::mjJNT_SLIDE } else { MjtJoint::mjJNT_HINGE })
             .with_axis(axis)
             .with_damping(poly(if slide { config.base_damping_slide } else { config.base_damping_hinge }))
-            .with_armature(0.01);
+            .with_armature(0.01)
+            .with_frictionloss(0.0);
     }
     // The base joints must come first in the root body (qpos order = body order, then joint
     // order); the root body had no joint left once its free joint was removed.
@@ -251,7 +252,9 @@ fn hand_spec(
         let act = hs.add_actuator().with_name(&base_joint(name));
         act.set_trntype(MjtTrn::mjTRN_JOINT);
         act.set_target(&base_joint(name));
-        act.set_to_position(PositionConfig { kp, ..Default::default() }).map_err(err)?;
+        // kv explicit: an actuator added to the hand's spec would otherwise take the
+        // description's default position class (LEAP's sets kv 5.6).
+        act.set_to_position(PositionConfig { kp, kv: Some(0.0), ..Default::default() }).map_err(err)?;
     }
     let (kp, force) = (hand.finger_kp(), hand.finger_force_range());
     for (j, joint) in hand.model().joints().iter().enumerate() {
@@ -328,6 +331,9 @@ fn build_spec(
     };
     spec.set_modelname(&format!("hugs lift test: {}", scene.scene_id));
 
+    // Every contact parameter of the table and the object is set: in a single-hand scene they
+    // live in the hand's spec and would otherwise take its default geom class (LEAP's sets
+    // solref 0.0001 and solimp 0.999, under which its pinches squirt the object out).
     let world = spec.world_body_mut();
     world
         .add_geom()
@@ -336,6 +342,8 @@ fn build_spec(
         .with_size([1.0, 1.0, 0.05])
         .with_friction(config.friction)
         .with_condim(config.condim)
+        .with_solref(config.solref)
+        .with_solimp(config.solimp)
         .with_priority(1)
         .with_rgba([0.55, 0.5, 0.45, 1.0]);
     let total_volume: Real = pieces.volumes.iter().sum();
@@ -349,6 +357,8 @@ fn build_spec(
             .with_meshname(&format!("object_piece{k}"))
             .with_friction(config.friction)
             .with_condim(config.condim)
+            .with_solref(config.solref)
+            .with_solimp(config.solimp)
             .with_priority(1)
             .with_mass(scene.mass * volume / total_volume)
             .with_rgba([0.85, 0.45, 0.2, 1.0]);

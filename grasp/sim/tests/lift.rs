@@ -366,3 +366,56 @@ fn pieces_that_come_with_a_mesh_are_used() {
     let err = hugs_sim::given_pieces("ell", &mesh_path, &union).expect_err("broken piece");
     assert!(err.to_string().contains("c.obj"), "{err}");
 }
+
+/// The object and the table are added to the hand's own spec when one hand is simulated, so
+/// they would take the description's default geom class (LEAP's sets solref 0.0001 and solimp
+/// 0.999, which made every LEAP pinch squirt out). Their contact parameters must be the lift-test
+/// settings whatever the hand file says; so must the base actuators' and joints'.
+#[test]
+fn object_and_table_contacts_use_the_lift_settings_not_the_hand_files_defaults() {
+    use hugs_hand::mujoco_rs::prelude::*;
+    let (r, l) = shadow();
+    let leap = Hand::shipped("leap-right").expect("hand");
+    let f = fixture("box_90x60x30mm", 0, 0.06);
+    let config = hugs_sim::SimConfig::default();
+    for hands in [SimHands::Single(&r), SimHands::Single(&leap), SimHands::Both(&r, &l)] {
+        let lift = LiftScene::build(hands, &f.scene, &f.pieces, &config).expect("scene");
+        let m = lift.model();
+        let object = m.name_to_id(MjtObjBase::mjOBJ_BODY, "object").expect("object");
+        let table = m.name_to_id(MjtObjBase::mjOBJ_GEOM, "table").expect("table");
+        let geoms: Vec<usize> = (0..m.ffi().ngeom as usize)
+            .filter(|&g| g == table || m.geom_bodyid()[g] as usize == object)
+            .collect();
+        assert!(geoms.len() >= 2, "table and at least one object piece");
+        for g in geoms {
+            assert_eq!(m.geom_solref()[g], config.solref, "geom {g} solref");
+            assert_eq!(m.geom_solimp()[g], config.solimp, "geom {g} solimp");
+            assert_eq!(m.geom_friction()[g], config.friction, "geom {g} friction");
+            assert_eq!(m.geom_condim()[g], config.condim, "geom {g} condim");
+            assert_eq!(m.geom_priority()[g], 1, "geom {g} priority over the hand's geoms");
+        }
+        // The base: joint damping only, no actuator damping or joint friction from the file.
+        for a in 0..m.ffi().nu as usize {
+            let name = m.id_to_name(MjtObjBase::mjOBJ_ACTUATOR, a).unwrap_or("");
+            if name.contains("hugs_base_") {
+                assert_eq!(m.actuator_biasprm()[a][2], 0.0, "{name} kv");
+                let j = m.actuator_trnid()[a][0] as usize;
+                assert_eq!(m.dof_frictionloss()[m.jnt_dofadr()[j] as usize], 0.0, "{name} frictionloss");
+            }
+        }
+    }
+}
+
+/// LEAP grasps of the optimizer lift too (all of them dropped while the object inherited LEAP's
+/// contact defaults).
+#[test]
+fn optimized_leap_box_grasps_lift() {
+    let leap = Hand::shipped("leap-right").expect("hand");
+    let f = fixture("box_90x60x30mm", 0, 0.06);
+    let lift = f.lift(SimHands::Single(&leap));
+    let rows = f.optimize(Hands::Single(&leap), ContactMode::SingleTwo, 0, 4);
+    let mut data = lift.new_data();
+    let outcomes: Vec<_> = rows.iter().map(|(row, _)| lift.run(&mut data, row)).collect();
+    let lifted = outcomes.iter().filter(|o| o.success).count();
+    assert!(lifted >= 2, "{lifted} of 4 LEAP Single-Two grasps lift: {outcomes:?}");
+}
