@@ -52,6 +52,12 @@ pub struct HandConfig {
     /// Pairs of links closer than this (m) at the open hand are not checked for self collision.
     #[serde(default = "default_margin")]
     pub self_collision_margin: Real,
+    /// Clearance (m) the optimizer keeps between links of this hand and from the other hand: a
+    /// surface point closer than this to another link is penalized. 0 (the default) lets links
+    /// touch; a hand whose fingers crowd each other around small objects (LEAP) needs a little,
+    /// since the squeeze closes them further and the lift test rejects overlaps over 1 mm.
+    #[serde(default)]
+    pub self_clearance: Real,
     /// Actuator overrides for the MuJoCo filter.
     #[serde(default)]
     pub actuators: Option<ActuatorOverrides>,

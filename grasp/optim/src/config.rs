@@ -185,6 +185,11 @@ pub struct OptimConfig {
     pub weights: Weights,
     /// Length scale of the distance terms, metres.
     pub length_scale: Real,
+    /// Least clearance the self and hand–hand penetration term keeps between links, metres: a
+    /// surface point closer than this (or than its hand config's `self_clearance`, whichever
+    /// is larger) to another link is penalized by (margin − distance)². 0: touching is allowed,
+    /// overlap is not.
+    pub self_margin: Real,
     /// The schedule; the pregrasp is captured at the end of the second-to-last stage, the grasp
     /// at the end of the last.
     pub stages: Vec<Stage>,
@@ -218,6 +223,7 @@ impl Default for OptimConfig {
             grid: GridParams::default(),
             weights: Weights::default(),
             length_scale: 0.01,
+            self_margin: 0.0,
             stages: vec![
                 Stage::new(0.02, 0.3),
                 Stage { contact_weight: 3.0, ..Stage::new(0.01, 0.75) },

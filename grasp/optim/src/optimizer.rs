@@ -392,11 +392,13 @@ impl Energy {
         // The sphere proxies are inscribed in the links and miss most of this (the real
         // surface reaches 2–15 mm beyond them), so the lift test used to find fingers
         // overlapping where the proxies saw a gap. Touching is allowed; overlap is not.
+        let clearance = |h: &Hand| config.self_margin.max(h.config().self_clearance);
         for s in slots.iter_mut() {
             let model = s.hand.model();
-            model.surface_self_contacts(&s.state, 0.0, &mut self.self_contacts);
+            let margin = clearance(s.hand);
+            model.surface_self_contacts(&s.state, margin, &mut self.self_contacts);
             for c in &self.self_contacts {
-                let (e, g) = overlap_penalty(c, w.self_penetration, inv_l2);
+                let (e, g) = overlap_penalty(c, margin, w.self_penetration, inv_l2);
                 terms.self_penetration += e;
                 s.add_point_grad(c.link, &c.point.coords, &g);
                 s.add_point_grad(c.other, &c.point.coords, &(-g));
@@ -408,15 +410,16 @@ impl Energy {
             let (a, b) = (&mut left[0], &mut right[0]);
             for flip in [false, true] {
                 let (p, q) = if flip { (&mut *b, &mut *a) } else { (&mut *a, &mut *b) };
+                let margin = clearance(p.hand).max(clearance(q.hand));
                 p.hand.model().surface_contacts_with(
                     &p.state,
                     q.hand.model(),
                     &q.state,
-                    0.0,
+                    margin,
                     &mut self.self_contacts,
                 );
                 for c in &self.self_contacts {
-                    let (e, g) = overlap_penalty(c, w.self_penetration, inv_l2);
+                    let (e, g) = overlap_penalty(c, margin, w.self_penetration, inv_l2);
                     terms.self_penetration += e;
                     p.add_point_grad(c.link, &c.point.coords, &g);
                     q.add_point_grad(c.other, &c.point.coords, &(-g));
@@ -428,10 +431,11 @@ impl Energy {
     }
 }
 
-/// Energy w·depth²/l² of a surface point `depth` inside another link, and its gradient with
-/// respect to the point (on the point's link; the other link gets the opposite).
-fn overlap_penalty(c: &hugs_hand::SelfContact, w: Real, inv_l2: Real) -> (Real, Vector3<Real>) {
-    let pen = -c.distance;
+/// Energy w·depth²/l² of a surface point `depth` = margin − distance inside another link's
+/// clearance, and its gradient with respect to the point (on the point's link; the other link
+/// gets the opposite).
+fn overlap_penalty(c: &hugs_hand::SelfContact, margin: Real, w: Real, inv_l2: Real) -> (Real, Vector3<Real>) {
+    let pen = margin - c.distance;
     (w * pen * pen * inv_l2, -2.0 * w * pen * inv_l2 * c.normal)
 }
 

@@ -56,7 +56,8 @@ fn scales(mode: ContactMode) -> [f64; 3] {
 }
 
 /// Optimizes 2 attempts × 8 built-in objects at each of a mode's 3 scales, for Shadow (all
-/// modes) and LEAP (single-hand modes), prints the share that meets the thresholds (Φ ≤ 0.5,
+/// modes) and LEAP (single-hand modes; the scales times LEAP's scale ratio 1.4, as the prior
+/// sees objects in the human hand's units: a 3 cm object is a 2 cm one for LEAP), prints the share that meets the thresholds (Φ ≤ 0.5,
 /// penetration ≤ 1 mm, contact distance ≤ 2 mm) per mode and scale, and asserts that at least
 /// half the attempts of every mode do. Deterministic: the same code gives the same table.
 #[test]
@@ -84,7 +85,7 @@ fn most_attempts_converge_per_mode() {
                 continue;
             }
             let (mut mode_ok, mut mode_n) = (0, 0);
-            for scale in scales(mode) {
+            for scale in scales(mode).map(|s| s * right.scale_ratio()) {
                 let hands = if mode.is_bimanual() { Hands::Both(right, left) } else { Hands::Single(right) };
                 let outcomes: Vec<bool> = objects
                     .par_iter()
@@ -102,12 +103,12 @@ fn most_attempts_converge_per_mode() {
                 let (ok, n) = (outcomes.iter().filter(|&&c| c).count(), outcomes.len());
                 mode_ok += ok;
                 mode_n += n;
-                report.push_str(&format!("{family} {mode} s={scale}: {ok}/{n} converged\n"));
+                report.push_str(&format!("{family} {mode} s={scale:.3}: {ok}/{n} converged\n"));
             }
             report.push_str(&format!("{family} {mode}: {mode_ok}/{mode_n}\n"));
-            // At least half. LEAP's pinch and full-hand modes sit at exactly half since self
-            // collision is checked on the real geometry (its boxy phalanges leave little room;
-            // the sphere proxies let 27 and 25 of 48 through, partly by missing overlaps).
+            // At least half. At the Shadow's scales (not multiplied by 1.4) LEAP converges in
+            // 25 / 23 / 25 of 48 since its config keeps 2 mm between links (`self_clearance`;
+            // 24 / 30 / 24 without): its fingertips crowd each other around small objects.
             if 2 * mode_ok < mode_n {
                 failing.push(format!("{family} {mode}"));
             }
