@@ -378,6 +378,7 @@ fn handle(
                 jobs_pending: c.pending,
                 jobs_leased: c.leased,
                 jobs_committed: c.committed,
+                jobs_given_up: c.given_up,
                 stats,
             };
             reply(&q, encode(answer));

@@ -60,6 +60,11 @@ pub struct RunArgs {
     /// Lease duration, seconds (heartbeats extend it).
     #[arg(long, default_value_t = 60)]
     pub lease_s: u64,
+    /// A job leased this many times without a commit is given up (a job that takes down every
+    /// worker that runs it must not take down the cluster); the run finishes without it and
+    /// says so. A rerun with a higher value offers it again.
+    #[arg(long, default_value_t = hugs_coordinator::ledger::DEFAULT_MAX_LEASES)]
+    pub max_leases: u64,
 }
 
 /// Parses a prior method name.
@@ -136,6 +141,30 @@ pub fn report_opened(run: &PreparedRun, run_id: &str, job_size: usize) {
     for job in &run.redone {
         eprintln!("job {job}: its shard is missing or changed; the job goes back in the queue");
     }
+    report_given_up(&run.ledger);
+}
+
+/// Says which jobs are given up (leased `--max-leases` times without a commit), if any.
+pub fn report_given_up(ledger: &hugs_coordinator::ledger::Ledger) {
+    let given_up = match ledger.given_up() {
+        Ok(g) => g,
+        Err(e) => {
+            eprintln!("could not list the given-up jobs: {e}");
+            return;
+        }
+    };
+    if given_up.is_empty() {
+        return;
+    }
+    let names: Vec<String> = given_up.iter().take(10).map(|(j, n)| format!("{j} ({n} leases)")).collect();
+    eprintln!(
+        "{} job(s) given up after {} leases without a commit, their scenes left out: {}{}; \
+         each took down the worker(s) that ran it (see their logs); rerun with a higher --max-leases to try again",
+        given_up.len(),
+        ledger.max_leases(),
+        names.join(", "),
+        if given_up.len() > 10 { ", …" } else { "" }
+    );
 }
 
 /// Opens a Zenoh session listening on `listen` and serves the prepared run on it.
@@ -163,7 +192,8 @@ pub fn serve(
 /// Runs `hugs coordinator` until the process is stopped.
 pub fn run(args: CoordinatorArgs) -> anyhow::Result<()> {
     let settings = args.run.settings(&args.scenes, &args.out)?;
-    let prepared = prepare(&settings)?;
+    let mut prepared = prepare(&settings)?;
+    prepared.ledger.set_max_leases(args.run.max_leases);
     report_opened(&prepared, &settings.run_id, settings.job_size);
     let (_session, server) = serve(&args.listen, prepared, &settings, args.run.lease_s)?;
     eprintln!("coordinator of run {} listening on {}", settings.run_id, args.listen.join(", "));

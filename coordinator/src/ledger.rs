@@ -141,12 +141,15 @@ pub enum CommitRefused {
 /// Job counts by state.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Counts {
-    /// Pending.
+    /// Pending (and still to be offered).
     pub pending: u64,
     /// Leased.
     pub leased: u64,
     /// Committed.
     pub committed: u64,
+    /// Given up: pending, but leased [`Ledger::max_leases`] times without a commit (a job that
+    /// takes down every worker that runs it); no longer offered.
+    pub given_up: u64,
     /// Rows in committed shards.
     pub rows: u64,
 }
@@ -154,9 +157,17 @@ pub struct Counts {
 impl Counts {
     /// All jobs.
     pub fn total(&self) -> u64 {
-        self.pending + self.leased + self.committed
+        self.pending + self.leased + self.committed + self.given_up
+    }
+
+    /// Whether nothing more will happen: every job committed or given up.
+    pub fn done(&self) -> bool {
+        self.pending == 0 && self.leased == 0
     }
 }
+
+/// How many leases a job gets without a commit before it is given up, unless set otherwise.
+pub const DEFAULT_MAX_LEASES: u64 = 5;
 
 /// A committed job as recorded.
 #[derive(Debug, Clone, PartialEq)]
@@ -180,6 +191,7 @@ type StateRow = (String, Option<i64>, Option<String>, Option<String>);
 pub struct Ledger {
     conn: Connection,
     path: PathBuf,
+    max_leases: u64,
 }
 
 const SCHEMA: &str = "
@@ -212,9 +224,20 @@ impl Ledger {
         conn.pragma_update(None, "synchronous", "FULL").map_err(&err)?;
         conn.busy_timeout(std::time::Duration::from_secs(10)).map_err(&err)?;
         conn.execute_batch(SCHEMA).map_err(&err)?;
-        let mut ledger = Ledger { conn, path: path.to_owned() };
+        let mut ledger = Ledger { conn, path: path.to_owned(), max_leases: DEFAULT_MAX_LEASES };
         let opened = ledger.init(run_id, config_hash, jobs)?;
         Ok((ledger, opened))
+    }
+
+    /// Leases a job gets without a commit before it is given up ([`DEFAULT_MAX_LEASES`] unless
+    /// set). Not stored: a rerun with a higher limit offers the given-up jobs again.
+    pub fn set_max_leases(&mut self, max_leases: u64) {
+        self.max_leases = max_leases.max(1);
+    }
+
+    /// See [`Ledger::set_max_leases`].
+    pub fn max_leases(&self) -> u64 {
+        self.max_leases
     }
 
     fn err(&self) -> impl Fn(rusqlite::Error) -> LedgerError {
@@ -298,15 +321,23 @@ impl Ledger {
     fn claim_inner(&mut self, worker: &str, now_ms: u64, lease_ms: u64) -> Result<Claim> {
         let err = sqlite_err(self.path.clone());
         let tx = self.conn.transaction_with_behavior(TransactionBehavior::Immediate).map_err(&err)?;
+        let max = self.max_leases as i64;
         let next: Option<(String, String)> = tx
-            .query_row("SELECT job_id, job FROM jobs WHERE state = 'pending' ORDER BY ord LIMIT 1", [], |r| {
-                Ok((r.get(0)?, r.get(1)?))
-            })
+            .query_row(
+                "SELECT job_id, job FROM jobs WHERE state = 'pending' AND leases < ?1 ORDER BY ord LIMIT 1",
+                [max],
+                |r| Ok((r.get(0)?, r.get(1)?)),
+            )
             .optional()
             .map_err(&err)?;
         let Some((job_id, text)) = next else {
+            // Open: leased, or pending and still offered. Given-up jobs do not hold the run.
             let open: u64 = tx
-                .query_row("SELECT COUNT(*) FROM jobs WHERE state != 'committed'", [], |r| r.get(0))
+                .query_row(
+                    "SELECT COUNT(*) FROM jobs WHERE state = 'leased' OR (state = 'pending' AND leases < ?1)",
+                    [max],
+                    |r| r.get(0),
+                )
                 .map_err(&err)?;
             return Ok(if open == 0 { Claim::Finished } else { Claim::NoneYet });
         };
@@ -450,16 +481,23 @@ impl Ledger {
         let mut c = Counts::default();
         let mut q = self
             .conn
-            .prepare("SELECT state, COUNT(*), COALESCE(SUM(rows), 0) FROM jobs GROUP BY state")
+            .prepare(
+                "SELECT CASE WHEN state = 'pending' AND leases >= ?1 THEN 'given_up' ELSE state END AS s,
+                        COUNT(*), COALESCE(SUM(rows), 0)
+                 FROM jobs GROUP BY s",
+            )
             .map_err(self.err())?;
         let rows = q
-            .query_map([], |r| Ok((r.get::<_, String>(0)?, r.get::<_, u64>(1)?, r.get::<_, u64>(2)?)))
+            .query_map([self.max_leases as i64], |r| {
+                Ok((r.get::<_, String>(0)?, r.get::<_, u64>(1)?, r.get::<_, u64>(2)?))
+            })
             .map_err(self.err())?;
         for row in rows {
             let (state, n, rows) = row.map_err(self.err())?;
             match state.as_str() {
                 "pending" => c.pending = n,
                 "leased" => c.leased = n,
+                "given_up" => c.given_up = n,
                 _ => {
                     c.committed = n;
                     c.rows = rows;
@@ -467,6 +505,18 @@ impl Ledger {
             }
         }
         Ok(c)
+    }
+
+    /// The given-up jobs (see [`Counts::given_up`]) with their lease counts, in job order.
+    pub fn given_up(&self) -> Result<Vec<(String, u64)>> {
+        let mut q = self
+            .conn
+            .prepare("SELECT job_id, leases FROM jobs WHERE state = 'pending' AND leases >= ?1 ORDER BY ord")
+            .map_err(self.err())?;
+        let rows = q
+            .query_map([self.max_leases as i64], |r| Ok((r.get::<_, String>(0)?, r.get::<_, u64>(1)?)))
+            .map_err(self.err())?;
+        rows.collect::<std::result::Result<Vec<_>, _>>().map_err(self.err())
     }
 
     /// Every committed job, in job order.

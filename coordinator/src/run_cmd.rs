@@ -122,12 +122,13 @@ pub fn run(args: LocalRunArgs) -> anyhow::Result<()> {
         hugs_scene::write_catalog(&built.scenes, &catalog)?;
     }
     std::fs::write(&toml_path, toml::to_string_pretty(&wanted)?)?;
-    let prepared = prepare(&settings)?;
+    let mut prepared = prepare(&settings)?;
+    prepared.ledger.set_max_leases(args.run.max_leases);
     report_opened(&prepared, &settings.run_id, settings.job_size);
     let total_attempts: u64 =
         prepared.jobs.iter().map(|j| j.scene_ids.len() as u64 * u64::from(j.budget_per_scene)).sum();
     let counts = prepared.ledger.counts()?;
-    if counts.committed == counts.total() {
+    if counts.done() {
         eprintln!("run {} is already finished ({} jobs); nothing to do", settings.run_id, counts.total());
         let jobs: Vec<StatsRow> =
             prepared.ledger.committed()?.into_iter().flat_map(|j| j.record.stats).collect();
@@ -176,7 +177,7 @@ pub fn run(args: LocalRunArgs) -> anyhow::Result<()> {
                 st.jobs_committed,
                 st.jobs_total
             ));
-            if st.jobs_committed == st.jobs_total {
+            if st.jobs_committed + st.jobs_given_up == st.jobs_total {
                 break st;
             }
         }
@@ -209,6 +210,7 @@ pub fn run(args: LocalRunArgs) -> anyhow::Result<()> {
         }
     }
     let ledger = server.stop()?;
+    crate::coordinator_cmd::report_given_up(&ledger);
     let attempts: u64 = st.stats.iter().map(|s| s.attempts).sum();
     eprintln!(
         "run {} finished: {} jobs, {attempts} attempts in {:.1} s",

@@ -103,6 +103,40 @@ fn expired_and_released_leases_go_back_and_late_commits_never_double() {
 }
 
 #[test]
+fn a_job_that_loses_every_lease_is_given_up_and_a_higher_limit_offers_it_again() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("l.sqlite");
+    let (mut l, _) = Ledger::open(&path, "run", "h", &jobs(2)).expect("open");
+    l.set_max_leases(3);
+    // job-000000 takes down each worker that runs it: its lease expires three times.
+    let mut now = 0;
+    for round in 0..3 {
+        let (job, _) = lease(&mut l, &format!("w{round}"), now);
+        assert_eq!(job, "job-000000", "round {round}: the expired job is offered first");
+        now += 2_000;
+        assert_eq!(l.expire(now).expect("expire"), 1);
+    }
+    // It is no longer offered; the healthy job is, and once that commits the run is finished.
+    let (b, lb) = lease(&mut l, "healthy", now);
+    assert_eq!(b, "job-000001");
+    assert_eq!(l.claim("other", now, 1_000).expect("claim"), Claim::NoneYet, "job-000001 is still leased");
+    l.commit(&b, lb, &record(&b)).expect("commit").expect("recorded");
+    assert_eq!(l.claim("other", now, 1_000).expect("claim"), Claim::Finished);
+    let counts = l.counts().expect("counts");
+    assert_eq!((counts.pending, counts.leased, counts.committed, counts.given_up), (0, 0, 1, 1));
+    assert_eq!(counts.total(), 2);
+    assert!(counts.done());
+    assert_eq!(l.given_up().expect("given up"), vec![("job-000000".to_string(), 3)]);
+    drop(l);
+    // A rerun with a higher limit offers it again (the limit is not stored).
+    let (mut l, _) = Ledger::open(&path, "run", "h", &jobs(2)).expect("reopen");
+    l.set_max_leases(4);
+    assert_eq!(l.counts().expect("counts").given_up, 0);
+    assert_eq!(lease(&mut l, "w", now).0, "job-000000");
+    assert!(l.given_up().expect("given up").is_empty());
+}
+
+#[test]
 fn reopening_resumes_the_run_and_refuses_another_one() {
     let dir = tempfile::tempdir().expect("tempdir");
     let path = dir.path().join("l.sqlite");

@@ -230,6 +230,9 @@ pub struct StatusReply {
     pub jobs_leased: u64,
     /// Jobs committed.
     pub jobs_committed: u64,
+    /// Jobs given up: leased the coordinator's maximum number of times without a commit.
+    #[serde(default)]
+    pub jobs_given_up: u64,
     /// Aggregated statistics per (hand, mode, scale bin).
     pub stats: Vec<StatsRow>,
 }
