@@ -1,7 +1,10 @@
-//! Lift-test throughput on one core: Shadow single-hand, Shadow bimanual, LEAP single-hand, and the
-//! harness overhead against MuJoCo's raw `mj_step` rate on the same model.
+//! Lift-test throughput on one core: Shadow single-hand, Shadow bimanual, LEAP single-hand, and
+//! MuJoCo's raw `mj_step` rate on the same models and rows held still at the squeeze.
 //!
 //! `cargo bench -p hugs-sim --bench lift_bench` (add `-- quick` for fewer repetitions).
+//! `LIFT_BENCH_SIM='<SimConfig fields as TOML>'` changes the lift settings of every case and
+//! `LIFT_BENCH_ONLY=<text>` keeps the cases whose name contains it, to compare settings:
+//! `LIFT_BENCH_ONLY=full LIFT_BENCH_SIM='solver_tolerance = 1e-6' cargo bench -p hugs-sim --bench lift_bench -- quick`.
 //! Targets (issue 5): ≥ 10 lift tests/s per core single-hand, ≥ 4/s bimanual.
 
 #[path = "../tests/common.rs"]
@@ -55,13 +58,19 @@ fn main() {
     let sr = Hand::shipped("shadow-right").expect("hand");
     let sl = Hand::shipped("shadow-left").expect("hand");
     let lr = Hand::shipped("leap-right").expect("hand");
-    let d = SimConfig::default();
+    // `LIFT_BENCH_SIM='<toml>'` sets fields of the lift settings for every case (to compare).
+    let d: SimConfig = match std::env::var("LIFT_BENCH_SIM") {
+        Ok(t) => toml::from_str(&t).expect("LIFT_BENCH_SIM: SimConfig fields as TOML"),
+        Err(_) => SimConfig::default(),
+    };
+    let only = std::env::var("LIFT_BENCH_ONLY").unwrap_or_default();
     // The same Single-Full case without the noslip solver, to show what it costs.
-    let no_slip = SimConfig { noslip_iterations: 0, ..SimConfig::default() };
-    let cases = [
-        case("shadow single-three", "box_90x60x30mm", 0.06, ContactMode::SingleThree, &sr, None, &d),
-        case("shadow single-full", "cylinder_r30_h100mm", 0.08, ContactMode::SingleFull, &sr, None, &d),
-        case(
+    let no_slip = SimConfig { noslip_iterations: 0, ..d.clone() };
+    type Spec<'a> = (&'static str, &'static str, f64, ContactMode, &'a Hand, Option<&'a Hand>, &'a SimConfig);
+    let specs: [Spec<'_>; 5] = [
+        ("shadow single-three", "box_90x60x30mm", 0.06, ContactMode::SingleThree, &sr, None, &d),
+        ("shadow single-full", "cylinder_r30_h100mm", 0.08, ContactMode::SingleFull, &sr, None, &d),
+        (
             "shadow single-full, noslip 0",
             "cylinder_r30_h100mm",
             0.08,
@@ -70,12 +79,20 @@ fn main() {
             None,
             &no_slip,
         ),
-        case("shadow both-full", "box_120x40x40mm", 0.20, ContactMode::BothFull, &sr, Some(&sl), &d),
-        case("leap single-three", "box_90x60x30mm", 0.08, ContactMode::SingleThree, &lr, None, &d),
+        ("shadow both-full", "box_120x40x40mm", 0.20, ContactMode::BothFull, &sr, Some(&sl), &d),
+        ("leap single-three", "box_90x60x30mm", 0.08, ContactMode::SingleThree, &lr, None, &d),
     ];
+    // `LIFT_BENCH_ONLY=<text>` keeps the cases whose name contains it.
+    let cases: Vec<Case> = specs
+        .into_iter()
+        .filter(|s| s.0.contains(only.as_str()))
+        .map(|(name, object, scale, mode, right, left, config)| {
+            case(name, object, scale, mode, right, left, config)
+        })
+        .collect();
     println!("one thread; every test runs the protocol to its end or to a failure");
-    println!("| case | lift tests/s | simulated steps/s | raw mj_step/s (same model) | harness share |");
-    println!("| --- | --- | --- | --- | --- |");
+    println!("| case | lift tests/s | simulated steps/s | mj_step/s held at the squeeze (same rows) |");
+    println!("| --- | --- | --- | --- |");
     for c in &cases {
         let mut data = c.lift.new_data();
         let t = Instant::now();
@@ -88,22 +105,28 @@ fn main() {
             }
         }
         let secs = t.elapsed().as_secs_f64();
-        // Raw stepping: the first grasp held at its squeeze targets, stepped as many times.
-        c.lift.set_phase(&mut data, &c.rows[0], 2).expect("phase");
-        let n = steps.min(20_000);
-        let t = Instant::now();
-        for _ in 0..n {
-            data.step();
+        // Raw stepping: every row held at its squeeze targets, stepped as many times as its
+        // protocol stepped. Another motion than the protocol's (nothing moves), so a rate, not an
+        // overhead: `perf` puts the harness itself (targets, per-step checks) at about 0.1 % of
+        // the time (README).
+        let mut raw_steps = 0u64;
+        let mut raw_secs = 0.0;
+        for r in &c.rows {
+            let n = c.lift.run(&mut data, r).steps;
+            c.lift.set_phase(&mut data, r, 2).expect("phase");
+            let t = Instant::now();
+            for _ in 0..n {
+                data.step();
+            }
+            raw_secs += t.elapsed().as_secs_f64();
+            raw_steps += u64::from(n);
         }
-        let raw = n as f64 / t.elapsed().as_secs_f64();
-        let rate = steps as f64 / secs;
         println!(
-            "| {} | {:.1} | {:.0} | {:.0} | {:.0} % |",
+            "| {} | {:.1} | {:.0} | {:.0} |",
             c.name,
             tests as f64 / secs,
-            rate,
-            raw,
-            100.0 * (1.0 - rate / raw).max(0.0)
+            steps as f64 / secs,
+            raw_steps as f64 / raw_secs.max(1e-9),
         );
     }
 }
