@@ -5,7 +5,9 @@
 //! - each stage alone, in this process on one thread: the optimizer and the lift test of every
 //!   attempt, timed (the prior and the sink are microseconds per attempt);
 //! - `hugs run` with one worker of one optimizer process, and with two such workers (jobs of 6
-//!   scenes), wall time of the whole command (process start-up and shutdown included).
+//!   scenes), wall time of the whole command (process start-up and shutdown included), and, for
+//!   one worker, the steady state: the shards after the first, from the first shard written to
+//!   the last, against the slowest stage alone on the same jobs.
 //!
 //! A worker is a pipeline (optimizer ∥ filter), so one worker is bound by its slowest stage:
 //! efficiency = attempts/s ÷ (1 / the slowest stage's time per attempt). Two workers on C cores
@@ -25,6 +27,8 @@ use hugs_worker::stages::plan_attempts;
 
 const SCENES: usize = 24;
 const BUDGET: u32 = 4;
+/// Scenes per job (`--job-size`).
+const JOB_SIZE: usize = 6;
 const MODES: [ContactMode; 4] =
     [ContactMode::SingleTwo, ContactMode::SingleThree, ContactMode::SingleFull, ContactMode::BothFull];
 
@@ -36,12 +40,12 @@ fn target_bin(name: &str) -> anyhow::Result<PathBuf> {
 }
 
 fn run_args(out: &Path, workers: u32) -> Vec<String> {
-    let mut v: Vec<String> =
-        ["run", "--objects", "builtin:2", "--max-poses", "1", "--job-size", "6", "--optimizers", "1"]
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
+    let mut v: Vec<String> = ["run", "--objects", "builtin:2", "--max-poses", "1", "--optimizers", "1"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
     v.extend(["--max-scenes".into(), SCENES.to_string(), "--budget".into(), BUDGET.to_string()]);
+    v.extend(["--job-size".into(), JOB_SIZE.to_string()]);
     v.extend(["--workers".into(), workers.to_string(), "--out".into(), out.display().to_string()]);
     v
 }
@@ -89,6 +93,8 @@ fn main() -> anyhow::Result<()> {
     // Stages alone, one thread.
     let mut energy = Energy::new(&ctx.optim);
     let (mut t_opt, mut t_sim) = (0.0, 0.0);
+    // Per job (scenes in catalog order, `JOB_SIZE` per job): the stages' time alone.
+    let mut per_job = [(0.0f64, 0.0f64); SCENES / JOB_SIZE];
     let mut last_scene = u32::MAX;
     let mut geo = None;
     let mut lift: Option<(LiftScene, LiftScene)> = None;
@@ -105,7 +111,9 @@ fn main() -> anyhow::Result<()> {
         let row =
             optimize_attempt(hands, mode, geo.as_ref().expect("geometry"), &ctx.optim, &key, &mut energy)?
                 .row;
-        t_opt += t.elapsed().as_secs_f64();
+        let dt = t.elapsed().as_secs_f64();
+        t_opt += dt;
+        per_job[a.scene_index as usize / JOB_SIZE].0 += dt;
         let t = Instant::now();
         if a.scene_index != last_scene {
             let pieces = scene_pieces(scene)?;
@@ -122,7 +130,9 @@ fn main() -> anyhow::Result<()> {
         let l = if mode.is_bimanual() { both } else { single };
         let mut data = l.new_data();
         std::hint::black_box(l.run(&mut data, &row));
-        t_sim += t.elapsed().as_secs_f64();
+        let dt = t.elapsed().as_secs_f64();
+        t_sim += dt;
+        per_job[a.scene_index as usize / JOB_SIZE].1 += dt;
         last_scene = a.scene_index;
     }
     let n = attempts.len() as f64;
@@ -148,6 +158,32 @@ fn main() -> anyhow::Result<()> {
         let secs = t.elapsed().as_secs_f64();
         rates.push(n / secs);
         println!("hugs run, {workers} worker(s) × 1 optimizer: {secs:.1} s, {:.2} attempts/s", n / secs);
+        if workers == 1 {
+            // Steady state: the attempts of the shards after the first over the time from the
+            // first shard written to the last (start-up, catalog build and the first job's fill
+            // left out), against the slowest stage alone on the same jobs. The worker's single
+            // optimizer takes a job's attempts only once the previous job's are optimized, so
+            // jobs overlap by at most one lift test. (Two workers each hold two of the four jobs
+            // from the start: no clean boundary, so only their whole run is compared.)
+            let mut written: Vec<std::time::SystemTime> = std::fs::read_dir(out.join("grasps"))?
+                .filter_map(|e| e.ok())
+                .filter(|e| e.path().extension().is_some_and(|x| x == "parquet"))
+                .map(|e| e.metadata().and_then(|m| m.modified()))
+                .collect::<Result<_, _>>()?;
+            written.sort();
+            let jobs = SCENES / JOB_SIZE;
+            anyhow::ensure!(written.len() == jobs, "expected {jobs} shards, found {}", written.len());
+            let span = written[jobs - 1].duration_since(written[0])?.as_secs_f64();
+            let counted = (jobs - 1) * JOB_SIZE * BUDGET as usize;
+            let (o, m) = per_job[1..].iter().fold((0.0f64, 0.0f64), |(a, b), j| (a + j.0, b + j.1));
+            let bound = o.max(m);
+            println!(
+                "  steady state (shards 2..{jobs}): {span:.1} s for {counted} attempts ({:.2}/s); \
+                 the slowest stage alone needs {bound:.1} s for them: pipeline efficiency {:.2} (target ≥ 0.95)",
+                counted as f64 / span,
+                bound / span
+            );
+        }
     }
     let cores = std::thread::available_parallelism().map(|c| c.get()).unwrap_or(1) as f64;
     let slowest = opt.max(sim);
