@@ -18,7 +18,7 @@ use hugs_schemas::{ContactMode, StatsRow};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
-use crate::coordinator_cmd::{RunArgs, report_opened, serve};
+use crate::coordinator_cmd::{RunArgs, report_given_up, report_opened, serve};
 
 /// Arguments of `hugs run`.
 #[derive(Args, Debug)]
@@ -210,7 +210,7 @@ pub fn run(args: LocalRunArgs) -> anyhow::Result<()> {
         }
     }
     let ledger = server.stop()?;
-    crate::coordinator_cmd::report_given_up(&ledger);
+    report_given_up(&ledger);
     let attempts: u64 = st.stats.iter().map(|s| s.attempts).sum();
     eprintln!(
         "run {} finished: {} jobs, {attempts} attempts in {:.1} s",

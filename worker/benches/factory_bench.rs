@@ -39,6 +39,11 @@ fn target_bin(name: &str) -> anyhow::Result<PathBuf> {
     Ok(p)
 }
 
+/// (optimizer, lift test) seconds summed over jobs.
+fn stage_sums(jobs: &[(f64, f64)]) -> (f64, f64) {
+    jobs.iter().fold((0.0, 0.0), |(o, m), j| (o + j.0, m + j.1))
+}
+
 fn run_args(out: &Path, workers: u32) -> Vec<String> {
     let mut v: Vec<String> = ["run", "--objects", "builtin:2", "--max-poses", "1", "--optimizers", "1"]
         .iter()
@@ -92,7 +97,6 @@ fn main() -> anyhow::Result<()> {
 
     // Stages alone, one thread.
     let mut energy = Energy::new(&ctx.optim);
-    let (mut t_opt, mut t_sim) = (0.0, 0.0);
     // Per job (scenes in catalog order, `JOB_SIZE` per job): the stages' time alone.
     let mut per_job = [(0.0f64, 0.0f64); SCENES / JOB_SIZE];
     let mut last_scene = u32::MAX;
@@ -111,9 +115,7 @@ fn main() -> anyhow::Result<()> {
         let row =
             optimize_attempt(hands, mode, geo.as_ref().expect("geometry"), &ctx.optim, &key, &mut energy)?
                 .row;
-        let dt = t.elapsed().as_secs_f64();
-        t_opt += dt;
-        per_job[a.scene_index as usize / JOB_SIZE].0 += dt;
+        per_job[a.scene_index as usize / JOB_SIZE].0 += t.elapsed().as_secs_f64();
         let t = Instant::now();
         if a.scene_index != last_scene {
             let pieces = scene_pieces(scene)?;
@@ -130,12 +132,11 @@ fn main() -> anyhow::Result<()> {
         let l = if mode.is_bimanual() { both } else { single };
         let mut data = l.new_data();
         std::hint::black_box(l.run(&mut data, &row));
-        let dt = t.elapsed().as_secs_f64();
-        t_sim += dt;
-        per_job[a.scene_index as usize / JOB_SIZE].1 += dt;
+        per_job[a.scene_index as usize / JOB_SIZE].1 += t.elapsed().as_secs_f64();
         last_scene = a.scene_index;
     }
     let n = attempts.len() as f64;
+    let (t_opt, t_sim) = stage_sums(&per_job);
     let (opt, sim) = (t_opt / n, t_sim / n);
     println!("{} attempts ({SCENES} scenes × {BUDGET}, four modes), Shadow, seed 0", attempts.len());
     println!("optimizer alone: {:.1} ms/attempt ({:.2} attempts/s)", 1e3 * opt, 1.0 / opt);
@@ -175,7 +176,7 @@ fn main() -> anyhow::Result<()> {
             anyhow::ensure!(written.len() == jobs, "expected {jobs} shards, found {}", written.len());
             let span = written[jobs - 1].duration_since(written[0])?.as_secs_f64();
             let counted = (jobs - 1) * JOB_SIZE * BUDGET as usize;
-            let (o, m) = per_job[1..].iter().fold((0.0f64, 0.0f64), |(a, b), j| (a + j.0, b + j.1));
+            let (o, m) = stage_sums(&per_job[1..]);
             let bound = o.max(m);
             println!(
                 "  steady state (shards 2..{jobs}): {span:.1} s for {counted} attempts ({:.2}/s); \

@@ -57,9 +57,10 @@ fn scales(mode: ContactMode) -> [f64; 3] {
 
 /// Optimizes 2 attempts × 8 built-in objects at each of a mode's 3 scales, for Shadow (all
 /// modes) and LEAP (single-hand modes; the scales times LEAP's scale ratio 1.4, as the prior
-/// sees objects in the human hand's units: a 3 cm object is a 2 cm one for LEAP), prints the share that meets the thresholds (Φ ≤ 0.5,
-/// penetration ≤ 1 mm, contact distance ≤ 2 mm) per mode and scale, and asserts that at least
-/// half the attempts of every mode do. Deterministic: the same code gives the same table.
+/// sees objects in the human hand's units: a 3 cm object is a 2 cm one for LEAP), prints the
+/// share that meets the thresholds (Φ ≤ 0.5, penetration ≤ 1 mm, contact distance ≤ 2 mm) per
+/// mode and scale, and asserts that at least half the attempts of every mode do.
+/// Deterministic: the same code gives the same table.
 #[test]
 fn most_attempts_converge_per_mode() {
     let objects = [

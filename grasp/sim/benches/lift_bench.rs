@@ -96,37 +96,36 @@ fn main() {
     for c in &cases {
         let mut data = c.lift.new_data();
         let t = Instant::now();
-        let mut steps = 0u64;
-        let mut tests = 0u64;
+        // Steps of each row's protocol (deterministic: the same every round).
+        let mut row_steps = vec![0u32; c.rows.len()];
         for _ in 0..rounds {
-            for r in &c.rows {
-                steps += u64::from(c.lift.run(&mut data, r).steps);
-                tests += 1;
+            for (r, n) in c.rows.iter().zip(row_steps.iter_mut()) {
+                *n = c.lift.run(&mut data, r).steps;
             }
         }
         let secs = t.elapsed().as_secs_f64();
+        let tests = (rounds * c.rows.len()) as f64;
+        let steps = f64::from(rounds as u32) * row_steps.iter().map(|&n| f64::from(n)).sum::<f64>();
         // Raw stepping: every row held at its squeeze targets, stepped as many times as its
         // protocol stepped. Another motion than the protocol's (nothing moves), so a rate, not an
         // overhead: `perf` puts the harness itself (targets, per-step checks) at about 0.1 % of
         // the time (README).
-        let mut raw_steps = 0u64;
         let mut raw_secs = 0.0;
-        for r in &c.rows {
-            let n = c.lift.run(&mut data, r).steps;
+        for (r, &n) in c.rows.iter().zip(&row_steps) {
             c.lift.set_phase(&mut data, r, 2).expect("phase");
             let t = Instant::now();
             for _ in 0..n {
                 data.step();
             }
             raw_secs += t.elapsed().as_secs_f64();
-            raw_steps += u64::from(n);
         }
+        let raw_steps: f64 = row_steps.iter().map(|&n| f64::from(n)).sum();
         println!(
             "| {} | {:.1} | {:.0} | {:.0} |",
             c.name,
-            tests as f64 / secs,
-            steps as f64 / secs,
-            raw_steps as f64 / raw_secs.max(1e-9),
+            tests / secs,
+            steps / secs,
+            raw_steps / raw_secs.max(1e-9),
         );
     }
 }

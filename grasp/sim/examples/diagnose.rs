@@ -132,12 +132,13 @@ fn main() {
                         .map(str::to_string)
                         .unwrap_or_else(|| body(g))
                 };
+                let o = lift.body_pose(d, "object").map(|p| p.translation.vector).unwrap_or_default();
                 let all: Vec<String> = d
                     .contact()
                     .iter()
                     .enumerate()
                     .map(|(k, c)| {
-                        let o = lift.body_pose(d, "object").map(|p| p.translation.vector).unwrap_or_default();
+                        let f = d.contact_force(k);
                         format!(
                             "{}-{}:{:.1} at [{:.0} {:.0} {:.0}] mm n [{:.2} {:.2} {:.2}] f {:.2} fz {:.2}",
                             geom(c.geom[0]),
@@ -149,14 +150,10 @@ fn main() {
                             c.frame[0],
                             c.frame[1],
                             c.frame[2],
-                            d.contact_force(k)[0],
-                            {
-                                // World force on geom 1 from geom 0: frame rows are normal,
-                                // tangent 1, tangent 2.
-                                let f = d.contact_force(k);
-                                let fr = c.frame;
-                                (0..3).map(|r| f[r] * fr[3 * r + 2]).sum::<f64>()
-                            }
+                            f[0],
+                            // World vertical force on geom 1 from geom 0: frame rows are
+                            // normal, tangent 1, tangent 2.
+                            (0..3).map(|r| f[r] * c.frame[3 * r + 2]).sum::<f64>()
                         )
                     })
                     .collect();
