@@ -11,7 +11,8 @@ use hugs_coordinator::control::{ControlClient, sha256_file, zenoh_config};
 use hugs_e2e::bin;
 use hugs_optim::{GraspFileMeta, write_grasps};
 use hugs_schemas::{
-    ClaimReply, CommitReply, CommitRequest, ContactMode, GraspRow, HandPose, HeartbeatReply, Job, PriorMethod,
+    ClaimReply, CommitReply, CommitRequest, ContactMode, GraspRow, HandPose, HeartbeatReply, Job,
+    PriorMethod, ReleaseReply, ReleaseRequest,
 };
 use zenoh::Wait;
 
@@ -175,9 +176,23 @@ fn the_coordinator_serves_checks_commits_refuses_garbage_and_resumes() {
     assert_eq!(c.commit(commit.clone()).expect("commit"), CommitReply::Committed);
     assert_eq!(c.commit(commit.clone()).expect("again"), CommitReply::Committed);
     assert_eq!(c.heartbeat("w1", l0).expect("heartbeat"), HeartbeatReply::Lost);
+    // A committed job cannot be released.
+    let release = |job: &str, lease_id: u64| ReleaseRequest {
+        worker_id: "w1".into(),
+        job_id: job.into(),
+        lease_id,
+        charged: false,
+        reason: "test".into(),
+    };
+    assert_eq!(c.release(release(&j0.job_id, l0)).expect("release"), ReleaseReply::NotHeld);
 
+    // A released lease puts its job back at once: the next claim gets it again.
+    let (j1, l1) = claim(&c, "w1");
+    assert_eq!(c.release(release(&j1.job_id, l1)).expect("release"), ReleaseReply::Released);
+    assert_eq!(c.heartbeat("w1", l1).expect("heartbeat"), HeartbeatReply::Lost);
     // Bad commits: path traversal, wrong sha256, wrong row count, a shard of another job.
     let (j1, l1) = claim(&c, "w1");
+    assert_eq!(j1.job_id, "job-000001");
     let good = shard(&run, &j1, l1);
     for (what, bad, needle) in [
         ("traversal", CommitRequest { shard_path: "../../etc/passwd".into(), ..good.clone() }, ".."),
@@ -200,7 +215,7 @@ fn the_coordinator_serves_checks_commits_refuses_garbage_and_resumes() {
         }
     }
     // Garbage and another version on every key: refused, and the coordinator keeps serving.
-    for kind in ["claim", "commit", "heartbeat"] {
+    for kind in ["claim", "commit", "heartbeat", "release"] {
         refused(&c.raw(kind, b"\xff\xfe not json".to_vec()).expect("reply"));
         let nonsense =
             format!(r#"{{"schema_version":{},"body":{{"nonsense":true}}}}"#, hugs_schemas::SCHEMA_VERSION);

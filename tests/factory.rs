@@ -2,7 +2,8 @@
 //! `hugs-worker` processes, each with its prior, optimizer, filter and sink stage processes joined
 //! by iceoryx2 shared memory. A small run finishes with exactly one row per budgeted attempt and
 //! statistics that equal a recount; SIGKILL of a worker, of a stage process, or of the coordinator
-//! (then resumed) and a truncated shard all end in the dataset of the uninterrupted run.
+//! (then resumed) and a truncated shard all end in the dataset of the uninterrupted run; a job
+//! whose stage crashes every time is given up and a rerun with a higher lease limit finishes it.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -544,4 +545,70 @@ for s, m, n, p in duckdb.sql(f"select scene_id, mode, count(*), min(prior_method
         assert_eq!(&want, modes, "{scene}: {v}");
         assert_eq!(v["attempts"].as_array().map(Vec::len), Some(4), "{v}");
     }
+}
+
+/// A poison job for real: the optimizer stage aborts (SIGABRT, through the worker's
+/// `HUGS_FAILPOINT_ABORT_SCENE` failpoint) on every attempt of one scene. The worker holding it
+/// restarts the stage, runs the job alone, and after three crashes with nothing else in the
+/// stages gives it back (a charged release); with `--max-leases 1` the coordinator gives it up,
+/// and the run finishes with the other five jobs (none of them charged for sharing the worker
+/// with it) and names it. A rerun without the failpoint and with a higher limit offers the job
+/// again and ends in the dataset of an uninterrupted run.
+#[test]
+fn a_job_that_crashes_its_stage_every_time_is_given_up_and_a_rerun_finishes_it() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let baseline = dir.path().join("baseline");
+    run_to_end(&baseline);
+    let poison = python_check(
+        r#"
+import sys, pyarrow.parquet as pq
+print(sorted(pq.read_table(sys.argv[1] + '/grasps').column('scene_id').unique().to_pylist())[2])
+"#,
+        &[&baseline],
+    );
+    let out = dir.path().join("run");
+    let o = Command::new(bin("hugs"))
+        .args(RUN_ARGS)
+        .args(["--max-leases", "1", "--out"])
+        .arg(&out)
+        .env("HUGS_FAILPOINT_ABORT_SCENE", &poison)
+        .output()
+        .expect("hugs run ends");
+    let log = stderr(&o);
+    assert!(o.status.success(), "hugs run failed:\n{log}");
+    assert!(log.contains("aborting"), "the failpoint fired:\n{log}");
+    assert!(log.contains("1 job(s) given up after 1 leases"), "the run names the given-up job:\n{log}");
+    let check = python_check(
+        r#"
+import sys, duckdb
+d, poison = sys.argv[1], sys.argv[2]
+rows, scenes, bad = duckdb.sql(f"""select count(*), count(distinct scene_id), count(*) filter (where scene_id = '{poison}')
+  from read_parquet('{d}/grasps/*.parquet')""").fetchall()[0]
+assert (rows, scenes, bad) == (20, 5, 0), (rows, scenes, bad)
+stats = duckdb.sql(f"select sum(attempts) from read_parquet('{d}/stats/summary.parquet')").fetchall()[0][0]
+assert stats == 20, stats
+import sqlite3
+print(sqlite3.connect(d + '/ledger.sqlite').execute("select state, leases from jobs where state <> 'committed'").fetchall())
+"#,
+        &[&out, Path::new(&poison)],
+    );
+    assert_eq!(check, "[('pending', 1)]", "the job is left pending with its one lease");
+    assert_eq!(shards(&out).len(), 5);
+    // The same limit: still given up, nothing to run. A higher limit and no failpoint: the job
+    // runs, and the dataset is the uninterrupted one.
+    let rerun = |max_leases: &str| {
+        let o = Command::new(bin("hugs"))
+            .args(RUN_ARGS)
+            .args(["--max-leases", max_leases, "--out"])
+            .arg(&out)
+            .output()
+            .expect("hugs run ends");
+        assert!(o.status.success(), "{}", stderr(&o));
+        o
+    };
+    assert!(stderr(&rerun("1")).contains("given up"));
+    assert_eq!(shards(&out).len(), 5);
+    rerun("2");
+    assert_eq!(shards(&out).len(), 6);
+    assert_same_dataset(&baseline, &out);
 }

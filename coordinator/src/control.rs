@@ -1,5 +1,6 @@
 //! The control plane over Zenoh: the coordinator answers queries on `hugs/<run>/claim`,
-//! `hugs/<run>/commit`, `hugs/<run>/heartbeat` and `hugs/<run>/status` from its [`Ledger`], and
+//! `hugs/<run>/commit`, `hugs/<run>/heartbeat`, `hugs/<run>/release` and `hugs/<run>/status` from
+//! its [`Ledger`], and
 //! watches the workers' liveliness tokens `hugs/<run>/workers/<worker id>`; [`ControlClient`] is
 //! the workers' side.
 //!
@@ -15,7 +16,7 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use hugs_schemas::{
     ClaimReply, ClaimRequest, CommitReply, CommitRequest, ControlError, Envelope, HeartbeatReply,
-    HeartbeatRequest, RunInfo, StatusReply, decode_envelope,
+    HeartbeatRequest, ReleaseReply, ReleaseRequest, RunInfo, StatusReply, decode_envelope,
 };
 use serde::Serialize;
 use serde::de::DeserializeOwned;
@@ -97,6 +98,7 @@ enum Event {
     /// A commit whose message decoded and whose shard checked out (see `Server::start`).
     Commit(Query, CommitRequest),
     Heartbeat(Query),
+    Release(Query),
     Status(Query),
     WorkerGone(String),
     Stop,
@@ -152,6 +154,7 @@ impl Server {
         for (kind, make) in [
             ("claim", Event::Claim as fn(Query) -> Event),
             ("heartbeat", Event::Heartbeat as fn(Query) -> Event),
+            ("release", Event::Release as fn(Query) -> Event),
             ("status", Event::Status as fn(Query) -> Event),
         ] {
             let tx = tx.clone();
@@ -369,6 +372,26 @@ fn handle(
             };
             reply(&q, encode(answer));
         }
+        Event::Release(q) => {
+            let answer = match decode_envelope::<ReleaseRequest>(&payload(&q), "release") {
+                Err(e) => ReleaseReply::Refused { reason: e.to_string() },
+                Ok(req) => {
+                    if ledger.release(&req.worker_id, &req.job_id, req.lease_id, req.charged)? {
+                        tracing::warn!(
+                            worker = req.worker_id,
+                            job = req.job_id,
+                            charged = req.charged,
+                            "job released by its worker: {}",
+                            req.reason
+                        );
+                        ReleaseReply::Released
+                    } else {
+                        ReleaseReply::NotHeld
+                    }
+                }
+            };
+            reply(&q, encode(answer));
+        }
         Event::Status(q) => {
             let c = ledger.counts()?;
             let stats = progress.merged.clone();
@@ -490,6 +513,11 @@ impl ControlClient {
     /// Extends a lease.
     pub fn heartbeat(&self, worker_id: &str, lease_id: u64) -> Result<HeartbeatReply, ControlPlaneError> {
         self.call("heartbeat", HeartbeatRequest { worker_id: worker_id.into(), lease_id })
+    }
+
+    /// Gives a lease back (see [`ReleaseRequest`]).
+    pub fn release(&self, req: ReleaseRequest) -> Result<ReleaseReply, ControlPlaneError> {
+        self.call("release", req)
     }
 
     /// The run's settings and paths.

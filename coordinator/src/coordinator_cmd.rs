@@ -159,7 +159,7 @@ pub fn report_given_up(ledger: &hugs_coordinator::ledger::Ledger) {
     let names: Vec<String> = given_up.iter().take(10).map(|(j, n)| format!("{j} ({n} leases)")).collect();
     eprintln!(
         "{} job(s) given up after {} leases without a commit, their scenes left out: {}{}; \
-         each took down the worker(s) that ran it (see their logs); rerun with a higher --max-leases to try again",
+         their stages kept crashing on the workers that ran them (see their logs); rerun with a higher --max-leases to try again",
         given_up.len(),
         ledger.max_leases(),
         names.join(", "),

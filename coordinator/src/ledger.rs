@@ -375,6 +375,22 @@ impl Ledger {
         Ok(n == 1)
     }
 
+    /// Puts the job `worker` holds under `lease_id` back in the queue at once. `charged`: the lease
+    /// counts toward the job's lease limit (the job crashed the worker's stages); otherwise it
+    /// is taken back, as if the job had not been leased. False when the lease is not held.
+    pub fn release(&mut self, worker: &str, job_id: &str, lease_id: u64, charged: bool) -> Result<bool> {
+        let n = self
+            .conn
+            .execute(
+                "UPDATE jobs SET state = 'pending', worker = NULL, lease_id = NULL, deadline_ms = NULL,
+                     leases = CASE WHEN ?4 THEN leases ELSE MAX(leases - 1, 0) END
+                 WHERE state = 'leased' AND lease_id = ?1 AND worker = ?2 AND job_id = ?3",
+                params![lease_id as i64, worker, job_id, charged],
+            )
+            .map_err(self.err())?;
+        Ok(n == 1)
+    }
+
     /// Puts every lease whose deadline passed back in the queue. Returns how many.
     pub fn expire(&mut self, now_ms: u64) -> Result<u64> {
         let n = self

@@ -137,6 +137,32 @@ fn a_job_that_loses_every_lease_is_given_up_and_a_higher_limit_offers_it_again()
 }
 
 #[test]
+fn a_released_lease_requeues_the_job_at_once_and_counts_only_when_charged() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (mut l, _) = Ledger::open(&dir.path().join("l.sqlite"), "run", "h", &jobs(2)).expect("open");
+    l.set_max_leases(2);
+    // An innocent release (the worker leaves for its own reasons) does not count: the job can be
+    // released any number of times and is still offered.
+    for round in 0..4 {
+        let (job, lease_id) = lease(&mut l, "w", 0);
+        assert_eq!(job, "job-000000", "round {round}");
+        assert!(!l.release("other", &job, lease_id, false).expect("release"), "only by its holder");
+        assert!(!l.release("w", "job-000001", lease_id, false).expect("release"), "only that job");
+        assert!(l.release("w", &job, lease_id, false).expect("release"));
+        assert!(!l.release("w", &job, lease_id, false).expect("release"), "once");
+        assert_eq!(l.counts().expect("counts").pending, 2, "back in the queue before any deadline");
+    }
+    // A charged release counts: two of them (the limit) give the job up, no deadline needed.
+    for _ in 0..2 {
+        let (job, lease_id) = lease(&mut l, "w", 0);
+        assert_eq!(job, "job-000000");
+        assert!(l.release("w", &job, lease_id, true).expect("release"));
+    }
+    assert_eq!(l.given_up().expect("given up"), vec![("job-000000".to_string(), 2)]);
+    assert_eq!(lease(&mut l, "w", 0).0, "job-000001");
+}
+
+#[test]
 fn reopening_resumes_the_run_and_refuses_another_one() {
     let dir = tempfile::tempdir().expect("tempdir");
     let path = dir.path().join("l.sqlite");

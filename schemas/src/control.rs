@@ -197,6 +197,40 @@ pub struct HeartbeatRequest {
     pub lease_id: u64,
 }
 
+/// Worker → coordinator: I give this lease back; the job goes back in the queue now instead of
+/// when the lease would run out.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReleaseRequest {
+    /// Worker id.
+    pub worker_id: String,
+    /// Job id.
+    pub job_id: String,
+    /// Lease id from the claim.
+    pub lease_id: u64,
+    /// Whether the job itself is to blame (its stages kept crashing on it here): the lease
+    /// counts toward the job's lease limit. Otherwise (the worker gives up for its own reasons)
+    /// the lease is not counted.
+    pub charged: bool,
+    /// Why, for the coordinator's log.
+    pub reason: String,
+}
+
+/// Coordinator → worker: the answer to a release.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum ReleaseReply {
+    /// The job is back in the queue.
+    Released,
+    /// This worker did not hold that lease (expired, re-leased or committed): nothing changed.
+    NotHeld,
+    /// The request was malformed.
+    Refused {
+        /// Why.
+        reason: String,
+    },
+}
+
 /// Coordinator → worker: the answer to a heartbeat.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]

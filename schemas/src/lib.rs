@@ -14,7 +14,7 @@ mod stats;
 
 pub use control::{
     ClaimReply, ClaimRequest, CommitReply, CommitRequest, ControlError, Envelope, HeartbeatReply,
-    HeartbeatRequest, Job, RunInfo, StatusReply, decode_envelope,
+    HeartbeatRequest, Job, ReleaseReply, ReleaseRequest, RunInfo, StatusReply, decode_envelope,
 };
 pub use grasp::{FailureReason, GraspRow, GraspSchemaError, HandPose, grasp_schema};
 pub use mode::{ContactMode, PriorMethod};

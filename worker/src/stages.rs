@@ -368,6 +368,17 @@ fn prior(
                 Some(TicketKind::Cancel) => {
                     queue.retain(|(seq, _)| *seq != t.job_seq);
                     generation.remove(&t.job_seq);
+                    // Its attempts in flight no longer hold credit: some may have been lost with a
+                    // crashed stage and would never be acknowledged (late acknowledgements of the
+                    // others are ignored).
+                    assigned.retain(|id, k| {
+                        let keep = id.0 != t.job_seq;
+                        if !keep {
+                            outstanding[*k] = outstanding[*k].saturating_sub(1);
+                        }
+                        keep
+                    });
+                    in_flight.retain(|id| id.0 != t.job_seq);
                 }
                 Some(TicketKind::Shutdown) => shutdown = true,
                 None => tracing::warn!(kind = t.kind, "ticket of unknown kind ignored"),
@@ -445,6 +456,10 @@ impl<K: PartialEq, V> Lru<K, V> {
     }
 }
 
+/// Failpoint for tests and drills: an optimizer stage that is handed an attempt of the scene this
+/// environment variable names aborts (SIGABRT), as a stage that crashes on a poison input would.
+pub const FAILPOINT_ABORT_SCENE: &str = "HUGS_FAILPOINT_ABORT_SCENE";
+
 fn optimize(
     ctx: &RunContext,
     names: &Names,
@@ -460,6 +475,7 @@ fn optimize(
     let mut geometry: Lru<u32, Result<Arc<SceneGeometry>, String>> = Lru::new(4);
     let mut energy = Energy::new(&ctx.optim);
     let mut queue: VecDeque<(u64, AttemptSeed)> = VecDeque::new();
+    let abort_on = std::env::var(FAILPOINT_ABORT_SCENE).ok();
     loop {
         parent.check();
         inbox.drain(|b| queue.extend(b.items().iter().map(|a| (b.job_seq, *a))))?;
@@ -468,6 +484,10 @@ fn optimize(
                 .scenes
                 .get(a.scene_index as usize)
                 .with_context(|| format!("scene index {} is not in the catalog", a.scene_index))?;
+            if abort_on.as_deref() == Some(scene.scene_id.as_str()) {
+                tracing::error!(scene = scene.scene_id, "{FAILPOINT_ABORT_SCENE} names this scene: aborting");
+                std::process::abort();
+            }
             let mode =
                 ContactMode::from_id(a.mode_id).with_context(|| format!("unknown mode id {}", a.mode_id))?;
             let geo = geometry

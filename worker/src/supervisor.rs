@@ -2,7 +2,7 @@
 //! token, claims, heartbeats, commits), starts the stage processes and restarts any that dies,
 //! hands jobs to the stages as tickets and commits each shard the sink reports.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashSet};
 use std::path::PathBuf;
 use std::process::{Child, Command};
 use std::time::{Duration, Instant};
@@ -10,8 +10,8 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use hugs_coordinator::control::{ControlClient, ControlPlaneError, key, now_ms, sha256_file, zenoh_config};
 use hugs_schemas::{
-    ClaimReply, CommitReply, CommitRequest, HeartbeatReply, Job, JobDone, JobTicket, RunInfo, StageReady,
-    TicketKind,
+    ClaimReply, CommitReply, CommitRequest, HeartbeatReply, Job, JobDone, JobTicket, ReleaseReply,
+    ReleaseRequest, RunInfo, StageReady, TicketKind,
 };
 use iceoryx2::node::NodeView;
 use zenoh::Wait;
@@ -55,7 +55,32 @@ struct Held {
     deadline_ms: u64,
     lease_ms: u64,
     ticket: JobTicket,
+    /// In the stages now (false: held back until the job in flight is done, after a crash).
     dispatched: bool,
+    /// Stage crashes while this job was the only one in the stages.
+    solo_crashes: u32,
+    /// Whether a stage crashed while this job was in the stages at all.
+    suspect: bool,
+}
+
+/// A job in the stages alone while a stage crashed this many times is poison: the worker gives it
+/// back to the coordinator (charged to the job's lease limit) and goes on with other jobs.
+const MAX_SOLO_CRASHES: u32 = 3;
+
+/// Gives a lease back to the coordinator (best effort: if the release is lost the lease runs out).
+fn release(client: &ControlClient, cfg: &WorkerConfig, h: &Held, charged: bool, reason: &str) {
+    let req = ReleaseRequest {
+        worker_id: cfg.worker_id.clone(),
+        job_id: h.job.job_id.clone(),
+        lease_id: h.lease_id,
+        charged,
+        reason: reason.to_string(),
+    };
+    match client.release(req) {
+        Ok(ReleaseReply::Released) => tracing::warn!(job = h.job.job_id, charged, "job given back: {reason}"),
+        Ok(other) => tracing::warn!(job = h.job.job_id, "release not taken: {other:?}"),
+        Err(e) => tracing::warn!(job = h.job.job_id, "release failed ({e}); the lease will run out"),
+    }
 }
 
 fn spawn_stage(cfg: &WorkerConfig, info_json: &str, kind: StageKind, index: u32) -> anyhow::Result<Child> {
@@ -177,12 +202,17 @@ pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
     let mut next_claim = Instant::now();
     let mut last_contact = Instant::now();
     let mut redispatch = false;
+    // Jobs whose stages crashed here MAX_SOLO_CRASHES times: given back at once if offered again.
+    let mut poisoned: HashSet<String> = HashSet::new();
     let result = loop {
         if cfg.exit_with_parent && std::os::unix::process::parent_id() != parent {
             break Err(anyhow::anyhow!("the process that started this worker is gone"));
         }
         // Stages that died are restarted; their unfinished work is redone. More than 20 restarts
-        // without a commit in between end the worker.
+        // without a commit in between end the worker. Each crash is held against the jobs in the
+        // stages; with several there, only the oldest goes on and the others wait (below), so a
+        // job that crashes its stage every time is found alone and given back.
+        let mut crashed = false;
         for s in stages.iter_mut() {
             if let Some(status) = s.child.try_wait()? {
                 s.restarts += 1;
@@ -194,9 +224,23 @@ pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
                 s.child = spawn_stage(&cfg, &info_json, s.kind, s.index)?;
                 s.ready = false;
                 redispatch = true;
+                crashed = true;
+            }
+        }
+        if crashed {
+            let in_flight = held.values().filter(|h| h.dispatched).count();
+            for h in held.values_mut().filter(|h| h.dispatched) {
+                h.suspect = true;
+                if in_flight == 1 {
+                    h.solo_crashes += 1;
+                }
             }
         }
         if let Some(s) = stages.iter().find(|s| s.restarts > 20) {
+            // Not the jobs' fault as far as this worker can tell: give them back uncharged.
+            for h in held.values() {
+                release(&client, &cfg, h, false, "the worker's stages keep dying; it gives up");
+            }
             break Err(anyhow::anyhow!(
                 "stage {} {} keeps dying; the worker gives up",
                 s.kind.name(),
@@ -211,15 +255,54 @@ pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
         let all_ready = stages.iter().all(|s| s.ready);
         if all_ready && redispatch {
             redispatch = false;
-            for h in held.values_mut().filter(|h| h.dispatched) {
-                h.ticket.generation += 1;
-                tickets.send(h.ticket)?;
-                tracing::info!(
-                    job = h.job.job_id,
-                    generation = h.ticket.generation,
-                    "job dispatched again after a stage restart"
-                );
+            let in_flight: Vec<u64> = held.iter().filter(|(_, h)| h.dispatched).map(|(s, _)| *s).collect();
+            // The oldest goes on alone; the others are cancelled and wait for it.
+            for seq in in_flight.iter().skip(1) {
+                tickets.send(JobTicket::new(TicketKind::Cancel, *seq))?;
+                if let Some(h) = held.get_mut(seq) {
+                    h.dispatched = false;
+                    tracing::info!(job = h.job.job_id, "job held back until the one before it is done");
+                }
             }
+            if let Some(&seq) = in_flight.first() {
+                let poison = held.get(&seq).is_some_and(|h| h.solo_crashes >= MAX_SOLO_CRASHES);
+                if poison {
+                    tickets.send(JobTicket::new(TicketKind::Cancel, seq))?;
+                    if let Some(h) = held.remove(&seq) {
+                        let reason = format!(
+                            "a stage crashed {} times while this job was the only one in the stages",
+                            h.solo_crashes
+                        );
+                        tracing::error!(job = h.job.job_id, "poison job: {reason}; giving it back");
+                        release(&client, &cfg, &h, true, &reason);
+                        poisoned.insert(h.job.job_id.clone());
+                    }
+                } else if let Some(h) = held.get_mut(&seq) {
+                    h.ticket.generation += 1;
+                    tickets.send(h.ticket)?;
+                    tracing::info!(
+                        job = h.job.job_id,
+                        generation = h.ticket.generation,
+                        "job dispatched again after a stage restart"
+                    );
+                }
+            }
+        }
+        // Held-back jobs go in one at a time once nothing else is in the stages, under a new
+        // number (the stages have closed the old one).
+        if all_ready
+            && !redispatch
+            && !held.values().any(|h| h.dispatched)
+            && let Some(seq) = held.keys().next().copied()
+            && let Some(mut h) = held.remove(&seq)
+        {
+            let fresh = next_seq;
+            next_seq += 1;
+            h.ticket = ticket_for(&ctx, &h.job, fresh)?;
+            h.dispatched = true;
+            tickets.send(h.ticket)?;
+            tracing::info!(job = h.job.job_id, "held-back job dispatched");
+            held.insert(fresh, h);
         }
         // Shards the sink wrote: commit them.
         let mut reports = Vec::new();
@@ -264,9 +347,28 @@ pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
                 tickets.send(JobTicket::new(TicketKind::Cancel, seq))?;
             }
         }
-        // Claim while there is room.
-        if all_ready && !finished && held.len() < cfg.max_jobs && Instant::now() >= next_claim {
+        // Claim while there is room and no crash is being traced to its job.
+        if all_ready
+            && !finished
+            && held.len() < cfg.max_jobs
+            && !held.values().any(|h| h.suspect)
+            && Instant::now() >= next_claim
+        {
             match client.claim(&cfg.worker_id) {
+                Ok(ClaimReply::Job { job, lease_id, deadline_unix_ms }) if poisoned.contains(&job.job_id) => {
+                    last_contact = Instant::now();
+                    let h = Held {
+                        ticket: JobTicket::new(TicketKind::Cancel, 0),
+                        job,
+                        lease_id,
+                        deadline_ms: deadline_unix_ms,
+                        lease_ms: 0,
+                        dispatched: false,
+                        solo_crashes: MAX_SOLO_CRASHES,
+                        suspect: true,
+                    };
+                    release(&client, &cfg, &h, true, "its stages crashed on this job on this worker before");
+                }
                 Ok(ClaimReply::Job { job, lease_id, deadline_unix_ms }) => {
                     last_contact = Instant::now();
                     let seq = next_seq;
@@ -285,6 +387,8 @@ pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
                                     lease_ms,
                                     ticket,
                                     dispatched: true,
+                                    solo_crashes: 0,
+                                    suspect: false,
                                 },
                             );
                         }

@@ -205,10 +205,33 @@ pub struct OptimConfig {
     pub bimanual_pregrasp_fraction: Real,
     /// Pregrasp contact-distance target, metres.
     pub pregrasp_distance: Real,
-    /// Squeeze: the normal force (N) each active fingertip should press with. The squeeze joints
-    /// are q_grasp + Σ Jᵀ(F n) / kp with the hand's finger gain kp, so that the filter's position
-    /// actuators press with about this force once the object stops the fingers.
+    /// Squeeze: the normal force (N) each active fingertip presses with, on average. The squeeze
+    /// joints are q_grasp + Σ_k J_kᵀ f_k / kp with the hand's finger gain kp, so that the filter's
+    /// position actuators press with about the forces f_k once the object stops the fingers;
+    /// `squeeze_balance` says how the f_k are chosen.
     pub squeeze_force: Real,
+    /// How a single-hand squeeze's forces are chosen (see [`SqueezeBalance`]).
+    pub squeeze_balance: SqueezeBalance,
+    /// The same for a bimanual squeeze, solved over both hands' contacts together.
+    pub bimanual_squeeze_balance: SqueezeBalance,
+}
+
+/// How the squeeze's fingertip forces are chosen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SqueezeBalance {
+    /// Every active fingertip presses with `squeeze_force` along its pad normal, whether or not
+    /// those pushes cancel.
+    Equal,
+    /// Each fingertip presses along its pad normal with its share of a summed normal force of
+    /// `squeeze_force` per fingertip: the shares of the friction-cone forces (μ) whose net wrench
+    /// best matches carrying the object's weight (its mass from the scene). A thumb opposite four
+    /// fingers presses about as hard as the four together, so the squeeze does not push the object
+    /// away.
+    Balanced,
+    /// Those friction-cone forces themselves, normal and tangential parts: the fingers already
+    /// carry the object's weight as the table falls away during the lift.
+    Lift,
 }
 
 impl Default for OptimConfig {
@@ -236,6 +259,8 @@ impl Default for OptimConfig {
             bimanual_pregrasp_fraction: 0.2,
             pregrasp_distance: 0.01,
             squeeze_force: 6.0,
+            squeeze_balance: SqueezeBalance::Balanced,
+            bimanual_squeeze_balance: SqueezeBalance::Lift,
         }
     }
 }

@@ -290,3 +290,22 @@ impl ForceClosure {
         }
     }
 }
+
+/// The squeeze forces (N) of `contacts` (positions normalized as for Φ): the friction-cone forces
+/// (μ) with summed normal force at least `total_normal` whose net wrench on the object best
+/// matches lifting its weight (`weight` N upward through the centre of mass; 0 for a pure grip),
+/// the smallest such forces (the ε‖f‖² term). `None` when the solve fails.
+pub fn squeeze_forces(
+    contacts: &[FcContact],
+    mu: Real,
+    regularization: Real,
+    total_normal: Real,
+    weight: Real,
+) -> Option<Vec<Vector3<Real>>> {
+    let params = FcParams { mu, gamma: total_normal, beta: 1.0, regularization };
+    let mut w = Vector6::zeros();
+    w[2] = weight;
+    let eval = ForceClosure::new(params, vec![w]).solve(contacts, None);
+    let sol = eval.solutions.into_iter().next()?;
+    (eval.failed == 0 && sol.forces.iter().all(|f| f.iter().all(|v| v.is_finite()))).then_some(sol.forces)
+}

@@ -21,6 +21,8 @@ pub struct SceneGeometry {
     pub com: Vector3<Real>,
     /// Half-diagonal of the posed bounding box, metres.
     pub half_diagonal: Real,
+    /// The object's mass (the scene's, from the density rule), kg.
+    pub mass: Real,
     /// Convex hull of the posed mesh.
     pub hull: Hull,
     /// Area-uniform surface points (seeded by the scene id).
@@ -73,6 +75,7 @@ impl SceneGeometry {
             mesh: world,
             com,
             half_diagonal: scene.half_diagonal,
+            mass: scene.mass,
             hull,
             points,
             sdf,

@@ -18,13 +18,13 @@ pub mod init;
 pub mod io;
 mod optimizer;
 
-pub use config::{InitParams, OptimConfig, Rates, Stage, Thresholds, Weights};
+pub use config::{InitParams, OptimConfig, Rates, SqueezeBalance, Stage, Thresholds, Weights};
 pub use fc::{FcContact, FcEval, FcParams, ForceClosure, pure_forces};
 pub use geometry::{GridParams, SceneGeometry, stable_hash};
 pub use io::{GraspFileError, GraspFileMeta, ShardSummary, inspect_grasps, read_grasps, write_grasps};
 pub use optimizer::{
     Attempt, AttemptKey, Energy, Hands, Quality, Slot, Terms, measure, optimize_attempt,
-    optimize_attempt_from,
+    optimize_attempt_from, squeeze_row,
 };
 
 /// Scalar type.

@@ -9,7 +9,7 @@ use nalgebra::{Isometry3, Matrix3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::config::{OptimConfig, Stage};
+use crate::config::{OptimConfig, SqueezeBalance, Stage};
 use crate::fc::{FcContact, FcEval, ForceClosure, pure_forces};
 use crate::geometry::{SceneGeometry, stable_hash};
 use crate::init::{HandPlacement, given_initial, sample_initial};
@@ -603,29 +603,123 @@ fn quality(terms: &Terms, slots: &[Slot<'_>], geo: &SceneGeometry) -> Quality {
     q
 }
 
-/// Squeeze joints of a slot at its grasp (after an evaluation there): q + Σ_k J_kᵀ (F n_k) / kp
-/// over the active fingertips k, the joint offsets at which the hand's position actuators (gain
-/// kp) push each fingertip into the object with force F along its inward normal n_k, made
-/// feasible. Locked joints stay.
-fn squeeze(slot: &Slot<'_>, force: Real) -> Vec<Real> {
-    let hand = slot.hand;
-    let model = hand.model();
-    let contacts: Vec<_> = slot.contacts.iter().map(|&k| hand.fingertips()[k].clone()).collect();
-    let mut frames = hugs_hand::ContactFrames::new(contacts.len(), model.dof());
-    model.contact_frames(slot.state(), &contacts, &mut frames);
-    let kp = hand.finger_kp();
-    let mut q = slot.q.clone();
-    for k in 0..contacts.len() {
-        let f = frames.normals[k] * force;
-        let tau = frames.point_jacobians[k].transpose() * f;
-        for (j, t) in tau.iter().enumerate() {
-            if !hand.locked_joints().contains(&j) {
-                q[j] += t / kp;
+/// Squeeze joints of every slot at its grasp (its kinematic state up to date): q + Σ_k J_kᵀ f_k /
+/// kp over the slot's active fingertips k, the joint offsets at which the hand's position
+/// actuators (gain kp) push fingertip k into the object with force f_k, made feasible. Locked
+/// joints stay. The forces follow the config's [`SqueezeBalance`] (bimanual: its own setting):
+/// F = `squeeze_force` along each pad normal, or from the friction-cone forces with a summed
+/// normal force of F per fingertip that best carry the object's weight, solved over all hands'
+/// contacts together (their normal shares along the pad normals, or the forces themselves).
+/// Where that solve fails the equal forces are used.
+fn squeezes(slots: &[Slot<'_>], geo: &SceneGeometry, config: &OptimConfig) -> Vec<Vec<Real>> {
+    let force = config.squeeze_force;
+    let balance = if slots.len() == 2 { config.bimanual_squeeze_balance } else { config.squeeze_balance };
+    let frames: Vec<(Vec<hugs_hand::ContactPoint>, hugs_hand::ContactFrames)> = slots
+        .iter()
+        .map(|slot| {
+            let hand = slot.hand;
+            let contacts: Vec<_> = slot.contacts.iter().map(|&k| hand.fingertips()[k].clone()).collect();
+            let mut f = hugs_hand::ContactFrames::new(contacts.len(), hand.model().dof());
+            hand.model().contact_frames(slot.state(), &contacts, &mut f);
+            (contacts, f)
+        })
+        .collect();
+    let pads: Vec<Vector3<Real>> = frames.iter().flat_map(|(c, f)| f.normals[..c.len()].to_vec()).collect();
+    let fcc: Vec<FcContact> = frames
+        .iter()
+        .flat_map(|(c, f)| f.points[..c.len()].iter().map(|p| p.coords))
+        .map(|x| {
+            let (_, g, _) = geo.sdf(&x);
+            FcContact { p: (x - geo.com) / geo.half_diagonal, n: -g / g.norm().max(1e-12) }
+        })
+        .collect();
+    let equal = || pads.iter().map(|n| n * force).collect::<Vec<_>>();
+    let all: Vec<Vector3<Real>> = match balance {
+        SqueezeBalance::Equal => equal(),
+        SqueezeBalance::Balanced | SqueezeBalance::Lift => {
+            let total = force * fcc.len() as Real;
+            let weight = geo.mass * GRAVITY;
+            match crate::fc::squeeze_forces(&fcc, config.fc.mu, config.fc.regularization, total, weight) {
+                Some(f) if balance == SqueezeBalance::Lift => f,
+                Some(f) => {
+                    f.iter().zip(&fcc).zip(&pads).map(|((f, c), pad)| pad * c.n.dot(f).max(0.0)).collect()
+                }
+                None => equal(),
             }
         }
+    };
+    let mut it = all.into_iter();
+    let forces: Vec<Vec<Vector3<Real>>> =
+        frames.iter().map(|(c, _)| it.by_ref().take(c.len()).collect()).collect();
+    slots
+        .iter()
+        .zip(frames.iter().zip(&forces))
+        .map(|(slot, ((contacts, frames), forces))| {
+            let hand = slot.hand;
+            let kp = hand.finger_kp();
+            let mut q = slot.q.clone();
+            for (k, f) in forces.iter().enumerate().take(contacts.len()) {
+                let tau = frames.point_jacobians[k].transpose() * f;
+                for (j, t) in tau.iter().enumerate() {
+                    if !hand.locked_joints().contains(&j) {
+                        q[j] += t / kp;
+                    }
+                }
+            }
+            hand.project_feasible(&mut q);
+            q
+        })
+        .collect()
+}
+
+/// Standard gravity, m/s² (MuJoCo's default).
+const GRAVITY: Real = 9.81;
+
+/// Recomputes a row's squeeze joints from its grasp with `config`'s squeeze settings (the same
+/// function [`optimize_attempt`] uses), for comparing squeeze settings on the same grasps.
+pub fn squeeze_row(
+    hands: Hands<'_>,
+    mode: ContactMode,
+    geo: &SceneGeometry,
+    config: &OptimConfig,
+    row: &mut GraspRow,
+) -> Result<(), OptimError> {
+    let list = hands.list();
+    let poses: Vec<&mut HandPose> = match (list.len(), row.right.as_mut(), row.left.as_mut()) {
+        (2, Some(r), Some(l)) => vec![r, l],
+        (1, Some(r), None) | (1, None, Some(r)) => vec![r],
+        _ => {
+            return Err(OptimError::Input(format!(
+                "the row's hands do not match the {} hand(s) given",
+                list.len()
+            )));
+        }
+    };
+    let mut slots: Vec<Slot<'_>> = list
+        .iter()
+        .zip(&poses)
+        .map(|(h, p)| {
+            let w = p.grasp_wrist;
+            let rot = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w[3], w[4], w[5], w[6]));
+            let base = Isometry3::from_parts(nalgebra::Translation3::new(w[0], w[1], w[2]), rot);
+            Slot::new(h, mode, base, p.grasp_qpos.clone())
+        })
+        .collect();
+    for s in slots.iter_mut() {
+        if s.q.len() != s.hand.model().dof() {
+            return Err(OptimError::Input(format!(
+                "{} joints for {}'s {}",
+                s.q.len(),
+                s.hand.name(),
+                s.hand.model().dof()
+            )));
+        }
+        s.hand.model().forward(&s.base, &s.q, &mut s.state);
     }
-    hand.project_feasible(&mut q);
-    q
+    for (p, q) in poses.into_iter().zip(squeezes(&slots, geo, config)) {
+        p.squeeze_qpos = q;
+    }
+    Ok(())
 }
 
 /// Runs one attempt: heuristic initialization, optimization, pregrasp/grasp/squeeze.
@@ -760,10 +854,9 @@ pub fn optimize_attempt_from(
     let converged =
         config.thresholds.met(quality.fc_residual, quality.max_penetration, quality.max_contact_distance);
     let mut poses = Vec::new();
-    for (i, s) in slots.iter().enumerate() {
+    for (i, (_, sq)) in slots.iter().zip(squeezes(&slots, geo, config)).enumerate() {
         let (pb, pq) = &pregrasp[i];
         let (gb, gq) = &grasp[i];
-        let sq = squeeze(s, config.squeeze_force);
         poses.push(HandPose {
             pregrasp_wrist: wrist7(pb),
             grasp_wrist: wrist7(gb),

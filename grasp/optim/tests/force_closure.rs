@@ -231,3 +231,37 @@ fn qp_optimum_matches_an_independent_projected_gradient_solve() {
         );
     }
 }
+
+#[test]
+fn squeeze_forces_cancel_a_thumb_against_two_fingers_and_carry_the_weight() {
+    // A thumb on the +x face pressing −x, two fingers on the −x face pressing +x, a box of
+    // half-diagonal 1 (normalized positions); the ε‖f‖² term leaves a few mN unbalanced. Equal pushes would leave a net force of one finger's
+    // push toward +x; the balanced squeeze gives the thumb as much as both fingers together.
+    let contacts = [
+        c([0.5, 0.0, 0.0], [-1.0, 0.0, 0.0]),
+        c([-0.5, 0.3, 0.0], [1.0, 0.0, 0.0]),
+        c([-0.5, -0.3, 0.0], [1.0, 0.0, 0.0]),
+    ];
+    for weight in [0.0, 3.0] {
+        let f = hugs_optim::fc::squeeze_forces(&contacts, 0.6, 1e-3, 18.0, weight).expect("solved");
+        let net: Vector3<f64> = f.iter().sum();
+        assert!(
+            (net - Vector3::new(0.0, 0.0, weight)).norm() < 1e-2,
+            "net force {net:?} for weight {weight}"
+        );
+        let torque: Vector3<f64> = contacts.iter().zip(&f).map(|(c, f)| c.p.cross(f)).sum();
+        assert!(torque.norm() < 1e-2, "net torque {torque:?}");
+        let normal: Vec<f64> = contacts.iter().zip(&f).map(|(c, f)| c.n.dot(f)).collect();
+        assert!((normal.iter().sum::<f64>() - 18.0).abs() < 1e-2, "summed normal force {normal:?}");
+        assert!((normal[0] - 9.0).abs() < 1e-2 && (normal[1] - 4.5).abs() < 1e-2, "shares {normal:?}");
+        for (c, f) in contacts.iter().zip(&f) {
+            let fn_ = c.n.dot(f);
+            assert!((f - c.n * fn_).norm() <= 0.6 * fn_ + 1e-6, "{f:?} outside the friction cone");
+        }
+    }
+    // Two contacts on the same side cannot carry anything: the solve still answers, with a net
+    // force it could not cancel.
+    let same = [c([0.5, 0.0, 0.0], [-1.0, 0.0, 0.0]), c([0.5, 0.2, 0.0], [-1.0, 0.0, 0.0])];
+    let f = hugs_optim::fc::squeeze_forces(&same, 0.6, 1e-3, 12.0, 0.0).expect("solved");
+    assert!(f.iter().sum::<Vector3<f64>>().norm() > 10.0);
+}

@@ -4,8 +4,14 @@
 //! ```text
 //! cargo run --release -p hugs-sim --example quality -- [--hand shadow|leap] [--objects N]
 //!     [--attempts K] [--seed S] [--modes single-two,single-three,single-full,both-full]
-//!     [--squeeze-force N] [--optim-config optimizer.toml]
+//!     [--squeeze-force N] [--squeeze default|equal|balanced|lift[:N][,...]]
+//!     [--optim-config optimizer.toml]
 //! ```
+//!
+//! With several `--squeeze` values (a balance for single-hand and bimanual squeezes alike, or
+//! `default` for the config's two, optionally `:force` in N) every grasp is lift-tested once per
+//! value, its squeeze recomputed (`hugs_optim::squeeze_row`): a paired comparison on the same
+//! grasps, one table per value.
 //!
 //! Every built-in object (its most probable stable pose) is optimized `K` times per mode at each
 //! scale the mode is meant for, and every attempt is lift-tested, converged or not. Prints a
@@ -17,7 +23,9 @@ use std::sync::Mutex;
 use std::time::Instant;
 
 use hugs_hand::Hand;
-use hugs_optim::{AttemptKey, Energy, Hands, OptimConfig, SceneGeometry, optimize_attempt};
+use hugs_optim::{
+    AttemptKey, Energy, Hands, OptimConfig, SceneGeometry, SqueezeBalance, optimize_attempt, squeeze_row,
+};
 use hugs_scene::PreparedObject;
 use hugs_schemas::ContactMode;
 use hugs_sim::{DecompositionParams, LiftScene, SimConfig, SimHands, convex_pieces};
@@ -95,6 +103,25 @@ fn main() {
             .expect("optimizer config TOML")
     };
     optim.squeeze_force = arg(&args, "--squeeze-force", optim.squeeze_force);
+    let variants: Vec<(String, OptimConfig)> = arg(&args, "--squeeze", "default".to_string())
+        .split(',')
+        .map(|v| {
+            let (b, f) = v.split_once(':').unwrap_or((v, ""));
+            let mut config = optim.clone();
+            if b != "default" {
+                let balance: SqueezeBalance =
+                    toml::Value::String(b.to_string()).try_into().unwrap_or_else(|_| {
+                        panic!("--squeeze: unknown balance {b} (default, equal, balanced, lift)")
+                    });
+                config.squeeze_balance = balance;
+                config.bimanual_squeeze_balance = balance;
+            }
+            if !f.is_empty() {
+                config.squeeze_force = f.parse().unwrap_or_else(|_| panic!("--squeeze: bad force {f}"));
+            }
+            (v.to_string(), config)
+        })
+        .collect();
     let sim = SimConfig::default();
     let objects: Vec<_> = hugs_scene::builtin_objects().into_iter().take(n_objects).collect();
     let t0 = Instant::now();
@@ -110,7 +137,7 @@ fn main() {
             tasks.push((o, s));
         }
     }
-    let table: Mutex<BTreeMap<(ContactMode, u64), Cell>> = Mutex::new(BTreeMap::new());
+    let table: Mutex<BTreeMap<(usize, ContactMode, u64), Cell>> = Mutex::new(BTreeMap::new());
     let sim_seconds = Mutex::new(0.0f64);
     tasks.par_iter().for_each(|&(o, s)| {
         let obj = &objects[o];
@@ -129,56 +156,71 @@ fn main() {
             };
             let lift = LiftScene::build(sim_hands, &scene, &pieces, &sim).expect("lift scene");
             let mut data = lift.new_data();
-            let mut cell = Cell::default();
+            let mut cells = vec![Cell::default(); variants.len()];
             for attempt in 0..attempts {
                 let key = AttemptKey { run_seed: seed, scene_id: scene.scene_id.clone(), attempt };
                 let a = optimize_attempt(hands, mode, &geo, &optim, &key, &mut energy).expect("attempt");
-                let ts = Instant::now();
-                let outcome = lift.run(&mut data, &a.row);
-                *sim_seconds.lock().expect("lock") += ts.elapsed().as_secs_f64();
-                cell.attempts += 1;
-                cell.converged += usize::from(a.converged);
-                cell.success += usize::from(outcome.success);
-                cell.success_converged += usize::from(outcome.success && a.converged);
-                if let Some(f) = outcome.failure {
-                    *cell.reasons.entry(f.name()).or_default() += 1;
+                for (cell, (_, config)) in cells.iter_mut().zip(&variants) {
+                    let mut row = a.row.clone();
+                    if *config != optim {
+                        squeeze_row(hands, mode, &geo, config, &mut row).expect("squeeze");
+                    }
+                    let ts = Instant::now();
+                    let outcome = lift.run(&mut data, &row);
+                    *sim_seconds.lock().expect("lock") += ts.elapsed().as_secs_f64();
+                    cell.attempts += 1;
+                    cell.converged += usize::from(a.converged);
+                    cell.success += usize::from(outcome.success);
+                    cell.success_converged += usize::from(outcome.success && a.converged);
+                    if let Some(f) = outcome.failure {
+                        *cell.reasons.entry(f.name()).or_default() += 1;
+                    }
                 }
             }
             let mut t = table.lock().expect("lock");
-            let c = t.entry((mode, (s * 1000.0).round() as u64)).or_default();
-            c.attempts += cell.attempts;
-            c.converged += cell.converged;
-            c.success += cell.success;
-            c.success_converged += cell.success_converged;
-            for (k, v) in cell.reasons {
-                *c.reasons.entry(k).or_default() += v;
+            for (b, cell) in cells.into_iter().enumerate() {
+                let c = t.entry((b, mode, (s * 1000.0).round() as u64)).or_default();
+                c.attempts += cell.attempts;
+                c.converged += cell.converged;
+                c.success += cell.success;
+                c.success_converged += cell.success_converged;
+                for (k, v) in cell.reasons {
+                    *c.reasons.entry(k).or_default() += v;
+                }
             }
         }
     });
     let table = table.into_inner().expect("lock");
-    println!(
-        "{family}, {} built-in objects (stable pose 0), {attempts} attempts per object, mode and scale, seed {seed}, squeeze force {} N\n",
-        objects.len(),
-        optim.squeeze_force
-    );
-    println!(
-        "| mode | half-diagonal | attempts | optimizer converged | lift success (all) | lift success (converged) | failures |"
-    );
-    println!("| --- | --- | --- | --- | --- | --- | --- |");
-    let mut totals: BTreeMap<ContactMode, Cell> = BTreeMap::new();
-    for ((mode, mm), c) in &table {
-        println!("{}", row(&mode.to_string(), &format!("{mm} mm"), c, false));
-        let t = totals.entry(*mode).or_default();
-        t.attempts += c.attempts;
-        t.converged += c.converged;
-        t.success += c.success;
-        t.success_converged += c.success_converged;
-        for (k, v) in &c.reasons {
-            *t.reasons.entry(k).or_default() += v;
+    for (b, (name, config)) in variants.iter().enumerate() {
+        println!(
+            "{family}, {} built-in objects (stable pose 0), {attempts} attempts per object, mode and scale, seed {seed}, squeeze {name}: force {} N, balance {:?} (bimanual {:?})\n",
+            objects.len(),
+            config.squeeze_force,
+            config.squeeze_balance,
+            config.bimanual_squeeze_balance,
+        );
+        println!(
+            "| mode | half-diagonal | attempts | optimizer converged | lift success (all) | lift success (converged) | failures |"
+        );
+        println!("| --- | --- | --- | --- | --- | --- | --- |");
+        let mut totals: BTreeMap<ContactMode, Cell> = BTreeMap::new();
+        for ((_, mode, mm), c) in
+            table.range((b, ContactMode::SingleTwo, 0)..(b + 1, ContactMode::SingleTwo, 0))
+        {
+            println!("{}", row(&mode.to_string(), &format!("{mm} mm"), c, false));
+            let t = totals.entry(*mode).or_default();
+            t.attempts += c.attempts;
+            t.converged += c.converged;
+            t.success += c.success;
+            t.success_converged += c.success_converged;
+            for (k, v) in &c.reasons {
+                *t.reasons.entry(k).or_default() += v;
+            }
         }
-    }
-    for (mode, c) in &totals {
-        println!("{}", row(&format!("**{mode}**"), "all", c, true));
+        for (mode, c) in &totals {
+            println!("{}", row(&format!("**{mode}**"), "all", c, true));
+        }
+        println!();
     }
     println!(
         "\n{:.0} s wall on {} threads; lift tests took {:.0} s of thread time",
