@@ -368,6 +368,8 @@ pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
                         suspect: true,
                     };
                     release(&client, &cfg, &h, true, "its stages crashed on this job on this worker before");
+                    // Let another worker take it first.
+                    next_claim = Instant::now() + Duration::from_secs(2);
                 }
                 Ok(ClaimReply::Job { job, lease_id, deadline_unix_ms }) => {
                     last_contact = Instant::now();
