@@ -67,19 +67,27 @@ struct Held {
 /// back to the coordinator (charged to the job's lease limit) and goes on with other jobs.
 const MAX_SOLO_CRASHES: u32 = 3;
 
-/// Gives a lease back to the coordinator (best effort: if the release is lost the lease runs out).
-fn release(client: &ControlClient, cfg: &WorkerConfig, h: &Held, charged: bool, reason: &str) {
+/// Gives the lease `lease_id` of `job_id` back to the coordinator (best effort: if the release is
+/// lost the lease runs out).
+fn release(
+    client: &ControlClient,
+    cfg: &WorkerConfig,
+    job_id: &str,
+    lease_id: u64,
+    charged: bool,
+    reason: &str,
+) {
     let req = ReleaseRequest {
         worker_id: cfg.worker_id.clone(),
-        job_id: h.job.job_id.clone(),
-        lease_id: h.lease_id,
+        job_id: job_id.to_string(),
+        lease_id,
         charged,
         reason: reason.to_string(),
     };
     match client.release(req) {
-        Ok(ReleaseReply::Released) => tracing::warn!(job = h.job.job_id, charged, "job given back: {reason}"),
-        Ok(other) => tracing::warn!(job = h.job.job_id, "release not taken: {other:?}"),
-        Err(e) => tracing::warn!(job = h.job.job_id, "release failed ({e}); the lease will run out"),
+        Ok(ReleaseReply::Released) => tracing::warn!(job = job_id, charged, "job given back: {reason}"),
+        Ok(other) => tracing::warn!(job = job_id, "release not taken: {other:?}"),
+        Err(e) => tracing::warn!(job = job_id, "release failed ({e}); the lease will run out"),
     }
 }
 
@@ -239,7 +247,14 @@ pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
         if let Some(s) = stages.iter().find(|s| s.restarts > 20) {
             // Not the jobs' fault as far as this worker can tell: give them back uncharged.
             for h in held.values() {
-                release(&client, &cfg, h, false, "the worker's stages keep dying; it gives up");
+                release(
+                    &client,
+                    &cfg,
+                    &h.job.job_id,
+                    h.lease_id,
+                    false,
+                    "the worker's stages keep dying; it gives up",
+                );
             }
             break Err(anyhow::anyhow!(
                 "stage {} {} keeps dying; the worker gives up",
@@ -274,7 +289,7 @@ pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
                             h.solo_crashes
                         );
                         tracing::error!(job = h.job.job_id, "poison job: {reason}; giving it back");
-                        release(&client, &cfg, &h, true, &reason);
+                        release(&client, &cfg, &h.job.job_id, h.lease_id, true, &reason);
                         poisoned.insert(h.job.job_id.clone());
                     }
                 } else if let Some(h) = held.get_mut(&seq) {
@@ -355,19 +370,10 @@ pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
             && Instant::now() >= next_claim
         {
             match client.claim(&cfg.worker_id) {
-                Ok(ClaimReply::Job { job, lease_id, deadline_unix_ms }) if poisoned.contains(&job.job_id) => {
+                Ok(ClaimReply::Job { job, lease_id, .. }) if poisoned.contains(&job.job_id) => {
                     last_contact = Instant::now();
-                    let h = Held {
-                        ticket: JobTicket::new(TicketKind::Cancel, 0),
-                        job,
-                        lease_id,
-                        deadline_ms: deadline_unix_ms,
-                        lease_ms: 0,
-                        dispatched: false,
-                        solo_crashes: MAX_SOLO_CRASHES,
-                        suspect: true,
-                    };
-                    release(&client, &cfg, &h, true, "its stages crashed on this job on this worker before");
+                    let reason = "its stages crashed on this job on this worker before";
+                    release(&client, &cfg, &job.job_id, lease_id, true, reason);
                     // Let another worker take it first.
                     next_claim = Instant::now() + Duration::from_secs(2);
                 }

@@ -471,6 +471,12 @@ pub struct Attempt {
     pub initial_energy: Real,
 }
 
+/// The base pose of a row's 7-vector (x, y, z, qw, qx, qy, qz): the inverse of [`wrist7`].
+fn wrist_pose(w: &[Real; 7]) -> Isometry3<Real> {
+    let rot = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w[3], w[4], w[5], w[6]));
+    Isometry3::from_parts(nalgebra::Translation3::new(w[0], w[1], w[2]), rot)
+}
+
 fn wrist7(b: &Isometry3<Real>) -> [Real; 7] {
     let t = b.translation.vector;
     let q = b.rotation.quaternion();
@@ -625,18 +631,18 @@ fn squeezes(slots: &[Slot<'_>], geo: &SceneGeometry, config: &OptimConfig) -> Ve
         })
         .collect();
     let pads: Vec<Vector3<Real>> = frames.iter().flat_map(|(c, f)| f.normals[..c.len()].to_vec()).collect();
-    let fcc: Vec<FcContact> = frames
-        .iter()
-        .flat_map(|(c, f)| f.points[..c.len()].iter().map(|p| p.coords))
-        .map(|x| {
-            let (_, g, _) = geo.sdf(&x);
-            FcContact { p: (x - geo.com) / geo.half_diagonal, n: -g / g.norm().max(1e-12) }
-        })
-        .collect();
     let equal = || pads.iter().map(|n| n * force).collect::<Vec<_>>();
     let all: Vec<Vector3<Real>> = match balance {
         SqueezeBalance::Equal => equal(),
         SqueezeBalance::Balanced | SqueezeBalance::Lift => {
+            let fcc: Vec<FcContact> = frames
+                .iter()
+                .flat_map(|(c, f)| f.points[..c.len()].iter().map(|p| p.coords))
+                .map(|x| {
+                    let (_, g, _) = geo.sdf(&x);
+                    FcContact { p: (x - geo.com) / geo.half_diagonal, n: -g / g.norm().max(1e-12) }
+                })
+                .collect();
             let total = force * fcc.len() as Real;
             let weight = geo.mass * GRAVITY;
             match crate::fc::squeeze_forces(&fcc, config.fc.mu, config.fc.regularization, total, weight) {
@@ -654,11 +660,11 @@ fn squeezes(slots: &[Slot<'_>], geo: &SceneGeometry, config: &OptimConfig) -> Ve
     slots
         .iter()
         .zip(frames.iter().zip(&forces))
-        .map(|(slot, ((contacts, frames), forces))| {
+        .map(|(slot, ((_, frames), forces))| {
             let hand = slot.hand;
             let kp = hand.finger_kp();
             let mut q = slot.q.clone();
-            for (k, f) in forces.iter().enumerate().take(contacts.len()) {
+            for (k, f) in forces.iter().enumerate() {
                 let tau = frames.point_jacobians[k].transpose() * f;
                 for (j, t) in tau.iter().enumerate() {
                     if !hand.locked_joints().contains(&j) {
@@ -698,12 +704,7 @@ pub fn squeeze_row(
     let mut slots: Vec<Slot<'_>> = list
         .iter()
         .zip(&poses)
-        .map(|(h, p)| {
-            let w = p.grasp_wrist;
-            let rot = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w[3], w[4], w[5], w[6]));
-            let base = Isometry3::from_parts(nalgebra::Translation3::new(w[0], w[1], w[2]), rot);
-            Slot::new(h, mode, base, p.grasp_qpos.clone())
-        })
+        .map(|(h, p)| Slot::new(h, mode, wrist_pose(&p.grasp_wrist), p.grasp_qpos.clone()))
         .collect();
     for s in slots.iter_mut() {
         if s.q.len() != s.hand.model().dof() {
