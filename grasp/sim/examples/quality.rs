@@ -5,13 +5,17 @@
 //! cargo run --release -p hugs-sim --example quality -- [--hand shadow|leap] [--objects N]
 //!     [--attempts K] [--seed S] [--modes single-two,single-three,single-full,both-full]
 //!     [--squeeze-force N] [--squeeze default|equal|balanced|lift[:N][,...]]
-//!     [--optim-config optimizer.toml]
+//!     [--optim-config optimizer.toml] [--sim '<SimConfig TOML>|<SimConfig TOML>|...']
 //! ```
 //!
 //! With several `--squeeze` values (a balance for single-hand and bimanual squeezes alike, or
 //! `default` for the config's two, optionally `:force` in N) every grasp is lift-tested once per
 //! value, its squeeze recomputed (`hugs_optim::squeeze_row`): a paired comparison on the same
-//! grasps, one table per value.
+//! grasps, one table per value. Likewise several `--sim` settings (`|` between settings, `;`
+//! between the fields of one, `default` for the defaults) lift-test every grasp once per setting,
+//! each in its own compiled scene; every table then says how many verdicts differ from the first
+//! setting's and how fast the lift tests ran:
+//! `--sim 'default|solver_tolerance = 1e-5'`.
 //!
 //! Every built-in object (its most probable stable pose) is optimized `K` times per mode at each
 //! scale the mode is meant for, and every attempt is lift-tested, converged or not. Prints a
@@ -49,6 +53,24 @@ struct Cell {
     success: usize,
     success_converged: usize,
     reasons: BTreeMap<&'static str, usize>,
+    /// Attempts whose verdict (success or failure reason) differs from the first variant's.
+    changed: usize,
+    /// Thread time of the lift tests, s.
+    sim_seconds: f64,
+}
+
+impl Cell {
+    fn add(&mut self, c: &Cell) {
+        self.attempts += c.attempts;
+        self.converged += c.converged;
+        self.success += c.success;
+        self.success_converged += c.success_converged;
+        for (k, v) in &c.reasons {
+            *self.reasons.entry(k).or_default() += v;
+        }
+        self.changed += c.changed;
+        self.sim_seconds += c.sim_seconds;
+    }
 }
 
 fn arg<T: std::str::FromStr>(args: &[String], name: &str, default: T) -> T {
@@ -103,7 +125,7 @@ fn main() {
             .expect("optimizer config TOML")
     };
     optim.squeeze_force = arg(&args, "--squeeze-force", optim.squeeze_force);
-    let variants: Vec<(String, OptimConfig)> = arg(&args, "--squeeze", "default".to_string())
+    let squeezes: Vec<(String, OptimConfig)> = arg(&args, "--squeeze", "default".to_string())
         .split(',')
         .map(|v| {
             let (b, f) = v.split_once(':').unwrap_or((v, ""));
@@ -122,7 +144,23 @@ fn main() {
             (v.to_string(), config)
         })
         .collect();
-    let sim = SimConfig::default();
+    let sims: Vec<(String, SimConfig)> = arg(&args, "--sim", "default".to_string())
+        .split('|')
+        .map(|v| {
+            let v = v.trim();
+            let config = if v == "default" {
+                SimConfig::default()
+            } else {
+                toml::from_str(&v.replace(';', "\n")).unwrap_or_else(|e| panic!("--sim {v}: {e}"))
+            };
+            (v.to_string(), config)
+        })
+        .collect();
+    // Every (squeeze, sim) pair is a variant.
+    let variants: Vec<(String, &OptimConfig, &SimConfig)> = squeezes
+        .iter()
+        .flat_map(|(sq, o)| sims.iter().map(move |(si, c)| (format!("squeeze {sq}, sim {si}"), o, c)))
+        .collect();
     let objects: Vec<_> = hugs_scene::builtin_objects().into_iter().take(n_objects).collect();
     let t0 = Instant::now();
 
@@ -138,7 +176,6 @@ fn main() {
         }
     }
     let table: Mutex<BTreeMap<(usize, ContactMode, u64), Cell>> = Mutex::new(BTreeMap::new());
-    let sim_seconds = Mutex::new(0.0f64);
     tasks.par_iter().for_each(|&(o, s)| {
         let obj = &objects[o];
         let prepared = PreparedObject::new(&obj.id, format!("{}.obj", obj.id).into(), obj.mesh.clone(), 6)
@@ -154,20 +191,27 @@ fn main() {
             } else {
                 (Hands::Single(&right), SimHands::Single(&right))
             };
-            let lift = LiftScene::build(sim_hands, &scene, &pieces, &sim).expect("lift scene");
-            let mut data = lift.new_data();
+            let lifts: Vec<LiftScene> = sims
+                .iter()
+                .map(|(_, c)| LiftScene::build(sim_hands, &scene, &pieces, c).expect("lift scene"))
+                .collect();
+            let mut datas: Vec<_> = lifts.iter().map(LiftScene::new_data).collect();
             let mut cells = vec![Cell::default(); variants.len()];
             for attempt in 0..attempts {
                 let key = AttemptKey { run_seed: seed, scene_id: scene.scene_id.clone(), attempt };
                 let a = optimize_attempt(hands, mode, &geo, &optim, &key, &mut energy).expect("attempt");
-                for (cell, (_, config)) in cells.iter_mut().zip(&variants) {
+                let mut first = None;
+                for (v, (cell, (_, config, _))) in cells.iter_mut().zip(&variants).enumerate() {
                     let mut row = a.row.clone();
-                    if *config != optim {
+                    if **config != optim {
                         squeeze_row(hands, mode, &geo, config, &mut row).expect("squeeze");
                     }
+                    let k = v % sims.len();
                     let ts = Instant::now();
-                    let outcome = lift.run(&mut data, &row);
-                    *sim_seconds.lock().expect("lock") += ts.elapsed().as_secs_f64();
+                    let outcome = lifts[k].run(&mut datas[k], &row);
+                    cell.sim_seconds += ts.elapsed().as_secs_f64();
+                    let verdict = (outcome.success, outcome.failure);
+                    cell.changed += usize::from(*first.get_or_insert(verdict) != verdict);
                     cell.attempts += 1;
                     cell.converged += usize::from(a.converged);
                     cell.success += usize::from(outcome.success);
@@ -179,21 +223,14 @@ fn main() {
             }
             let mut t = table.lock().expect("lock");
             for (b, cell) in cells.into_iter().enumerate() {
-                let c = t.entry((b, mode, (s * 1000.0).round() as u64)).or_default();
-                c.attempts += cell.attempts;
-                c.converged += cell.converged;
-                c.success += cell.success;
-                c.success_converged += cell.success_converged;
-                for (k, v) in cell.reasons {
-                    *c.reasons.entry(k).or_default() += v;
-                }
+                t.entry((b, mode, (s * 1000.0).round() as u64)).or_default().add(&cell);
             }
         }
     });
     let table = table.into_inner().expect("lock");
-    for (b, (name, config)) in variants.iter().enumerate() {
+    for (b, (name, config, _)) in variants.iter().enumerate() {
         println!(
-            "{family}, {} built-in objects (stable pose 0), {attempts} attempts per object, mode and scale, seed {seed}, squeeze {name}: force {} N, balance {:?} (bimanual {:?})\n",
+            "{family}, {} built-in objects (stable pose 0), {attempts} attempts per object, mode and scale, seed {seed}, {name}: squeeze force {} N, balance {:?} (bimanual {:?})\n",
             objects.len(),
             config.squeeze_force,
             config.squeeze_balance,
@@ -208,24 +245,29 @@ fn main() {
             table.range((b, ContactMode::SingleTwo, 0)..(b + 1, ContactMode::SingleTwo, 0))
         {
             println!("{}", row(&mode.to_string(), &format!("{mm} mm"), c, false));
-            let t = totals.entry(*mode).or_default();
-            t.attempts += c.attempts;
-            t.converged += c.converged;
-            t.success += c.success;
-            t.success_converged += c.success_converged;
-            for (k, v) in &c.reasons {
-                *t.reasons.entry(k).or_default() += v;
-            }
+            totals.entry(*mode).or_default().add(c);
         }
         for (mode, c) in &totals {
             println!("{}", row(&format!("**{mode}**"), "all", c, true));
         }
         println!();
+        let mut all = Cell::default();
+        for (mode, c) in &totals {
+            all.add(c);
+            println!(
+                "{mode}: {:.1} lift tests per thread-second; {} of {} verdicts differ from the first variant's",
+                c.attempts as f64 / c.sim_seconds.max(1e-9),
+                c.changed,
+                c.attempts
+            );
+        }
+        println!(
+            "all: {:.1} lift tests per thread-second ({:.0} s); {} of {} verdicts differ from the first variant's\n",
+            all.attempts as f64 / all.sim_seconds.max(1e-9),
+            all.sim_seconds,
+            all.changed,
+            all.attempts
+        );
     }
-    println!(
-        "\n{:.0} s wall on {} threads; lift tests took {:.0} s of thread time",
-        t0.elapsed().as_secs_f64(),
-        rayon::current_num_threads(),
-        sim_seconds.into_inner().expect("lock")
-    );
+    println!("{:.0} s wall on {} threads", t0.elapsed().as_secs_f64(), rayon::current_num_threads());
 }

@@ -93,7 +93,9 @@ pub struct SimConfig {
     pub noslip_iterations: i32,
     /// Ratio of frictional to normal constraint impedance.
     pub impratio: Real,
-    /// Main constraint-solver tolerance (MuJoCo `opt.tolerance`).
+    /// Main constraint-solver tolerance (MuJoCo `opt.tolerance`; MuJoCo's default is 1e-8).
+    /// 1e-4 runs the Shadow lift tests 9 % faster and changed 40 of 1,536 verdicts of the quality
+    /// example, about as many either way (README, the lift test's benchmark).
     pub solver_tolerance: Real,
     /// Main constraint-solver iteration cap (MuJoCo `opt.iterations`).
     pub solver_iterations: i32,
@@ -128,6 +130,10 @@ pub struct SimConfig {
     pub max_rotation_deviation_deg: Real,
     /// The object must rise at least this share of `lift_height` (else: dropped).
     pub min_lift_fraction: Real,
+    /// Once the lift has begun, an object that has rested on the table, touched by no hand, for
+    /// this long ends the test as `dropped` (s; 0: always run to the end). The hand only rises
+    /// and holds from then on.
+    pub drop_exit_s: Real,
     /// Position gain of the base slides, N/m.
     pub base_kp_slide: Real,
     /// Damping of the base slides, N·s/m.
@@ -148,7 +154,7 @@ impl Default for SimConfig {
             timestep: 0.004,
             noslip_iterations: 2,
             impratio: 10.0,
-            solver_tolerance: 1e-8,
+            solver_tolerance: 1e-4,
             solver_iterations: 100,
             ccd_tolerance: 1e-6,
             friction: [0.8, 0.02, 0.0001],
@@ -165,6 +171,7 @@ impl Default for SimConfig {
             max_position_deviation: 0.05,
             max_rotation_deviation_deg: 15.0,
             min_lift_fraction: 0.5,
+            drop_exit_s: 0.2,
             base_kp_slide: 3000.0,
             base_damping_slide: 200.0,
             base_kp_hinge: 300.0,

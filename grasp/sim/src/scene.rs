@@ -114,6 +114,19 @@ struct Slot {
 /// One phase of the protocol: targets at its start, at its end, duration (s).
 type Phase<'a> = (&'a [Vec<Real>], &'a [Vec<Real>], Real);
 
+/// The contacts of one state, summarized.
+#[derive(Default)]
+struct ContactSummary {
+    /// Largest hand–object or hand–hand penetration, m.
+    cross: Real,
+    /// Largest penetration between links of one hand, m.
+    own: Real,
+    /// Some hand touches the object.
+    object_held: bool,
+    /// The object touches the table.
+    object_on_table: bool,
+}
+
 /// Who a body belongs to.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Owner {
@@ -580,24 +593,34 @@ impl LiftScene {
     /// Contacts of the current state: (largest hand–object or hand–hand penetration, largest
     /// penetration between links of one hand).
     fn penetrations(&self, data: &SimData) -> (Real, Real) {
-        let mut cross: Real = 0.0;
-        let mut own: Real = 0.0;
+        let s = self.contacts(data);
+        (s.cross, s.own)
+    }
+
+    /// What the contacts of the current state say.
+    fn contacts(&self, data: &SimData) -> ContactSummary {
+        let mut s = ContactSummary::default();
         for c in data.contact() {
+            let a = self.geom_owner[c.geom[0] as usize];
+            let b = self.geom_owner[c.geom[1] as usize];
+            match (a, b) {
+                (Owner::Hand(_), Owner::Object) | (Owner::Object, Owner::Hand(_)) => s.object_held = true,
+                (Owner::World, Owner::Object) | (Owner::Object, Owner::World) => s.object_on_table = true,
+                _ => {}
+            }
             let depth = -c.dist;
             if depth <= 0.0 {
                 continue;
             }
-            let a = self.geom_owner[c.geom[0] as usize];
-            let b = self.geom_owner[c.geom[1] as usize];
             match (a, b) {
-                (Owner::Hand(i), Owner::Hand(j)) if i == j => own = own.max(depth),
+                (Owner::Hand(i), Owner::Hand(j)) if i == j => s.own = s.own.max(depth),
                 (Owner::Hand(_), Owner::Hand(_))
                 | (Owner::Hand(_), Owner::Object)
-                | (Owner::Object, Owner::Hand(_)) => cross = cross.max(depth),
+                | (Owner::Object, Owner::Hand(_)) => s.cross = s.cross.max(depth),
                 _ => {}
             }
         }
-        (cross, own)
+        s
     }
 
     fn pose_of(&self, data: &SimData, body: usize) -> Isometry3<Real> {
@@ -633,7 +656,9 @@ impl LiftScene {
     /// 3. from the pregrasp state the position targets move to the grasp (`close_s`), to the
     ///    squeeze (`squeeze_s`), then the bases rise by `lift_height` (`lift_s`) and hold
     ///    (`hold_s`); self collision at any step ends the test (`self-collision`), and a non-finite
-    ///    or exploding state or a MuJoCo warning ends it as `unstable`;
+    ///    or exploding state or a MuJoCo warning ends it as `unstable`; once the lift has begun,
+    ///    an object that has rested on the table untouched by any hand for `drop_exit_s` ends it
+    ///    as `dropped` (the metrics are those of that step);
     /// 4. the object must have risen at least `min_lift_fraction · lift_height` (else `dropped`),
     ///    and its pose relative to the (right) palm may differ from the one at the grasp
     ///    configuration by less than `max_position_deviation` (else `slipped`) and
@@ -717,18 +742,32 @@ impl LiftScene {
             (&t_lift, &t_lift, c.hold_s),
         ];
         let mut steps = 0u32;
-        for (phase, (a, b, duration)) in phases.into_iter().enumerate() {
+        // Steps since the object last touched a hand or left the table, during the lift and hold.
+        let mut resting = 0u32;
+        let mut rested = false;
+        let rest_limit = (c.drop_exit_s / c.timestep).round() as u32;
+        'phases: for (phase, (a, b, duration)) in phases.into_iter().enumerate() {
             let n = (duration / c.timestep).round().max(1.0) as u32;
             for i in 1..=n {
                 self.set_ctrl(data, a, b, Real::from(i) / Real::from(n));
                 data.step();
                 steps += 1;
-                if let Some(reason) = self.check_step(data) {
+                let contacts = self.contacts(data);
+                if let Some(reason) = self.check_step(data, &contacts) {
                     observe(phase, data);
                     outcome.failure = Some(reason);
                     outcome.sim_time_s = data.time();
                     outcome.steps = steps;
                     return outcome;
+                }
+                if phase >= 2 && rest_limit > 0 {
+                    resting = if contacts.object_on_table && !contacts.object_held { resting + 1 } else { 0 };
+                    if resting >= rest_limit {
+                        // Dropped for good: nothing lifts it any more.
+                        rested = true;
+                        observe(phase, data);
+                        break 'phases;
+                    }
                 }
             }
             observe(phase, data);
@@ -744,7 +783,7 @@ impl LiftScene {
         outcome.lift_height_m = Some(lift);
         outcome.position_deviation_m = Some(dp);
         outcome.rotation_deviation_deg = Some(dr);
-        outcome.failure = if lift < c.min_lift_fraction * c.lift_height {
+        outcome.failure = if rested || lift < c.min_lift_fraction * c.lift_height {
             Some(FailureReason::Dropped)
         } else if dp >= c.max_position_deviation {
             Some(FailureReason::Slipped)
@@ -758,7 +797,7 @@ impl LiftScene {
     }
 
     /// Per-step checks: diverged state or MuJoCo warning → unstable; self collision.
-    fn check_step(&self, data: &SimData) -> Option<FailureReason> {
+    fn check_step(&self, data: &SimData, contacts: &ContactSummary) -> Option<FailureReason> {
         let warned = data.warning().iter().any(|w| w.number > 0);
         if warned {
             return Some(FailureReason::Unstable);
@@ -769,8 +808,7 @@ impl LiftScene {
         {
             return Some(FailureReason::Unstable);
         }
-        let (_, own) = self.penetrations(data);
-        (own > self.config.self_collision_depth).then_some(FailureReason::SelfCollision)
+        (contacts.own > self.config.self_collision_depth).then_some(FailureReason::SelfCollision)
     }
 
     /// Puts `data` in phase `phase` (0 pregrasp, 1 grasp, 2 squeeze) of `row`: hands at that

@@ -7,7 +7,7 @@ use common::{Fixture, fixture, shadow};
 use hugs_hand::Hand;
 use hugs_optim::Hands;
 use hugs_schemas::{ContactMode, FailureReason, GraspRow};
-use hugs_sim::{LiftScene, PieceSource, SimHands};
+use hugs_sim::{LiftScene, PieceSource, SimConfig, SimHands};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 
 fn wrist_iso(w: &[f64; 7]) -> Isometry3<f64> {
@@ -46,6 +46,22 @@ fn an_optimized_box_grasp_lifts_and_fails_with_the_hand_opened() {
     let o = lift.run(&mut data, &opened);
     assert!(!o.success, "an open hand lifted the box: {o:?}");
     assert_eq!(o.failure, Some(FailureReason::Dropped), "{o:?}");
+
+    // The test ended once the box had rested on the table, untouched, for `drop_exit_s` of the
+    // lift; run to its end, it gives the same verdict.
+    let c = SimConfig::default();
+    let whole = ((c.close_s + c.squeeze_s + c.lift_s + c.hold_s) / c.timestep).round() as u32;
+    let before_lift = ((c.close_s + c.squeeze_s) / c.timestep).round() as u32;
+    assert!(o.steps < whole && o.steps > before_lift, "{} steps of {whole}", o.steps);
+    let to_end = LiftScene::build(
+        SimHands::Single(&r),
+        &f.scene,
+        &f.pieces,
+        &SimConfig { drop_exit_s: 0.0, ..SimConfig::default() },
+    )
+    .expect("lift scene");
+    let e = to_end.run(&mut to_end.new_data(), &opened);
+    assert_eq!((e.success, e.failure, e.steps), (false, Some(FailureReason::Dropped), whole), "{e:?}");
 }
 
 #[test]
