@@ -94,8 +94,8 @@ pub struct SimConfig {
     /// Ratio of frictional to normal constraint impedance.
     pub impratio: Real,
     /// Main constraint-solver tolerance (MuJoCo `opt.tolerance`; MuJoCo's default is 1e-8).
-    /// 1e-4 runs the Shadow lift tests 9 % faster and changed 40 of 1,536 verdicts of the quality
-    /// example, about as many either way (README, the lift test's benchmark).
+    /// 1e-4 runs the Shadow lift tests of the quality example 9 % faster; it changed 40 of their
+    /// 1,536 verdicts (1e-10: 8), with 6 fewer successes (README, the lift test's benchmark).
     pub solver_tolerance: Real,
     /// Main constraint-solver iteration cap (MuJoCo `opt.iterations`).
     pub solver_iterations: i32,
