@@ -763,7 +763,7 @@ impl LiftScene {
                 if phase >= 2 && rest_limit > 0 {
                     resting = if contacts.object_on_table && !contacts.object_held { resting + 1 } else { 0 };
                     if resting >= rest_limit {
-                        // Dropped for good: nothing lifts it any more.
+                        // Dropped: the hand only rises and holds from here on.
                         rested = true;
                         observe(phase, data);
                         break 'phases;
