@@ -11,6 +11,18 @@ use std::path::{Path, PathBuf};
 use hugs_schemas::{Job, StatsRow};
 use rusqlite::{Connection, OptionalExtension, TransactionBehavior, params};
 
+/// The statement that puts jobs back in the queue (pending, held by no one), followed by `$rest`:
+/// further columns to set (after a comma) and the WHERE clause. One definition for every path that
+/// requeues (start-up, expiry, a lost worker, a release).
+macro_rules! requeue {
+    ($rest:literal) => {
+        concat!(
+            "UPDATE jobs SET state = 'pending', worker = NULL, lease_id = NULL, deadline_ms = NULL",
+            $rest
+        )
+    };
+}
+
 /// What can go wrong with the ledger.
 #[derive(Debug, thiserror::Error)]
 pub enum LedgerError {
@@ -263,13 +275,7 @@ impl Ledger {
                         found_hash,
                     });
                 }
-                let requeued = tx
-                    .execute(
-                        "UPDATE jobs SET state = 'pending', worker = NULL, lease_id = NULL, deadline_ms = NULL
-                         WHERE state = 'leased'",
-                        [],
-                    )
-                    .map_err(&err)? as u64;
+                let requeued = tx.execute(requeue!(" WHERE state = 'leased'"), []).map_err(&err)? as u64;
                 let committed: u64 = tx
                     .query_row("SELECT COUNT(*) FROM jobs WHERE state = 'committed'", [], |r| r.get(0))
                     .map_err(&err)?;
@@ -382,9 +388,10 @@ impl Ledger {
         let n = self
             .conn
             .execute(
-                "UPDATE jobs SET state = 'pending', worker = NULL, lease_id = NULL, deadline_ms = NULL,
-                     leases = CASE WHEN ?4 THEN leases ELSE MAX(leases - 1, 0) END
-                 WHERE state = 'leased' AND lease_id = ?1 AND worker = ?2 AND job_id = ?3",
+                requeue!(
+                    ", leases = CASE WHEN ?4 THEN leases ELSE MAX(leases - 1, 0) END
+                     WHERE state = 'leased' AND lease_id = ?1 AND worker = ?2 AND job_id = ?3"
+                ),
                 params![lease_id as i64, worker, job_id, charged],
             )
             .map_err(self.err())?;
@@ -395,11 +402,7 @@ impl Ledger {
     pub fn expire(&mut self, now_ms: u64) -> Result<u64> {
         let n = self
             .conn
-            .execute(
-                "UPDATE jobs SET state = 'pending', worker = NULL, lease_id = NULL, deadline_ms = NULL
-                 WHERE state = 'leased' AND deadline_ms < ?1",
-                [now_ms as i64],
-            )
+            .execute(requeue!(" WHERE state = 'leased' AND deadline_ms < ?1"), [now_ms as i64])
             .map_err(self.err())?;
         Ok(n as u64)
     }
@@ -408,11 +411,7 @@ impl Ledger {
     pub fn release_worker(&mut self, worker: &str) -> Result<u64> {
         let n = self
             .conn
-            .execute(
-                "UPDATE jobs SET state = 'pending', worker = NULL, lease_id = NULL, deadline_ms = NULL
-                 WHERE state = 'leased' AND worker = ?1",
-                [worker],
-            )
+            .execute(requeue!(" WHERE state = 'leased' AND worker = ?1"), [worker])
             .map_err(self.err())?;
         Ok(n as u64)
     }
