@@ -156,7 +156,7 @@ fn main() {
             (v.to_string(), config)
         })
         .collect();
-    // Every (squeeze, sim) pair is a variant.
+    // Every (squeeze, sim) pair is a variant, squeezes outer (the order the cells are filled in).
     let variants: Vec<(String, &OptimConfig, &SimConfig)> = squeezes
         .iter()
         .flat_map(|(sq, o)| sims.iter().map(move |(si, c)| (format!("squeeze {sq}, sim {si}"), o, c)))
@@ -201,23 +201,27 @@ fn main() {
                 let key = AttemptKey { run_seed: seed, scene_id: scene.scene_id.clone(), attempt };
                 let a = optimize_attempt(hands, mode, &geo, &optim, &key, &mut energy).expect("attempt");
                 let mut first = None;
-                for (v, (cell, (_, config, _))) in cells.iter_mut().zip(&variants).enumerate() {
+                // The variants run squeeze by squeeze, each squeeze under every sim setting.
+                let mut cell_of = cells.iter_mut();
+                for (_, config) in &squeezes {
                     let mut row = a.row.clone();
-                    if **config != optim {
+                    if *config != optim {
                         squeeze_row(hands, mode, &geo, config, &mut row).expect("squeeze");
                     }
-                    let k = v % sims.len();
-                    let ts = Instant::now();
-                    let outcome = lifts[k].run(&mut datas[k], &row);
-                    cell.sim_seconds += ts.elapsed().as_secs_f64();
-                    let verdict = (outcome.success, outcome.failure);
-                    cell.changed += usize::from(*first.get_or_insert(verdict) != verdict);
-                    cell.attempts += 1;
-                    cell.converged += usize::from(a.converged);
-                    cell.success += usize::from(outcome.success);
-                    cell.success_converged += usize::from(outcome.success && a.converged);
-                    if let Some(f) = outcome.failure {
-                        *cell.reasons.entry(f.name()).or_default() += 1;
+                    for (lift, data) in lifts.iter().zip(datas.iter_mut()) {
+                        let cell = cell_of.next().expect("a cell per variant");
+                        let ts = Instant::now();
+                        let outcome = lift.run(data, &row);
+                        cell.sim_seconds += ts.elapsed().as_secs_f64();
+                        let verdict = (outcome.success, outcome.failure);
+                        cell.changed += usize::from(*first.get_or_insert(verdict) != verdict);
+                        cell.attempts += 1;
+                        cell.converged += usize::from(a.converged);
+                        cell.success += usize::from(outcome.success);
+                        cell.success_converged += usize::from(outcome.success && a.converged);
+                        if let Some(f) = outcome.failure {
+                            *cell.reasons.entry(f.name()).or_default() += 1;
+                        }
                     }
                 }
             }
