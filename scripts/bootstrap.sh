@@ -10,13 +10,15 @@
 #      scale rules fitted on the training run as the baseline).
 # Idempotent: every step resumes or skips what is done. Output under $OUT (default
 # out/bootstrap); BUDGET (default 8) attempts per scene; extra arguments go to every `hugs run`.
+# HUGS_BIN (default ./target/release/hugs) names the hugs executable, with hugs-worker beside it:
+# point it at a copy to keep rebuilding the workspace while the loop runs.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 bash scripts/setup.sh
 cargo build --release --locked --workspace --bins
 OUT=${OUT:-out/bootstrap}
 BUDGET=${BUDGET:-8}
-H=./target/release/hugs
+H=${HUGS_BIN:-./target/release/hugs}
 PY=.deps/venv/bin/python
 mkdir -p "$OUT"
 if [ ! -d "$OUT/objects-test" ]; then

@@ -190,6 +190,16 @@ print('ok')
         &[&out],
     );
     assert_eq!(check, "ok");
+    // run.toml reads in Python and writes out every optimizer and lift-test setting the run used.
+    let settings = python_check(
+        r#"
+import sys, tomllib
+d = tomllib.load(open(sys.argv[1] + '/run.toml', 'rb'))
+print(d['run']['budget'], 'solver_tolerance' in d['sim'], 'iterations' in d['optim'], 'grid' in d['optim'])
+"#,
+        &[&out],
+    );
+    assert_eq!(settings, "4 True True True");
     // Rerun: nothing to do, nothing rewritten.
     let before: BTreeMap<PathBuf, SystemTime> = shards(&out)
         .into_iter()

@@ -138,6 +138,9 @@ pub fn report_opened(run: &PreparedRun, run_id: &str, job_size: usize) {
             eprintln!("run {run_id}: resumed, {committed} jobs committed, {requeued} leases requeued")
         }
     }
+    for note in &run.notes {
+        eprintln!("run {run_id}: {note}");
+    }
     for job in &run.redone {
         eprintln!("job {job}: its shard is missing or changed; the job goes back in the queue");
     }

@@ -6,10 +6,11 @@
 //! leased ones go back to pending (their workers are gone with the coordinator that leased them),
 //! and a run whose id or configuration hash differs is refused.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use hugs_schemas::{Job, StatsRow};
-use rusqlite::{Connection, OptionalExtension, TransactionBehavior, params};
+use rusqlite::{Connection, OpenFlags, OptionalExtension, TransactionBehavior, params};
 
 /// The statement that puts jobs back in the queue (pending, held by no one), followed by `$rest`:
 /// further columns to set (after a comma) and the WHERE clause. One definition for every path that
@@ -22,6 +23,9 @@ macro_rules! requeue {
         )
     };
 }
+
+/// Prefix of the `meta` keys that hold the settings recorded with a run.
+const SETTING_PREFIX: &str = "setting:";
 
 /// What can go wrong with the ledger.
 #[derive(Debug, thiserror::Error)]
@@ -230,6 +234,19 @@ impl Ledger {
     /// `config_hash`, with `jobs` as the run's jobs when it is new. Resuming: leased jobs go back
     /// to pending. Refuses a ledger of another run or configuration.
     pub fn open(path: &Path, run_id: &str, config_hash: &str, jobs: &[Job]) -> Result<(Ledger, Opened)> {
+        Self::open_with_settings(path, run_id, config_hash, jobs, &[])
+    }
+
+    /// [`Ledger::open`], recording `settings` (name, text) with a new run, in the transaction that
+    /// records its jobs; [`Ledger::recorded_settings`] reads them back. On resume they are not
+    /// compared (the configuration hash is).
+    pub fn open_with_settings(
+        path: &Path,
+        run_id: &str,
+        config_hash: &str,
+        jobs: &[Job],
+        settings: &[(&str, &str)],
+    ) -> Result<(Ledger, Opened)> {
         let err = sqlite_err(path.to_owned());
         let conn = Connection::open(path).map_err(&err)?;
         conn.pragma_update(None, "journal_mode", "WAL").map_err(&err)?;
@@ -237,8 +254,49 @@ impl Ledger {
         conn.busy_timeout(std::time::Duration::from_secs(10)).map_err(&err)?;
         conn.execute_batch(SCHEMA).map_err(&err)?;
         let mut ledger = Ledger { conn, path: path.to_owned(), max_leases: DEFAULT_MAX_LEASES };
-        let opened = ledger.init(run_id, config_hash, jobs)?;
+        let opened = ledger.init(run_id, config_hash, jobs, settings)?;
         Ok((ledger, opened))
+    }
+
+    /// The settings recorded with the run whose ledger is at `path` (see
+    /// [`Ledger::open_with_settings`]): `None` where there is no ledger yet, an empty map for a
+    /// ledger that recorded none (written by a version of hugs before settings were recorded).
+    /// Creates nothing.
+    pub fn recorded_settings(path: &Path) -> Result<Option<BTreeMap<String, String>>> {
+        if !path.exists() {
+            return Ok(None);
+        }
+        let err = sqlite_err(path.to_owned());
+        let conn = Connection::open_with_flags(path, OpenFlags::SQLITE_OPEN_READ_WRITE).map_err(&err)?;
+        conn.busy_timeout(std::time::Duration::from_secs(10)).map_err(&err)?;
+        let has_meta: bool = conn
+            .query_row(
+                "SELECT COUNT(*) > 0 FROM sqlite_master WHERE type = 'table' AND name = 'meta'",
+                [],
+                |r| r.get(0),
+            )
+            .map_err(&err)?;
+        if !has_meta {
+            return Ok(None);
+        }
+        let run: Option<String> = conn
+            .query_row("SELECT value FROM meta WHERE key = 'run_id'", [], |r| r.get(0))
+            .optional()
+            .map_err(&err)?;
+        if run.is_none() {
+            return Ok(None);
+        }
+        let mut stmt = conn
+            .prepare(
+                "SELECT substr(key, length(?1) + 1), value FROM meta WHERE substr(key, 1, length(?1)) = ?1",
+            )
+            .map_err(&err)?;
+        let rows = stmt
+            .query_map([SETTING_PREFIX], |r| Ok((r.get(0)?, r.get(1)?)))
+            .map_err(&err)?
+            .collect::<std::result::Result<BTreeMap<String, String>, _>>()
+            .map_err(&err)?;
+        Ok(Some(rows))
     }
 
     /// Leases a job gets without a commit before it is given up ([`DEFAULT_MAX_LEASES`] unless
@@ -256,7 +314,13 @@ impl Ledger {
         sqlite_err(self.path.clone())
     }
 
-    fn init(&mut self, run_id: &str, config_hash: &str, jobs: &[Job]) -> Result<Opened> {
+    fn init(
+        &mut self,
+        run_id: &str,
+        config_hash: &str,
+        jobs: &[Job],
+        settings: &[(&str, &str)],
+    ) -> Result<Opened> {
         let err = sqlite_err(self.path.clone());
         let tx = self.conn.transaction_with_behavior(TransactionBehavior::Immediate).map_err(&err)?;
         let get = |key: &str| -> std::result::Result<Option<String>, rusqlite::Error> {
@@ -296,6 +360,13 @@ impl Ledger {
                 tx.execute("INSERT INTO meta (key, value) VALUES ('config_hash', ?1)", [config_hash])
                     .map_err(&err)?;
                 tx.execute("INSERT INTO meta (key, value) VALUES ('next_lease', '1')", []).map_err(&err)?;
+                for (name, text) in settings {
+                    tx.execute(
+                        "INSERT INTO meta (key, value) VALUES (?1 || ?2, ?3)",
+                        params![SETTING_PREFIX, name, text],
+                    )
+                    .map_err(&err)?;
+                }
                 {
                     let mut ins = tx
                         .prepare("INSERT INTO jobs (job_id, ord, job, state) VALUES (?1, ?2, ?3, 'pending')")

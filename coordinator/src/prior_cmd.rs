@@ -365,7 +365,9 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
     );
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let log_path = args.out.join("loss.csv");
-    let mut log = std::io::BufWriter::new(
+    // One line per iteration as it happens: with no terminal for the progress bar (a batch job,
+    // `nohup`), the log shows how far training is.
+    let mut log = std::io::LineWriter::new(
         std::fs::File::create(&log_path).with_context(|| format!("creating {}", log_path.display()))?,
     );
     writeln!(log, "head,iteration,loss,lr")?;

@@ -52,8 +52,15 @@ struct RunToml {
     objects: String,
     /// Stable poses per object.
     max_poses: usize,
-    /// The run.
+    /// The run (`optim_config` and `sim_config` as the user gave them at the start).
     run: RunSettings,
+    /// The optimizer settings the run uses, every field (as recorded in its ledger; written for
+    /// reading, not compared on resume: the ledger checks them).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    optim: Option<toml::Table>,
+    /// The lift-test settings the run uses, the same way.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    sim: Option<toml::Table>,
 }
 
 fn worker_exe() -> anyhow::Result<PathBuf> {
@@ -94,16 +101,36 @@ pub fn run(args: LocalRunArgs) -> anyhow::Result<()> {
     let catalog = args.out.join("scenes.parquet");
     let settings = args.run.settings(&catalog, &args.out)?;
     let toml_path = args.out.join("run.toml");
-    let wanted = RunToml { objects: args.objects.clone(), max_poses: args.max_poses, run: settings.clone() };
-    if toml_path.exists() {
+    let mut wanted = RunToml {
+        objects: args.objects.clone(),
+        max_poses: args.max_poses,
+        run: settings.clone(),
+        optim: None,
+        sim: None,
+    };
+    let found: Option<RunToml> = if toml_path.exists() {
         let text = std::fs::read_to_string(&toml_path)?;
-        let found: RunToml =
-            toml::from_str(&text).with_context(|| format!("parsing {}", toml_path.display()))?;
+        Some(toml::from_str(&text).with_context(|| format!("parsing {}", toml_path.display()))?)
+    } else {
+        None
+    };
+    if let Some(found) = &found {
+        // The optimizer and lift-test settings are compared by the ledger (`prepare`), which
+        // knows what the run recorded and says where they differ; without the flags a resumed
+        // run keeps its own.
         let same = |a: &RunToml| RunToml {
-            run: RunSettings { catalog: PathBuf::new(), out: PathBuf::new(), ..a.run.clone() },
+            run: RunSettings {
+                catalog: PathBuf::new(),
+                out: PathBuf::new(),
+                optim_config: None,
+                sim_config: None,
+                ..a.run.clone()
+            },
+            optim: None,
+            sim: None,
             ..a.clone()
         };
-        if same(&found) != same(&wanted) {
+        if same(found) != same(&wanted) {
             bail!(
                 "{} holds a run with other settings (see {}); resume it with the same arguments or choose another --out",
                 args.out.display(),
@@ -121,8 +148,16 @@ pub fn run(args: LocalRunArgs) -> anyhow::Result<()> {
         anyhow::ensure!(!built.scenes.is_empty(), "no usable object in {}", args.objects);
         hugs_scene::write_catalog(&built.scenes, &catalog)?;
     }
-    std::fs::write(&toml_path, toml::to_string_pretty(&wanted)?)?;
     let mut prepared = prepare(&settings)?;
+    if let Some(found) = found {
+        // A resume without the flags keeps what the user gave at the start.
+        wanted.run.optim_config = wanted.run.optim_config.or(found.run.optim_config);
+        wanted.run.sim_config = wanted.run.sim_config.or(found.run.sim_config);
+    }
+    let table = |text: &Option<String>| text.as_deref().map(toml::from_str::<toml::Table>).transpose();
+    wanted.optim = table(&prepared.info.optim_config).context("the run's optimizer settings")?;
+    wanted.sim = table(&prepared.info.sim_config).context("the run's lift-test settings")?;
+    std::fs::write(&toml_path, toml::to_string_pretty(&wanted)?)?;
     prepared.ledger.set_max_leases(args.run.max_leases);
     report_opened(&prepared, &settings.run_id, settings.job_size);
     let total_attempts: u64 =

@@ -60,6 +60,9 @@ pub struct PreparedRun {
     pub jobs: Vec<Job>,
     /// Committed jobs whose shard was missing or changed and that go back in the queue.
     pub redone: Vec<String>,
+    /// What the user should know about the settings (a resumed run that keeps settings other
+    /// than this build's defaults).
+    pub notes: Vec<String>,
 }
 
 /// Parses a comma-separated mode list.
@@ -136,21 +139,42 @@ pub fn prepare(s: &RunSettings) -> anyhow::Result<PreparedRun> {
             run_seed: s.seed,
         })
         .collect();
+    let ledger_path = s.out.join("ledger.sqlite");
+    let recorded = Ledger::recorded_settings(&ledger_path)?;
+    let mut notes = Vec::new();
+    let optim_config = resolve::<hugs_optim::OptimConfig>(
+        Component { name: OPTIM_SETTING, what: "optimizer", flag: "--optim-config" },
+        s.optim_config.as_deref(),
+        recorded.as_ref(),
+        &mut notes,
+    )?;
+    let sim_config = resolve::<hugs_sim::SimConfig>(
+        Component { name: SIM_SETTING, what: "lift-test", flag: "--sim-config" },
+        s.sim_config.as_deref(),
+        recorded.as_ref(),
+        &mut notes,
+    )?;
     let mut h = Sha256::new();
     h.update(serde_json::to_vec(&jobs)?);
     h.update(s.prior.name());
     h.update(s.prior_rules.as_deref().unwrap_or(""));
     h.update(s.prior_threshold.to_le_bytes());
-    h.update(s.optim_config.as_deref().unwrap_or(""));
+    h.update(&optim_config);
     h.update([0]);
-    h.update(s.sim_config.as_deref().unwrap_or(""));
+    h.update(&sim_config);
     if let Some((_, sha)) = &learned {
         h.update([0]);
         h.update(sha.as_bytes());
     }
     let config_hash: String = h.finalize().iter().take(8).map(|b| format!("{b:02x}")).collect();
     std::fs::create_dir_all(&s.out).with_context(|| format!("creating {}", s.out.display()))?;
-    let (mut ledger, opened) = Ledger::open(&s.out.join("ledger.sqlite"), &s.run_id, &config_hash, &jobs)?;
+    let (mut ledger, opened) = Ledger::open_with_settings(
+        &ledger_path,
+        &s.run_id,
+        &config_hash,
+        &jobs,
+        &[(OPTIM_SETTING, &optim_config), (SIM_SETTING, &sim_config)],
+    )?;
     let mut redone = Vec::new();
     for job in ledger.committed()? {
         let path = s.out.join(&job.record.shard_path);
@@ -183,12 +207,121 @@ pub fn prepare(s: &RunSettings) -> anyhow::Result<PreparedRun> {
         prior: s.prior,
         prior_rules: s.prior_rules.clone(),
         prior_threshold: s.prior_threshold,
-        optim_config: s.optim_config.clone(),
-        sim_config: s.sim_config.clone(),
+        optim_config: Some(optim_config),
+        sim_config: Some(sim_config),
         prior_model: prior_model.as_ref().map(|(p, _)| p.display().to_string()),
         prior_model_sha256: prior_model.map(|(_, sha)| sha),
     };
-    Ok(PreparedRun { ledger, opened, info, jobs, redone })
+    Ok(PreparedRun { ledger, opened, info, jobs, redone, notes })
+}
+
+/// Ledger name of the optimizer settings.
+const OPTIM_SETTING: &str = "optim";
+/// Ledger name of the lift-test settings.
+const SIM_SETTING: &str = "sim";
+
+/// A settings component of a run, for [`resolve`] and its messages.
+#[derive(Clone, Copy)]
+struct Component {
+    /// Its name in the ledger.
+    name: &'static str,
+    /// What it is, in messages.
+    what: &'static str,
+    /// The command-line flag that gives it.
+    flag: &'static str,
+}
+
+/// The settings text (TOML, every field written out) a run uses for one component, what workers
+/// are sent and what the ledger records with a new run:
+/// - a new run: the user's text (`given`) on top of this build's defaults, every field written
+///   out, so that neither a later build with other defaults nor a worker built from other sources
+///   changes what the run computes;
+/// - a resumed run: the text recorded with it. Given text must mean the same settings; without
+///   it the run keeps its own, and a note says where they differ from this build's defaults.
+///
+/// Refused: a run whose ledger recorded no settings (an older hugs started it, with its own
+/// defaults, which this build cannot know) and recorded text this build does not read.
+fn resolve<T>(
+    c: Component,
+    given: Option<&str>,
+    recorded: Option<&std::collections::BTreeMap<String, String>>,
+    notes: &mut Vec<String>,
+) -> anyhow::Result<String>
+where
+    T: Serialize + serde::de::DeserializeOwned + Default,
+{
+    let given: Option<T> =
+        given.map(|t| toml::from_str(t).with_context(|| format!("parsing {}", c.flag))).transpose()?;
+    let Some(recorded) = recorded else {
+        return Ok(toml::to_string(&given.unwrap_or_default())?);
+    };
+    let Some(text) = recorded.get(c.name) else {
+        bail!(
+            "this run was started by an older hugs that did not record its {what} settings, so \
+             whether this build's defaults are the ones it ran with cannot be told; finish it \
+             with the build that started it, or choose another --out",
+            what = c.what
+        );
+    };
+    let ran: T = toml::from_str(text).with_context(|| {
+        format!(
+            "the {} settings recorded with this run do not parse with this build of hugs (a newer \
+             build started it?); finish it with that build, or choose another --out",
+            c.what
+        )
+    })?;
+    match given {
+        Some(given) => {
+            let d = differences(&ran, &given)?;
+            if !d.is_empty() {
+                bail!(
+                    "{} differs from the {} settings this run started with: {d} (run / given); \
+                     resume without {0} to keep the run's own, or choose another --out",
+                    c.flag,
+                    c.what
+                );
+            }
+        }
+        None => {
+            let d = differences(&ran, &T::default())?;
+            if !d.is_empty() {
+                notes.push(format!(
+                    "the run keeps the {} settings it started with; they differ from this build's defaults in {d} (run / this build)",
+                    c.what
+                ));
+            }
+        }
+    }
+    Ok(text.clone())
+}
+
+/// Where two settings differ: `key: a / b` for every leaf (dotted keys; arrays compared whole),
+/// comma-separated; empty when they are the same.
+fn differences<T: Serialize>(a: &T, b: &T) -> anyhow::Result<String> {
+    fn leaves(prefix: &str, v: &toml::Value, out: &mut std::collections::BTreeMap<String, String>) {
+        match v {
+            toml::Value::Table(t) => {
+                for (k, v) in t {
+                    let key = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+                    leaves(&key, v, out);
+                }
+            }
+            other => {
+                out.insert(prefix.to_string(), other.to_string());
+            }
+        }
+    }
+    let (mut la, mut lb) = (Default::default(), Default::default());
+    leaves("", &toml::Value::try_from(a)?, &mut la);
+    leaves("", &toml::Value::try_from(b)?, &mut lb);
+    let keys: std::collections::BTreeSet<&String> = la.keys().chain(lb.keys()).collect();
+    let none = String::from("(none)");
+    Ok(keys
+        .into_iter()
+        .filter(|k| la.get(*k) != lb.get(*k))
+        .map(|k| format!("{k}: {} / {}", la.get(k).unwrap_or(&none), lb.get(k).unwrap_or(&none)))
+        .collect::<Vec<_>>()
+        .join(", "))
 }
 
 /// Copies a trained prior (weights and sidecar) into the run directory unless the copy there

@@ -41,7 +41,7 @@ mod scene;
 pub use object::{ConvexPieces, DecompositionParams, PieceSource, convex_pieces, given_pieces, scene_pieces};
 pub use scene::{LiftScene, SimData, SimHands, SimOutcome, export_scene};
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 /// Scalar type.
 pub type Real = f64;
@@ -84,7 +84,7 @@ pub enum SimError {
 
 /// Lift-test settings. Every field has the default of DESIGN.md §7; a TOML file may set any of
 /// them.
-#[derive(Clone, Debug, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SimConfig {
     /// Simulation timestep, s.

@@ -1,0 +1,143 @@
+//! A run's optimizer and lift-test settings are pinned by its ledger: a new run records every
+//! field, a resumed run keeps what it recorded (whatever this build's defaults are) and says where
+//! that differs from them, given settings that differ are refused with the keys that differ, and a
+//! ledger that recorded none (an older hugs) or recorded what this build cannot read is refused.
+
+use std::path::Path;
+
+use hugs_coordinator::ledger::Ledger;
+use hugs_coordinator::setup::{PreparedRun, RunSettings, prepare};
+use hugs_scene::{CatalogOptions, ObjectSource};
+use hugs_schemas::{ContactMode, PriorMethod};
+use hugs_sim::SimConfig;
+
+fn settings(dir: &Path, optim: Option<&str>, sim: Option<&str>) -> RunSettings {
+    let catalog = dir.join("scenes.parquet");
+    if !catalog.exists() {
+        let mut opts = CatalogOptions::new(dir.join("objects"));
+        opts.max_poses = 1;
+        let source: ObjectSource = "builtin:1".parse().expect("source");
+        let built = hugs_scene::build_catalog(&source, &opts).expect("catalog");
+        hugs_scene::write_catalog(&built.scenes, &catalog).expect("write catalog");
+    }
+    RunSettings {
+        run_id: "settings".into(),
+        catalog,
+        out: dir.join("run"),
+        job_size: 4,
+        max_scenes: Some(8),
+        hand: "shadow".into(),
+        modes: vec![ContactMode::SingleThree],
+        budget: 2,
+        seed: 1,
+        prior: PriorMethod::HeurMulti,
+        prior_rules: None,
+        prior_threshold: 0.1,
+        prior_model: None,
+        optim_config: optim.map(str::to_string),
+        sim_config: sim.map(str::to_string),
+    }
+}
+
+fn sim_of(run: &PreparedRun) -> SimConfig {
+    toml::from_str(run.info.sim_config.as_deref().expect("sim settings sent")).expect("parses")
+}
+
+fn error(r: anyhow::Result<PreparedRun>) -> String {
+    match r {
+        Ok(_) => panic!("expected a refusal"),
+        Err(e) => format!("{e:#}"),
+    }
+}
+
+#[test]
+fn a_new_run_records_every_field_and_a_resume_keeps_them() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    // Started with settings other than this build's defaults (as an older build's defaults are).
+    let first = prepare(&settings(dir.path(), None, Some("solver_tolerance = 1e-8"))).expect("new run");
+    assert!(first.notes.is_empty(), "{:?}", first.notes);
+    let sim = sim_of(&first);
+    assert_eq!(sim.solver_tolerance, 1e-8);
+    assert_eq!(sim.lift_height, SimConfig::default().lift_height);
+    let text = first.info.sim_config.clone().expect("text");
+    assert!(text.contains("lift_height"), "every field written out:\n{text}");
+    let optim = first.info.optim_config.clone().expect("optimizer settings sent");
+    assert!(optim.contains("iterations"), "{optim}");
+    let recorded =
+        Ledger::recorded_settings(&dir.path().join("run/ledger.sqlite")).expect("read").expect("a ledger");
+    assert_eq!(recorded.get("sim"), Some(&text));
+    assert_eq!(recorded.get("optim"), Some(&optim));
+    drop(first);
+
+    // Resumed without the flag: the run keeps its recorded settings and says where they differ.
+    let again = prepare(&settings(dir.path(), None, None)).expect("resume");
+    assert_eq!(sim_of(&again).solver_tolerance, 1e-8);
+    assert_eq!(again.info.sim_config.as_deref(), Some(text.as_str()));
+    assert_eq!(again.notes.len(), 1, "{:?}", again.notes);
+    assert!(
+        again.notes[0].contains("lift-test") && again.notes[0].contains("solver_tolerance"),
+        "{}",
+        again.notes[0]
+    );
+    drop(again);
+
+    // The same settings written differently are the same settings.
+    let same = prepare(&settings(dir.path(), None, Some("# tighter\nsolver_tolerance = 0.00000001\n")))
+        .expect("equivalent text resumes");
+    assert_eq!(sim_of(&same).solver_tolerance, 1e-8);
+    drop(same);
+
+    // Other settings are refused, naming the key and both values; the ledger is left alone.
+    let e = error(prepare(&settings(dir.path(), Some("iterations = 7"), None)));
+    assert!(e.contains("--optim-config") && e.contains("iterations: 300 / 7"), "{e}");
+    let e = error(prepare(&settings(dir.path(), None, Some("solver_tolerance = 1e-4"))));
+    assert!(e.contains("--sim-config") && e.contains("solver_tolerance"), "{e}");
+    let after =
+        Ledger::recorded_settings(&dir.path().join("run/ledger.sqlite")).expect("read").expect("a ledger");
+    assert_eq!(after, recorded);
+}
+
+#[test]
+fn a_run_with_this_builds_defaults_resumes_without_a_note() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let first = prepare(&settings(dir.path(), None, None)).expect("new run");
+    assert_eq!(sim_of(&first), SimConfig::default());
+    drop(first);
+    let again = prepare(&settings(dir.path(), None, None)).expect("resume");
+    assert!(again.notes.is_empty(), "{:?}", again.notes);
+}
+
+#[test]
+fn a_ledger_without_recorded_settings_or_with_unreadable_ones_is_refused() {
+    // An older hugs: the jobs and the hash, no settings.
+    let dir = tempfile::tempdir().expect("tempdir");
+    let s = settings(dir.path(), None, None);
+    let fresh = prepare(&s).expect("new run");
+    let jobs = fresh.jobs.clone();
+    drop(fresh);
+    std::fs::remove_dir_all(&s.out).expect("clear");
+    std::fs::create_dir_all(&s.out).expect("mkdir");
+    drop(
+        Ledger::open(&s.out.join("ledger.sqlite"), &s.run_id, "0123456789abcdef", &jobs).expect("old ledger"),
+    );
+    let e = error(prepare(&s));
+    assert!(e.contains("older hugs") && e.contains("settings"), "{e}");
+
+    // Recorded by a newer build, with a field this one does not know.
+    std::fs::remove_dir_all(&s.out).expect("clear");
+    std::fs::create_dir_all(&s.out).expect("mkdir");
+    let optim = toml::to_string(&hugs_optim::OptimConfig::default()).expect("toml");
+    drop(
+        Ledger::open_with_settings(
+            &s.out.join("ledger.sqlite"),
+            &s.run_id,
+            "0123456789abcdef",
+            &jobs,
+            &[("optim", &optim), ("sim", "grip_magic = 3\n")],
+        )
+        .expect("newer ledger"),
+    );
+    let e = error(prepare(&s));
+    assert!(e.contains("lift-test settings recorded with this run do not parse"), "{e}");
+    assert!(e.contains("grip_magic"), "the cause is named: {e}");
+}
