@@ -175,6 +175,14 @@ pub fn prepare(s: &RunSettings) -> anyhow::Result<PreparedRun> {
         &jobs,
         &[(OPTIM_SETTING, &optim_config), (SIM_SETTING, &sim_config)],
     )?;
+    for dir in ["grasps", "stats"] {
+        let removed = remove_stale_temporaries(&s.out.join(dir), STALE_TEMPORARY)?;
+        if removed > 0 {
+            notes.push(format!(
+                "removed {removed} half-written file(s) from {dir}/ (writers that stopped before their rename)"
+            ));
+        }
+    }
     let mut redone = Vec::new();
     for job in ledger.committed()? {
         let path = s.out.join(&job.record.shard_path);
@@ -213,6 +221,39 @@ pub fn prepare(s: &RunSettings) -> anyhow::Result<PreparedRun> {
         prior_model_sha256: prior_model.map(|(_, sha)| sha),
     };
     Ok(PreparedRun { ledger, opened, info, jobs, redone, notes })
+}
+
+/// A temporary output file untouched for this long belongs to a writer that is gone: writing a
+/// shard takes well under a second, and its file's modification time moves while it is written.
+pub const STALE_TEMPORARY: std::time::Duration = std::time::Duration::from_secs(600);
+
+/// Removes the temporary files ([`hugs_schemas::is_temporary_name`]) in `dir` not modified for
+/// `age` (a sink or statistics writer killed between create and rename leaves one); returns how
+/// many. A missing directory has none. Younger ones may belong to a writer at work (a worker
+/// that outlived a coordinator restart) and are left alone.
+pub fn remove_stale_temporaries(dir: &Path, age: std::time::Duration) -> anyhow::Result<usize> {
+    let entries = match std::fs::read_dir(dir) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(0),
+        Err(e) => return Err(e).with_context(|| format!("listing {}", dir.display())),
+    };
+    let mut removed = 0;
+    for entry in entries {
+        let entry = entry.with_context(|| format!("listing {}", dir.display()))?;
+        if !hugs_schemas::is_temporary_name(&entry.file_name().to_string_lossy()) {
+            continue;
+        }
+        let stale =
+            entry.metadata().and_then(|m| m.modified()).is_ok_and(|t| t.elapsed().is_ok_and(|e| e >= age));
+        if stale {
+            match std::fs::remove_file(entry.path()) {
+                Ok(()) => removed += 1,
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                Err(e) => return Err(e).with_context(|| format!("removing {}", entry.path().display())),
+            }
+        }
+    }
+    Ok(removed)
 }
 
 /// Ledger name of the optimizer settings.

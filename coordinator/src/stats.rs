@@ -149,7 +149,7 @@ pub fn write_stats(path: &Path, rows: &[StatsRow]) -> std::io::Result<()> {
         std::fs::create_dir_all(parent)?;
     }
     let batch = stats_to_batch(rows).map_err(|e| other(&e))?;
-    let tmp = path.with_extension(format!("parquet.tmp-{}", std::process::id()));
+    let tmp = hugs_schemas::temporary_path(path);
     let props = WriterProperties::builder().set_compression(Compression::ZSTD(ZstdLevel::default())).build();
     let mut w = ArrowWriter::try_new(File::create(&tmp)?, Arc::new(stats_schema()), Some(props))
         .map_err(|e| other(&e))?;

@@ -2,6 +2,7 @@
 //! field, a resumed run keeps what it recorded (whatever this build's defaults are) and says where
 //! that differs from them, given settings that differ are refused with the keys that differ, and a
 //! ledger that recorded none (an older hugs) or recorded what this build cannot read is refused.
+//! Setting a run up also sweeps the half-written files of writers that are gone.
 
 use std::path::Path;
 
@@ -140,4 +141,37 @@ fn a_ledger_without_recorded_settings_or_with_unreadable_ones_is_refused() {
     let e = error(prepare(&s));
     assert!(e.contains("lift-test settings recorded with this run do not parse"), "{e}");
     assert!(e.contains("grip_magic"), "the cause is named: {e}");
+}
+
+#[test]
+fn half_written_files_of_gone_writers_are_removed_and_others_kept() {
+    use std::time::{Duration, SystemTime};
+    let dir = tempfile::tempdir().expect("tempdir");
+    let s = settings(dir.path(), None, None);
+    let grasps = s.out.join("grasps");
+    std::fs::create_dir_all(&grasps).expect("mkdir");
+    let old = SystemTime::now() - Duration::from_secs(3600);
+    let write = |name: &str, when: Option<SystemTime>| {
+        let p = grasps.join(name);
+        std::fs::write(&p, b"PAR1 half").expect("write");
+        if let Some(t) = when {
+            std::fs::File::options().write(true).open(&p).expect("open").set_modified(t).expect("mtime");
+        }
+        p
+    };
+    let stale = write(".part-job-000000.parquet.tmp-17-99", Some(old));
+    let legacy = write("part-job-000001.parquet.tmp-17", Some(old));
+    let busy = write(".part-job-000002.parquet.tmp-18-5", None);
+    let shard = write("part-job-000003.parquet", Some(old));
+    let run = prepare(&s).expect("prepare");
+    assert!(!stale.exists() && !legacy.exists(), "stale temporaries removed");
+    assert!(busy.exists(), "a temporary a writer may still be writing stays");
+    assert!(shard.exists(), "a published shard is not a temporary");
+    assert!(run.notes.iter().any(|n| n.contains("removed 2 half-written")), "{:?}", run.notes);
+    // The name writers use is one the sweep recognises, hidden from readers of the directory.
+    let tmp = hugs_schemas::temporary_path(&grasps.join("part-job-000004.parquet"));
+    let name = tmp.file_name().expect("name").to_string_lossy().into_owned();
+    assert!(name.starts_with(".part-job-000004.parquet.tmp-"), "{name}");
+    assert!(hugs_schemas::is_temporary_name(&name));
+    assert!(!hugs_schemas::is_temporary_name("part-job-000004.parquet"));
 }

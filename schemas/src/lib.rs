@@ -57,3 +57,22 @@ pub fn schema_to_text(schema: &arrow::datatypes::Schema) -> String {
     }
     out
 }
+
+/// The name an output file is written under before the rename that publishes it: beside
+/// `path`, hidden (a leading `.`, which pyarrow's dataset reader skips and a DuckDB glob
+/// `*.parquet` does not match, so a writer killed half-way leaves nothing a reader picks up),
+/// and unique to this process and moment (two writers of one job never share a file).
+pub fn temporary_path(path: &std::path::Path) -> std::path::PathBuf {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    path.with_file_name(format!(".{name}.tmp-{}-{nanos}", std::process::id()))
+}
+
+/// Whether a file name is one [`temporary_path`] makes (or an older build made:
+/// `<name>.parquet.tmp-<pid>[-<nanos>]`).
+pub fn is_temporary_name(name: &str) -> bool {
+    (name.starts_with('.') && name.contains(".tmp-")) || name.contains(".parquet.tmp-")
+}

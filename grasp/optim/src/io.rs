@@ -72,13 +72,10 @@ pub fn write_grasps(path: &Path, rows: &[GraspRow], meta: &GraspFileMeta) -> std
     schema.metadata.insert("hugs.hands".to_string(), json(&meta.hands)?);
     schema.metadata.insert("hugs.scenes".to_string(), json(&meta.scenes)?);
     let schema = Arc::new(schema);
-    // A name of this process's own: two writers of one job (a re-leased job on a shared file
-    // system) never write into each other's file; the rename is the atomic step.
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.subsec_nanos())
-        .unwrap_or(0);
-    let tmp = path.with_extension(format!("parquet.tmp-{}-{nanos}", std::process::id()));
+    // A hidden name of this process's own: two writers of one job (a re-leased job on a shared
+    // file system) never write into each other's file, and readers of the directory never see a
+    // half-written one; the rename is the atomic step.
+    let tmp = hugs_schemas::temporary_path(path);
     let file = File::create(&tmp)?;
     let props = WriterProperties::builder()
         .set_compression(Compression::ZSTD(ZstdLevel::default()))
