@@ -31,9 +31,9 @@ pub use stats::{StatsRow, stats_schema, stats_to_batch};
 /// peers with another version are refused with both versions named.
 pub const SCHEMA_VERSION: u32 = 3;
 
-/// Versions whose grasp files this build reads: the file layouts did not change from v2 to v3
-/// (v3 added the learned prior to the control plane's `RunInfo`).
-pub const READABLE_GRASP_VERSIONS: [u32; 2] = [2, 3];
+/// Versions whose files (grasps, scene catalogs) this build reads: the file layouts did not
+/// change from v2 to v3 (v3 added the learned prior to the control plane's `RunInfo`).
+pub const READABLE_FILE_VERSIONS: [u32; 2] = [2, 3];
 
 /// Floating-point type of all geometry, poses and energies.
 pub type Real = f64;

@@ -112,7 +112,7 @@ fn open_grasp_file(path: &Path) -> Result<ParquetRecordBatchReaderBuilder<File>,
         return Err(schema_err("not a grasp file (the metadata key `hugs.table` is not `grasps`)".into()));
     }
     if let Some(v) = md.get("hugs.schema_version")
-        && !hugs_schemas::READABLE_GRASP_VERSIONS.iter().any(|r| v == &r.to_string())
+        && !hugs_schemas::READABLE_FILE_VERSIONS.iter().any(|r| v == &r.to_string())
     {
         return Err(schema_err(format!(
             "written with grasp schema v{v}, this build reads v{}",

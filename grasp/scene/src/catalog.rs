@@ -407,10 +407,22 @@ pub fn read_catalog(path: &Path) -> Result<Vec<SceneRow>, CatalogError> {
     let perr = |reason: String| CatalogError::Parquet { path: path.to_path_buf(), reason };
     let file = std::fs::File::open(path)
         .map_err(|source| CatalogError::Source { path: path.to_path_buf(), source })?;
-    let reader = ParquetRecordBatchReaderBuilder::try_new(file)
-        .map_err(|e| perr(e.to_string()))?
-        .build()
-        .map_err(|e| perr(e.to_string()))?;
+    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| perr(e.to_string()))?;
+    let md = builder.schema().metadata();
+    if let Some(table) = md.get("hugs.table")
+        && table != "scenes"
+    {
+        return Err(perr(format!("not a scene catalog: its metadata key `hugs.table` is `{table}`")));
+    }
+    if let Some(v) = md.get("hugs.schema_version")
+        && !hugs_schemas::READABLE_FILE_VERSIONS.iter().any(|r| v == &r.to_string())
+    {
+        return Err(perr(format!(
+            "written with schema version {v}; this build reads versions {:?}",
+            hugs_schemas::READABLE_FILE_VERSIONS
+        )));
+    }
+    let reader = builder.build().map_err(|e| perr(e.to_string()))?;
     let mut out = Vec::new();
     for batch in reader {
         let batch = batch.map_err(|e| perr(e.to_string()))?;
