@@ -3,8 +3,9 @@
 # object (every fifth built-in object, in name order, is held out):
 #   1. a Heur-Multi run on the 38 training objects (every mode at every scale, equal budget);
 #   2. `hugs prior train` on that run's validated grasps;
-#   3. `hugs` (the learned prior) and `heur-multi` runs on the 10 held-out objects, same budget;
-#   4. per scale bin: success rate per attempt and validated grasps per scene of both, and the
+#   3. `hugs` (the learned prior), `hugs-modes` (its mode head's budget, the optimizer's own
+#      convex-hull wrists) and `heur-multi` runs on the 10 held-out objects, same budget;
+#   4. per scale bin: success rate per attempt and validated grasps per scene of each, and the
 #      mode prediction on the held-out objects (`hugs prior eval`: KL, soft precision, soft
 #      recall against the empirical mode distribution of their Heur-Multi validated grasps, with
 #      scale rules fitted on the training run as the baseline).
@@ -40,13 +41,16 @@ if [ ! -f "$OUT/prior/prior.json" ]; then
 fi
 "$H" run --objects "$OUT/objects-test" --prior heur-multi "${common[@]}" --out "$OUT/test-heur-multi"
 "$H" run --objects "$OUT/objects-test" --prior hugs --prior-model "$OUT/prior" "${common[@]}" --out "$OUT/test-hugs"
+"$H" run --objects "$OUT/objects-test" --prior hugs-modes --prior-model "$OUT/prior" "${common[@]}" \
+    --out "$OUT/test-hugs-modes"
 "$H" prior eval --prior "$OUT/prior" --data "run:$OUT/train-heur-multi" --data "run:$OUT/test-heur-multi" \
     --split "$OUT/test-objects.txt"
 "$PY" - "$OUT" <<'PY'
 import sys, duckdb
 out = sys.argv[1]
+methods = ["heur-multi", "hugs", "hugs-modes"]
 rows = {}
-for method in ["heur-multi", "hugs"]:
+for method in methods:
     q = f"""
       select round(s.half_diagonal_m * 1000) as hd_mm, count(*) as attempts,
              count(*) filter (where g.success) as ok, count(distinct g.scene_id) as scenes
@@ -55,17 +59,21 @@ for method in ["heur-multi", "hugs"]:
       group by all order by 1"""
     for hd, n, ok, scenes in duckdb.sql(q).fetchall():
         rows.setdefault(hd, {})[method] = (n, ok, scenes)
-print("| half-diagonal (mm) | heur-multi: success / attempt | hugs: success / attempt | heur-multi: validated / scene | hugs: validated / scene |")
-print("| --- | --- | --- | --- | --- |")
-tot = {m: [0, 0, 0] for m in ["heur-multi", "hugs"]}
+print("| half-diagonal (mm) | " + " | ".join(f"{m}: success / attempt" for m in methods) + " | "
+      + " | ".join(f"{m}: validated / scene" for m in methods) + " |")
+print("|" + " --- |" * (1 + 2 * len(methods)))
+tot = {m: [0, 0, 0] for m in methods}
+def cells(t):
+    n, ok, sc = t
+    return f"{100 * ok / max(n, 1):.1f} % ({ok}/{n})", f"{ok / max(sc, 1):.2f}"
 for hd in sorted(rows):
-    cells = []
-    for m in ["heur-multi", "hugs"]:
-        n, ok, sc = rows[hd].get(m, (0, 0, 0))
-        for k, v in enumerate((n, ok, sc)):
+    c = []
+    for m in methods:
+        t = rows[hd].get(m, (0, 0, 0))
+        for k, v in enumerate(t):
             tot[m][k] += v
-        cells.append((f"{100 * ok / max(n, 1):.1f} % ({ok}/{n})", f"{ok / max(sc, 1):.2f}"))
-    print(f"| {hd:.0f} | {cells[0][0]} | {cells[1][0]} | {cells[0][1]} | {cells[1][1]} |")
-c = [(f"{100 * t[1] / max(t[0], 1):.1f} % ({t[1]}/{t[0]})", f"{t[1] / max(t[2], 1):.2f}") for t in tot.values()]
-print(f"| all | {c[0][0]} | {c[1][0]} | {c[0][1]} | {c[1][1]} |")
+        c.append(cells(t))
+    print(f"| {hd:.0f} | " + " | ".join(x[0] for x in c) + " | " + " | ".join(x[1] for x in c) + " |")
+c = [cells(tot[m]) for m in methods]
+print("| all | " + " | ".join(x[0] for x in c) + " | " + " | ".join(x[1] for x in c) + " |")
 PY

@@ -38,7 +38,8 @@ pub struct RunArgs {
     /// Prior that allots the budget: heur-multi (equal shares for the modes the scale rules
     /// keep, or for every mode without rules), heur-single (the rules' most frequent mode per
     /// scale bin; needs --prior-rules), heur-fix (Single-Full only), or the learned prior: hugs
-    /// (modes and wrists from --prior-model) or hugs-single (its most probable mode only).
+    /// (modes and wrists from --prior-model), hugs-single (its most probable mode only) or
+    /// hugs-modes (its modes' budget, the optimizer's own convex-hull wrists).
     #[arg(long, default_value = "heur-multi", value_parser = parse_prior)]
     pub prior: PriorMethod,
     /// Scale rules for heur-single / heur-multi, as written by `hugs prior fit` [default for
@@ -48,7 +49,8 @@ pub struct RunArgs {
     /// Heur-Multi keeps the modes whose share in the scene's scale bin reaches this.
     #[arg(long, default_value_t = 0.1)]
     pub prior_threshold: f64,
-    /// The trained prior of hugs / hugs-single (a directory written by `hugs prior train`).
+    /// The trained prior of hugs / hugs-single / hugs-modes (a directory written by `hugs prior
+    /// train`).
     #[arg(long)]
     pub prior_model: Option<PathBuf>,
     /// Optimizer settings (TOML; every key optional, see hugs-optim's `OptimConfig`).

@@ -95,8 +95,9 @@ pub struct SampleArgs {
     /// heur-fix, heur-single, heur-multi, or a trained prior's directory (`hugs prior train`).
     #[arg(long)]
     pub prior: String,
-    /// With a trained prior: hugs (budget over modes by π(c|o), cap ⌈B/2⌉) or hugs-single (all
-    /// of it on the most probable mode).
+    /// With a trained prior: hugs (budget over modes by π(c|o), cap ⌈B/2⌉), hugs-single (all
+    /// of it on the most probable mode) or hugs-modes (the budget of hugs, no wrists: the
+    /// optimizer initializes them).
     #[arg(long, default_value = "hugs", value_parser = parse_prior)]
     pub method: PriorMethod,
     /// Hand family or config whose index-MCP transfer and scale ratio map the wrists.
@@ -469,7 +470,10 @@ fn sample_learned(args: SampleArgs) -> anyhow::Result<()> {
         args.prior,
         PriorMethod::ALL.iter().map(|m| m.name()).collect::<Vec<_>>().join(", ")
     );
-    anyhow::ensure!(args.method.is_learned(), "--method must be hugs or hugs-single with a trained prior");
+    anyhow::ensure!(
+        args.method.is_learned(),
+        "--method must be hugs, hugs-single or hugs-modes with a trained prior"
+    );
     let prior = LearnedPrior::load(&dir)?;
     let modes = hugs_coordinator::setup::parse_modes(&args.modes)?;
     let scene = args.scene()?;

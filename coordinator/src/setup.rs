@@ -39,7 +39,8 @@ pub struct RunSettings {
     pub prior_rules: Option<String>,
     /// Heur-Multi's share threshold.
     pub prior_threshold: f64,
-    /// The trained prior of `hugs` / `hugs-single` (a directory written by `hugs prior train`).
+    /// The trained prior of `hugs` / `hugs-single` / `hugs-modes` (a directory written by `hugs
+    /// prior train`).
     #[serde(default)]
     pub prior_model: Option<PathBuf>,
     /// Optimizer settings (TOML text).
@@ -115,7 +116,9 @@ pub fn prepare(s: &RunSettings) -> anyhow::Result<PreparedRun> {
             "--prior {} needs --prior-model <dir> (a prior trained by `hugs prior train`)",
             s.prior.name()
         ),
-        (Some(_), false) => bail!("--prior-model is for --prior hugs or hugs-single, not {}", s.prior.name()),
+        (Some(_), false) => {
+            bail!("--prior-model is for --prior hugs, hugs-single or hugs-modes, not {}", s.prior.name())
+        }
         (None, false) => None,
     };
     let mut scenes = hugs_scene::read_catalog(&s.catalog)

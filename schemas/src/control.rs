@@ -111,7 +111,7 @@ pub struct RunInfo {
     pub prior_rules: Option<String>,
     /// Heur-Multi keeps the modes whose share in the scene's bin reaches this.
     pub prior_threshold: f64,
-    /// The learned prior of `hugs` / `hugs-single`: its directory as the coordinator sees it
+    /// The learned prior of `hugs` / `hugs-single` / `hugs-modes`: its directory as the coordinator sees it
     /// (`<out_dir>/prior`, a copy of what `hugs prior train` wrote).
     pub prior_model: Option<String>,
     /// SHA-256 of that prior's weights file.

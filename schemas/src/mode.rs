@@ -78,6 +78,9 @@ pub enum PriorMethod {
     HugsSingle,
     /// Learned mode and wrist prior (the full method).
     Hugs,
+    /// Learned mode prior's budget (as `Hugs`), the optimizer's own convex-hull wrist
+    /// initialization instead of the learned wrists: the ablation that separates the two heads.
+    HugsModes,
 }
 
 impl PriorMethod {
@@ -89,21 +92,29 @@ impl PriorMethod {
             PriorMethod::HeurMulti => "heur-multi",
             PriorMethod::HugsSingle => "hugs-single",
             PriorMethod::Hugs => "hugs",
+            PriorMethod::HugsModes => "hugs-modes",
         }
     }
 
-    /// Whether this is the learned prior (`hugs`, `hugs-single`), which needs a trained model.
+    /// Whether this is the learned prior (`hugs`, `hugs-single`, `hugs-modes`), which needs a
+    /// trained model.
     pub fn is_learned(self) -> bool {
+        matches!(self, PriorMethod::Hugs | PriorMethod::HugsSingle | PriorMethod::HugsModes)
+    }
+
+    /// Whether the learned prior also gives the attempts' initial wrists (`hugs`, `hugs-single`).
+    pub fn learned_wrists(self) -> bool {
         matches!(self, PriorMethod::Hugs | PriorMethod::HugsSingle)
     }
 
     /// Every method.
-    pub const ALL: [PriorMethod; 5] = [
+    pub const ALL: [PriorMethod; 6] = [
         PriorMethod::HeurFix,
         PriorMethod::HeurSingle,
         PriorMethod::HeurMulti,
         PriorMethod::HugsSingle,
         PriorMethod::Hugs,
+        PriorMethod::HugsModes,
     ];
 
     /// Parses [`PriorMethod::name`].
@@ -111,7 +122,7 @@ impl PriorMethod {
         Self::ALL.into_iter().find(|m| m.name() == s)
     }
 
-    /// A small stable number for shared-memory payloads (1..=5, in [`PriorMethod::ALL`] order).
+    /// A small stable number for shared-memory payloads (1..=6, in [`PriorMethod::ALL`] order).
     pub fn id(self) -> u8 {
         self as u8 + 1
     }

@@ -311,7 +311,7 @@ impl Planner {
                 &mut out,
                 si,
                 prior,
-                plan.attempts.into_iter().map(|a| (a.mode, Some(a.bases))),
+                plan.attempts.into_iter().map(|a| (a.mode, (!a.bases.is_empty()).then_some(a.bases))),
             );
         }
         Ok(out)

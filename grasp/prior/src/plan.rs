@@ -2,7 +2,8 @@
 //! with a per-mode cap of ⌈B/2⌉ (`hugs`; lifted where the other modes cannot take the rest) or the whole budget on the most probable mode
 //! (`hugs-single`); each attempt of mode c takes retained wrist j mod K of c, mapped from the
 //! index-MCP frame to the robot's base (bimanual: backed off 10 cm, away from the side the palm
-//! faces). The same code
+//! faces). `hugs-modes` spends the budget as `hugs` and leaves the wrists to the optimizer's
+//! convex-hull initialization (no pose query). The same code
 //! serves the factory's prior stage and `hugs prior sample`, so both give the same plan.
 
 use hugs_hand::Hand;
@@ -21,7 +22,8 @@ pub const BIMANUAL_PUSH: Real = 0.10;
 pub struct PlannedAttempt {
     /// Its mode.
     pub mode: ContactMode,
-    /// Initial base pose per hand (right first).
+    /// Initial base pose per hand (right first); empty where the optimizer initializes the
+    /// wrists (`hugs-modes`).
     pub bases: Vec<Isometry3<Real>>,
     /// Which retained wrist of the mode it starts from.
     pub wrist: usize,
@@ -81,7 +83,7 @@ pub fn plan_scene(
     let ratio = right.scale_ratio();
     let modes = prior.modes(points, ratio, allowed)?;
     let split = match method {
-        PriorMethod::Hugs => {
+        PriorMethod::Hugs | PriorMethod::HugsModes => {
             // The cap spreads the budget; where the modes that may have attempts cannot hold it
             // (one allowed mode, or probabilities that underflowed to 0), the scene still gets
             // its whole budget.
@@ -98,6 +100,15 @@ pub fn plan_scene(
         }
         m => return Err(PriorError::Unsupported(format!("`{}` is not a learned prior", m.name()))),
     };
+    if !method.learned_wrists() {
+        let attempts = split
+            .iter()
+            .flat_map(|&(mode, n)| {
+                std::iter::repeat_n(PlannedAttempt { mode, bases: Vec::new(), wrist: 0 }, n as usize)
+            })
+            .collect();
+        return Ok(ScenePlan { modes, budget: split, wrists: Vec::new(), attempts });
+    }
     let sample: Vec<ContactMode> = split.iter().filter(|(_, n)| *n > 0).map(|(m, _)| *m).collect();
     if sample.iter().any(|m| m.is_bimanual()) && left.is_none() {
         return Err(PriorError::Unsupported("bimanual modes need a left hand".into()));

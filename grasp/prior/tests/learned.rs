@@ -341,14 +341,36 @@ fn a_scene_plan_spends_the_whole_budget_even_with_one_mode() {
         (hugs_schemas::PriorMethod::Hugs, vec![ContactMode::SingleFull]),
         (hugs_schemas::PriorMethod::Hugs, ContactMode::ALL.to_vec()),
         (hugs_schemas::PriorMethod::HugsSingle, ContactMode::ALL.to_vec()),
+        (hugs_schemas::PriorMethod::HugsModes, ContactMode::ALL.to_vec()),
     ] {
         let plan =
             hugs_prior::plan::plan_scene(&prior, method, &pts, &modes, 8, &right, Some(&left), &params)
                 .expect("plan");
         assert_eq!(plan.attempts.len(), 8, "{method:?} over {modes:?}");
         assert_eq!(plan.budget.iter().map(|b| b.1).sum::<u32>(), 8);
-        if method == hugs_schemas::PriorMethod::Hugs && modes.len() > 1 {
+        if method != hugs_schemas::PriorMethod::HugsSingle && modes.len() > 1 {
             assert!(plan.budget.iter().all(|b| b.1 <= 4), "cap ⌈B/2⌉: {:?}", plan.budget);
+        }
+        if method == hugs_schemas::PriorMethod::HugsModes {
+            // The budget of `hugs`, no wrists: the optimizer initializes them.
+            let full = hugs_prior::plan::plan_scene(
+                &prior,
+                hugs_schemas::PriorMethod::Hugs,
+                &pts,
+                &modes,
+                8,
+                &right,
+                Some(&left),
+                &params,
+            )
+            .expect("plan");
+            assert_eq!(plan.budget, full.budget);
+            assert_eq!(plan.modes, full.modes);
+            assert!(plan.wrists.is_empty() && plan.attempts.iter().all(|a| a.bases.is_empty()));
+            let modes_of =
+                |p: &hugs_prior::plan::ScenePlan| p.attempts.iter().map(|a| a.mode).collect::<Vec<_>>();
+            assert_eq!(modes_of(&plan), modes_of(&full), "the same attempts, mode by mode");
+            continue;
         }
         for a in &plan.attempts {
             assert_eq!(a.bases.len(), if a.mode.is_bimanual() { 2 } else { 1 });
