@@ -157,6 +157,27 @@ pub fn prepare(s: &RunSettings) -> anyhow::Result<PreparedRun> {
         recorded.as_ref(),
         &mut notes,
     )?;
+    // Workers read a hand config file from its path, so its text is pinned with the run: an edit
+    // between the start and a resume is refused, not mixed into the dataset.
+    let hand_text = if s.hand.ends_with(".toml") {
+        let text =
+            std::fs::read_to_string(&s.hand).with_context(|| format!("reading hand config {}", s.hand))?;
+        match recorded.as_ref().map(|r| r.get(HAND_SETTING)) {
+            None => {}
+            Some(Some(ran)) if *ran == text => {}
+            Some(Some(_)) => bail!(
+                "the hand config {} changed since this run started; resume with the file it started with, or choose another --out",
+                s.hand
+            ),
+            Some(None) => bail!(
+                "this run was started by a hugs that did not record the text of its hand config {}, so whether the file changed since cannot be told; finish it with that build, or choose another --out",
+                s.hand
+            ),
+        }
+        Some(text)
+    } else {
+        None
+    };
     let mut h = Sha256::new();
     h.update(serde_json::to_vec(&jobs)?);
     h.update(s.prior.name());
@@ -169,15 +190,18 @@ pub fn prepare(s: &RunSettings) -> anyhow::Result<PreparedRun> {
         h.update([0]);
         h.update(sha.as_bytes());
     }
+    if let Some(text) = &hand_text {
+        h.update([1]);
+        h.update(text.as_bytes());
+    }
     let config_hash: String = h.finalize().iter().take(8).map(|b| format!("{b:02x}")).collect();
     std::fs::create_dir_all(&s.out).with_context(|| format!("creating {}", s.out.display()))?;
-    let (mut ledger, opened) = Ledger::open_with_settings(
-        &ledger_path,
-        &s.run_id,
-        &config_hash,
-        &jobs,
-        &[(OPTIM_SETTING, &optim_config), (SIM_SETTING, &sim_config)],
-    )?;
+    let mut recorded_now = vec![(OPTIM_SETTING, optim_config.as_str()), (SIM_SETTING, sim_config.as_str())];
+    if let Some(text) = &hand_text {
+        recorded_now.push((HAND_SETTING, text.as_str()));
+    }
+    let (mut ledger, opened) =
+        Ledger::open_with_settings(&ledger_path, &s.run_id, &config_hash, &jobs, &recorded_now)?;
     for dir in ["grasps", "stats"] {
         let removed = remove_stale_temporaries(&s.out.join(dir), STALE_TEMPORARY)?;
         if removed > 0 {
@@ -263,6 +287,8 @@ pub fn remove_stale_temporaries(dir: &Path, age: std::time::Duration) -> anyhow:
 const OPTIM_SETTING: &str = "optim";
 /// Ledger name of the lift-test settings.
 const SIM_SETTING: &str = "sim";
+/// Ledger name of the text of a hand config file (`--hand <file>.toml`).
+const HAND_SETTING: &str = "hand";
 
 /// A settings component of a run, for [`resolve`] and its messages.
 #[derive(Clone, Copy)]

@@ -2,7 +2,8 @@
 //! field, a resumed run keeps what it recorded (whatever this build's defaults are) and says where
 //! that differs from them, given settings that differ are refused with the keys that differ, and a
 //! ledger that recorded none (an older hugs) or recorded what this build cannot read is refused.
-//! Setting a run up also sweeps the half-written files of writers that are gone.
+//! A hand config file is pinned by its text. Setting a run up also sweeps the half-written files
+//! of writers that are gone.
 
 use std::path::Path;
 
@@ -174,4 +175,20 @@ fn half_written_files_of_gone_writers_are_removed_and_others_kept() {
     assert!(name.starts_with(".part-job-000004.parquet.tmp-"), "{name}");
     assert!(hugs_schemas::is_temporary_name(&name));
     assert!(!hugs_schemas::is_temporary_name("part-job-000004.parquet"));
+}
+
+#[test]
+fn a_hand_config_edited_after_the_start_is_refused_on_resume() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let hand = dir.path().join("my-hand.toml");
+    std::fs::write(&hand, "# a custom hand\nname = \"mine\"\n").expect("write");
+    let mut s = settings(dir.path(), None, None);
+    s.hand = hand.display().to_string();
+    drop(prepare(&s).expect("new run"));
+    drop(prepare(&s).expect("the same file resumes"));
+    std::fs::write(&hand, "# a custom hand\nname = \"mine\"\nfriction = 2.0\n").expect("edit");
+    let e = error(prepare(&s));
+    assert!(e.contains("my-hand.toml") && e.contains("changed since this run started"), "{e}");
+    std::fs::write(&hand, "# a custom hand\nname = \"mine\"\n").expect("restore");
+    drop(prepare(&s).expect("the original file resumes again"));
 }
