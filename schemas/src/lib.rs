@@ -35,6 +35,17 @@ pub const SCHEMA_VERSION: u32 = 3;
 /// change from v2 to v3 (v3 added the learned prior to the control plane's `RunInfo`).
 pub const READABLE_FILE_VERSIONS: [u32; 2] = [2, 3];
 
+/// Checks the value of the `hugs.schema_version` key of a file's Arrow metadata, if it has one,
+/// against [`READABLE_FILE_VERSIONS`]; the error says both versions.
+pub fn check_file_version(version: Option<&String>) -> Result<(), String> {
+    match version {
+        Some(v) if !READABLE_FILE_VERSIONS.iter().any(|r| v == &r.to_string()) => Err(format!(
+            "written with schema version {v}; this build reads versions {READABLE_FILE_VERSIONS:?}"
+        )),
+        _ => Ok(()),
+    }
+}
+
 /// Floating-point type of all geometry, poses and energies.
 pub type Real = f64;
 

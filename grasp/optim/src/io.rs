@@ -111,14 +111,7 @@ fn open_grasp_file(path: &Path) -> Result<ParquetRecordBatchReaderBuilder<File>,
     if md.get("hugs.table").map(String::as_str) != Some("grasps") {
         return Err(schema_err("not a grasp file (the metadata key `hugs.table` is not `grasps`)".into()));
     }
-    if let Some(v) = md.get("hugs.schema_version")
-        && !hugs_schemas::READABLE_FILE_VERSIONS.iter().any(|r| v == &r.to_string())
-    {
-        return Err(schema_err(format!(
-            "written with grasp schema v{v}, this build reads v{}",
-            hugs_schemas::SCHEMA_VERSION
-        )));
-    }
+    hugs_schemas::check_file_version(md.get("hugs.schema_version")).map_err(schema_err)?;
     Ok(builder)
 }
 

@@ -414,14 +414,7 @@ pub fn read_catalog(path: &Path) -> Result<Vec<SceneRow>, CatalogError> {
     {
         return Err(perr(format!("not a scene catalog: its metadata key `hugs.table` is `{table}`")));
     }
-    if let Some(v) = md.get("hugs.schema_version")
-        && !hugs_schemas::READABLE_FILE_VERSIONS.iter().any(|r| v == &r.to_string())
-    {
-        return Err(perr(format!(
-            "written with schema version {v}; this build reads versions {:?}",
-            hugs_schemas::READABLE_FILE_VERSIONS
-        )));
-    }
+    hugs_schemas::check_file_version(md.get("hugs.schema_version")).map_err(perr)?;
     let reader = builder.build().map_err(|e| perr(e.to_string()))?;
     let mut out = Vec::new();
     for batch in reader {
