@@ -47,6 +47,29 @@ struct Tally {
     success: usize,
 }
 
+impl Tally {
+    fn count(&mut self, converged: bool, success: bool) {
+        self.attempts += 1;
+        self.converged += usize::from(converged);
+        self.success += usize::from(success);
+    }
+
+    fn add(&mut self, other: &Tally) {
+        self.attempts += other.attempts;
+        self.converged += other.converged;
+        self.success += other.success;
+    }
+}
+
+fn pct(a: usize, n: usize) -> String {
+    format!("{:.0} %", 100.0 * a as f64 / n.max(1) as f64)
+}
+
+/// "attempts / converged / held".
+fn cell(t: &Tally) -> String {
+    format!("{} / {} / {}", t.attempts, pct(t.converged, t.attempts), pct(t.success, t.attempts))
+}
+
 fn main() {
     hugs_hand::route_mujoco_log_to_tracing();
     let n_objects = arg("--objects", 12);
@@ -89,9 +112,7 @@ fn main() {
             let key = AttemptKey { run_seed: 0, scene_id: geo.scene_id.clone(), attempt };
             let a = optimize_attempt(hands, mode, &geo, &base, &key, &mut energy).expect("attempt");
             let out = lift.run(&mut data, &a.row);
-            t[0].attempts += 1;
-            t[0].converged += usize::from(a.converged);
-            t[0].success += usize::from(out.success);
+            t[0].count(a.converged, out.success);
             if !out.success {
                 continue;
             }
@@ -121,20 +142,12 @@ fn main() {
                 let b = optimize_attempt_from(hands, mode, &geo, &base, &key, &mut energy, Some(&moved))
                     .expect("attempt");
                 let o = lift.run(&mut data, &b.row);
-                t[slot + 1].attempts += 1;
-                t[slot + 1].converged += usize::from(b.converged);
-                t[slot + 1].success += usize::from(o.success);
+                t[slot + 1].count(b.converged, o.success);
             }
         }
         let mut table = table.lock().expect("lock");
         match table.iter_mut().find(|(m, s, _)| *m == mode && *s == scale) {
-            Some((_, _, acc)) => {
-                for (a, b) in acc.iter_mut().zip(t) {
-                    a.attempts += b.attempts;
-                    a.converged += b.converged;
-                    a.success += b.success;
-                }
-            }
+            Some((_, _, acc)) => acc.iter_mut().zip(&t).for_each(|(a, b)| a.add(b)),
             None => table.push((mode, scale, t)),
         }
     });
@@ -145,38 +158,21 @@ fn main() {
         "| mode | half-diagonal | heuristic: attempts / converged / held | from held wrists: attempts / converged / held | moved 1 cm, 0.15 rad | moved 3 cm, 0.4 rad |"
     );
     println!("| --- | --- | --- | --- | --- | --- |");
-    let pct = |a: usize, n: usize| format!("{:.0} %", 100.0 * a as f64 / n.max(1) as f64);
     let mut sums = [Tally::default(); 4];
     for (mode, scale, t) in table {
-        let c: Vec<String> = t
-            .iter()
-            .map(|x| {
-                format!("{} / {} / {}", x.attempts, pct(x.converged, x.attempts), pct(x.success, x.attempts))
-            })
-            .collect();
         println!(
             "| {mode} | {:.0} cm | {} | {} | {} / {} | {} / {} |",
             scale * 100.0,
-            c[0],
-            c[1],
+            cell(&t[0]),
+            cell(&t[1]),
             pct(t[2].converged, t[2].attempts),
             pct(t[2].success, t[2].attempts),
             pct(t[3].converged, t[3].attempts),
             pct(t[3].success, t[3].attempts)
         );
-        for (a, b) in sums.iter_mut().zip(t) {
-            a.attempts += b.attempts;
-            a.converged += b.converged;
-            a.success += b.success;
-        }
+        sums.iter_mut().zip(&t).for_each(|(a, b)| a.add(b));
     }
-    let c: Vec<String> = sums
-        .iter()
-        .map(|x| {
-            format!("{} / {} / {}", x.attempts, pct(x.converged, x.attempts), pct(x.success, x.attempts))
-        })
-        .collect();
-    println!("| all | | {} | {} | {} | {} |", c[0], c[1], c[2], c[3]);
+    println!("| all | | {} | {} | {} | {} |", cell(&sums[0]), cell(&sums[1]), cell(&sums[2]), cell(&sums[3]));
 }
 
 /// Base pose `w` moved by a deterministic pseudo-random translation (σ `dt` per axis) and
