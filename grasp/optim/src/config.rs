@@ -83,6 +83,10 @@ pub struct InitParams {
     pub probe_iterations: u32,
     /// Probes of a bimanual attempt (each costs about twice a single-hand one).
     pub bimanual_probes: usize,
+    /// Given wrists (the learned prior's): how far, at most, a wrist whose open hand reaches
+    /// into the object or the table is moved back against the way its palm faces, in steps of
+    /// [`BACKOFF_STEP`](crate::init::BACKOFF_STEP), metres; 0 keeps given wrists as they are.
+    pub given_backoff: Real,
 }
 
 impl Default for InitParams {
@@ -97,6 +101,7 @@ impl Default for InitParams {
             probes: 8,
             probe_iterations: 30,
             bimanual_probes: 4,
+            given_backoff: 0.10,
         }
     }
 }

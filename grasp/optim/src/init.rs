@@ -119,8 +119,9 @@ fn perpendicular(v: &Vector3<Real>) -> Unit<Vector3<Real>> {
     Unit::new_normalize(v.cross(&other))
 }
 
-/// Penetration of the hand's spheres into the object and the table at `base`, open hand.
-fn collision(hand: &Hand, base: &Isometry3<Real>, q: &[Real], geo: &SceneGeometry) -> Real {
+/// Summed penetration (metres) of the hand's spheres into the object and the table with the
+/// base at `base` and joints `q`; 0 when the hand is clear of both.
+pub fn open_hand_penetration(hand: &Hand, base: &Isometry3<Real>, q: &[Real], geo: &SceneGeometry) -> Real {
     let model = hand.model();
     let mut st = model.new_state();
     model.forward(base, q, &mut st);
@@ -164,7 +165,7 @@ fn pick(
         let i = (start + off) % cands.len();
         let roll = rng.random_range(0.0..2.0 * std::f64::consts::PI);
         let base = jitter(&place(&anchor, &outward, &cands[i], roll), params, rng);
-        let pen = collision(hand, &base, q, geo);
+        let pen = open_hand_penetration(hand, &base, q, geo);
         if pen < best.0 {
             best = (pen, i, base);
         }
@@ -175,17 +176,63 @@ fn pick(
     (best.1, best.2)
 }
 
-/// Initial placements from given base poses (the learned prior's wrists), jittered, open hands.
+/// Step of [`back_off`], metres.
+pub const BACKOFF_STEP: Real = 0.005;
+
+/// Moves `base` back against the way its palm faces, in steps of [`BACKOFF_STEP`] up to `max`
+/// metres, until the hand at joints `q` is clear of the object and the table
+/// ([`open_hand_penetration`] 0). Returns the first clear pose, else the least-penetrating one
+/// seen (the given pose when none is better); the rotation is kept.
+///
+/// A learned wrist is where a closed hand held the object, so the open hand there often reaches
+/// into it; the optimizer starts far better from just outside.
+pub fn back_off(
+    hand: &Hand,
+    base: &Isometry3<Real>,
+    q: &[Real],
+    geo: &SceneGeometry,
+    max: Real,
+) -> Isometry3<Real> {
+    let mut best = (open_hand_penetration(hand, base, q, geo), *base);
+    if best.0 == 0.0 || max <= 0.0 {
+        return *base;
+    }
+    let back = -(base.rotation * hand.palm_outward_in_base());
+    let steps = (max / BACKOFF_STEP + 1e-9).floor() as u32;
+    for k in 1..=steps {
+        let moved = Isometry3::from_parts(
+            Translation3::from(base.translation.vector + back * (BACKOFF_STEP * k as Real)),
+            base.rotation,
+        );
+        let pen = open_hand_penetration(hand, &moved, q, geo);
+        if pen < best.0 {
+            best = (pen, moved);
+        }
+        if pen == 0.0 {
+            break;
+        }
+    }
+    best.1
+}
+
+/// Initial placements from given base poses (the learned prior's wrists): jittered, open hands,
+/// each backed off out of the object and the table ([`back_off`], at most
+/// `params.given_backoff`).
 pub fn given_initial(
     hands: &[&Hand],
     bases: &[Isometry3<Real>],
+    geo: &SceneGeometry,
     params: &InitParams,
     rng: &mut ChaCha8Rng,
 ) -> Vec<HandPlacement> {
     hands
         .iter()
         .zip(bases)
-        .map(|(h, b)| HandPlacement { base: jitter(b, params, rng), q: h.preshape_qpos().to_vec() })
+        .map(|(h, b)| {
+            let q = h.preshape_qpos();
+            let base = back_off(h, &jitter(b, params, rng), q, geo, params.given_backoff);
+            HandPlacement { base, q: q.to_vec() }
+        })
         .collect()
 }
 

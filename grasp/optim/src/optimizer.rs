@@ -772,7 +772,9 @@ pub fn optimize_attempt_from(
     let mut best: Option<(Real, Real, Vec<Slot<'_>>, Vec<Adam>)> = None;
     for _ in 0..probes {
         let placements: Vec<HandPlacement> = match initial {
-            Some(bases) if bases.len() == list.len() => given_initial(&list, bases, &config.init, &mut rng),
+            Some(bases) if bases.len() == list.len() => {
+                given_initial(&list, bases, geo, &config.init, &mut rng)
+            }
             Some(bases) => {
                 return Err(OptimError::Input(format!(
                     "{} initial wrist pose(s) for {} hand(s)",

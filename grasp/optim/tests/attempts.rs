@@ -216,3 +216,43 @@ fn given_initial_wrists_are_where_the_attempt_starts() {
     // One pose for a one-hand mode, not two.
     assert!(from(&[wrist_pose(&ends[i]), wrist_pose(&ends[j])]).is_err());
 }
+
+#[test]
+fn back_off_moves_a_penetrating_open_hand_straight_back_until_it_is_clear() {
+    // Converged grasps' wrists with the hand opened reach into the object (the fingers closed
+    // around it); backing off moves each straight back, in whole steps, until it is clear.
+    use hugs_optim::init::{BACKOFF_STEP, back_off, open_hand_penetration};
+    let geo = scene("box_90x60x30mm", 0.08);
+    let right = Hand::shipped("shadow-right").expect("hand");
+    let open = right.preshape_qpos();
+    let back = -right.palm_outward_in_base();
+    let mut penetrating = 0;
+    for k in 0..8 {
+        let row = run(Hands::Single(&right), ContactMode::SingleFull, &geo, k).row;
+        let given = wrist_pose(&row.right.expect("right").grasp_wrist);
+        if open_hand_penetration(&right, &given, open, &geo) == 0.0 {
+            // Already clear: kept as given.
+            assert_eq!(back_off(&right, &given, open, &geo, 0.10), given);
+            continue;
+        }
+        penetrating += 1;
+        let moved = back_off(&right, &given, open, &geo, 0.10);
+        assert_eq!(open_hand_penetration(&right, &moved, open, &geo), 0.0, "#{k} still penetrates");
+        assert_eq!(moved.rotation, given.rotation, "#{k} rotated");
+        let shift = moved.translation.vector - given.translation.vector;
+        let steps = shift.norm() / BACKOFF_STEP;
+        assert!(steps >= 0.5 && (steps - steps.round()).abs() < 1e-9, "#{k}: moved {steps} steps");
+        assert!(shift.norm() <= 0.10 + 1e-12, "#{k}: moved {} m", shift.norm());
+        let along = given.rotation * back;
+        assert!((shift.normalize() - along).norm() < 1e-9, "#{k}: not straight back");
+        // One step fewer still penetrates: the first clear pose is the one returned.
+        let fewer = nalgebra::Isometry3::from_parts(
+            nalgebra::Translation3::from(moved.translation.vector - along * BACKOFF_STEP),
+            given.rotation,
+        );
+        assert!(open_hand_penetration(&right, &fewer, open, &geo) > 0.0, "#{k}: not the first clear step");
+        // No room to move: the given pose.
+        assert_eq!(back_off(&right, &given, open, &geo, 0.0), given);
+    }
+    assert!(penetrating >= 2, "only {penetrating} of 8 converged wrists penetrate with the hand open");
+}

@@ -1,7 +1,8 @@
 //! What starting from given wrists (the learned prior's path) does with perfect wrists: per mode,
 //! heuristic attempts on built-in objects are lift-tested, and every grasp that held becomes the
 //! given wrist(s) of a new attempt (another seed), as a pose head that reproduced validated
-//! grasps exactly would give them (bimanual wrists pushed back 10 cm, as the prior does), and
+//! grasps exactly would give them (bimanual wrists pushed back 10 cm, as the prior does; the
+//! optimizer backs each off until the open hand is clear, as it does the prior's), and
 //! again with the wrists moved at random in the index-MCP frame (σ per axis 1 cm and 0.15 rad,
 //! then 3 cm and 0.4 rad), as a less exact one would. Each cell: attempts, converged, lift-test successes.
 //!
