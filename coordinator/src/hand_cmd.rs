@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand, ValueEnum};
 use hugs_hand::nalgebra::Isometry3;
-use hugs_hand::{ContactFrames, ContactMode, Hand, MujocoKinematics};
+use hugs_hand::{ContactFrames, ContactMode, Hand, MujocoKinematics, pose_to_xyzq};
 use serde_json::{Value, json};
 
 /// Hand models: dof, joints, fingertips, contact modes, forward kinematics.
@@ -175,21 +175,18 @@ fn parse_qpos(hand: &Hand, spec: &str) -> anyhow::Result<Vec<f64>> {
     Ok(q)
 }
 
-fn pose7(p: &Isometry3<f64>) -> [f64; 7] {
-    let t = p.translation.vector;
-    let q = p.rotation.quaternion();
-    [t.x, t.y, t.z, q.w, q.i, q.j, q.k]
-}
-
 fn fk(hand: &Hand, qpos: &str, engine: Engine, as_json: bool) -> anyhow::Result<()> {
     let model = hand.model();
     let q = parse_qpos(hand, qpos)?;
     let mut st = model.new_state();
     model.forward(&Isometry3::identity(), &q, &mut st);
     let bodies: Vec<(String, [f64; 7])> = match engine {
-        Engine::Rust => {
-            model.links().iter().zip(st.link_poses()).map(|(l, p)| (l.name.clone(), pose7(p))).collect()
-        }
+        Engine::Rust => model
+            .links()
+            .iter()
+            .zip(st.link_poses())
+            .map(|(l, p)| (l.name.clone(), pose_to_xyzq(p)))
+            .collect(),
         Engine::Mujoco => {
             if hand.description().extension().is_some_and(|e| e.eq_ignore_ascii_case("urdf")) {
                 bail!("--engine mujoco needs an MJCF description");
@@ -197,7 +194,7 @@ fn fk(hand: &Hand, qpos: &str, engine: Engine, as_json: bool) -> anyhow::Result<
             MujocoKinematics::load(hand.description())?
                 .body_poses(&q)?
                 .iter()
-                .map(|(n, p)| (n.clone(), pose7(p)))
+                .map(|(n, p)| (n.clone(), pose_to_xyzq(p)))
                 .collect()
         }
     };

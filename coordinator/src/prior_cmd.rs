@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
-use hugs_hand::Hand;
+use hugs_hand::{Hand, pose_from_xyzq, pose_to_xyzq};
 use hugs_prior::data::{Dataset, GraspSample, PosedObject, Split, load_hugs_human, pack_pose};
 use hugs_prior::learned::{LearnedPrior, QueryParams, TrainConfig};
 use hugs_prior::{Baseline, ScaleRules, mode_metrics};
@@ -305,14 +305,7 @@ pub fn load_run(dir: &Path) -> anyhow::Result<Dataset> {
             }
             let (object, c, ratio) = objects[&scene.scene_id];
             let mcp = |pose: &hugs_schemas::HandPose, spec: &str| {
-                let w = pose.grasp_wrist;
-                let base = nalgebra::Isometry3::from_parts(
-                    nalgebra::Translation3::new(w[0], w[1], w[2]),
-                    nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
-                        w[3], w[4], w[5], w[6],
-                    )),
-                );
-                let m = base * hands[spec].index_mcp();
+                let m = pose_from_xyzq(&pose.grasp_wrist) * hands[spec].index_mcp();
                 (m.rotation.to_rotation_matrix().into_inner(), (m.translation.vector - c) / ratio)
             };
             let right = r.right.as_ref().with_context(|| {
@@ -456,12 +449,6 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn pose7(p: &nalgebra::Isometry3<f64>) -> [f64; 7] {
-    let t = p.translation.vector;
-    let q = p.rotation.quaternion();
-    [t.x, t.y, t.z, q.w, q.i, q.j, q.k]
-}
-
 fn sample_learned(args: SampleArgs) -> anyhow::Result<()> {
     let dir = PathBuf::from(&args.prior);
     anyhow::ensure!(
@@ -508,7 +495,7 @@ fn sample_learned(args: SampleArgs) -> anyhow::Result<()> {
     let budget: BTreeMap<&str, u32> = plan.budget.iter().map(|(m, n)| (m.name(), *n)).collect();
     if args.json {
         let q7 = |r: &nalgebra::UnitQuaternion<f64>, p: &nalgebra::Vector3<f64>| {
-            pose7(&nalgebra::Isometry3::from_parts(nalgebra::Translation3::from(*p), *r))
+            pose_to_xyzq(&nalgebra::Isometry3::from_parts(nalgebra::Translation3::from(*p), *r))
         };
         let wrists: Vec<serde_json::Value> = plan
             .wrists
@@ -526,7 +513,7 @@ fn sample_learned(args: SampleArgs) -> anyhow::Result<()> {
             .iter()
             .map(|a| {
                 serde_json::json!({"mode": a.mode.name(), "wrist": a.wrist,
-                                         "bases": a.bases.iter().map(pose7).collect::<Vec<_>>()})
+                                         "bases": a.bases.iter().map(pose_to_xyzq).collect::<Vec<_>>()})
             })
             .collect();
         println!(

@@ -13,6 +13,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
+use hugs_hand::{pose_from_xyzq, pose_to_xyzq};
 use hugs_optim::{AttemptKey, Energy, Hands, SceneGeometry, optimize_attempt_from};
 use hugs_prior::allocate;
 use hugs_schemas::{
@@ -20,7 +21,7 @@ use hugs_schemas::{
     SceneRow, ShmBatch, StageReady, TicketKind,
 };
 use hugs_sim::{ConvexPieces, LiftScene, SimHands, SimOutcome, scene_pieces};
-use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+use nalgebra::Isometry3;
 
 use crate::context::RunContext;
 use crate::ipc::{Doorbell, Inbox, Names, Outbox, node};
@@ -196,7 +197,7 @@ fn push_attempts(
         let mut wrist = [[0.0; 7]; 2];
         if let Some(b) = &bases {
             for (h, pose) in b.iter().take(2).enumerate() {
-                wrist[h] = pose7(pose);
+                wrist[h] = pose_to_xyzq(pose);
             }
         }
         out.push(AttemptSeed {
@@ -210,21 +211,6 @@ fn push_attempts(
             wrist,
         });
     }
-}
-
-/// `[x y z qw qx qy qz]` of a pose.
-fn pose7(p: &Isometry3<Real>) -> [Real; 7] {
-    let t = p.translation.vector;
-    let q = p.rotation.quaternion();
-    [t.x, t.y, t.z, q.w, q.i, q.j, q.k]
-}
-
-/// The pose of `[x y z qw qx qy qz]`.
-fn pose_from7(w: &[Real; 7]) -> Isometry3<Real> {
-    Isometry3::from_parts(
-        Translation3::new(w[0], w[1], w[2]),
-        UnitQuaternion::from_quaternion(Quaternion::new(w[3], w[4], w[5], w[6])),
-    )
 }
 
 /// Plans jobs' attempts in the prior stage: the heuristic priors, or the learned prior (loaded
@@ -516,7 +502,7 @@ fn optimize(
                         attempt: a.attempt_index,
                     };
                     let given: Option<Vec<Isometry3<Real>>> = (a.wrist_given == 1).then(|| {
-                        a.wrist[..if mode.is_bimanual() { 2 } else { 1 }].iter().map(pose_from7).collect()
+                        a.wrist[..if mode.is_bimanual() { 2 } else { 1 }].iter().map(pose_from_xyzq).collect()
                     });
                     match optimize_attempt_from(
                         hands,

@@ -28,6 +28,7 @@ mod ffi;
 mod hand;
 mod mjcf;
 mod model;
+mod pose;
 mod spheres;
 mod surface;
 mod urdf;
@@ -49,6 +50,7 @@ pub use model::{
 };
 /// MuJoCo's model-editing API, as the filter uses it with [`simulation_spec`].
 pub use mujoco_rs;
+pub use pose::{pose_from_xyzq, pose_to_xyzq};
 pub use surface::SurfacePoint;
 pub use urdf::load_urdf;
 

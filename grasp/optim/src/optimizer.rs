@@ -3,7 +3,7 @@
 
 use std::time::Instant;
 
-use hugs_hand::{Hand, KinematicState};
+use hugs_hand::{Hand, KinematicState, pose_from_xyzq, pose_to_xyzq};
 use hugs_schemas::{ContactMode, GraspRow, HandPose, PriorMethod};
 use nalgebra::{Isometry3, Matrix3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
@@ -471,18 +471,6 @@ pub struct Attempt {
     pub initial_energy: Real,
 }
 
-/// The base pose of a row's 7-vector (x, y, z, qw, qx, qy, qz): the inverse of [`wrist7`].
-fn wrist_pose(w: &[Real; 7]) -> Isometry3<Real> {
-    let rot = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w[3], w[4], w[5], w[6]));
-    Isometry3::from_parts(nalgebra::Translation3::new(w[0], w[1], w[2]), rot)
-}
-
-fn wrist7(b: &Isometry3<Real>) -> [Real; 7] {
-    let t = b.translation.vector;
-    let q = b.rotation.quaternion();
-    [t.x, t.y, t.z, q.w, q.i, q.j, q.k]
-}
-
 #[derive(Debug, Clone)]
 struct Adam {
     m: Vec<Real>,
@@ -704,7 +692,7 @@ pub fn squeeze_row(
     let mut slots: Vec<Slot<'_>> = list
         .iter()
         .zip(&poses)
-        .map(|(h, p)| Slot::new(h, mode, wrist_pose(&p.grasp_wrist), p.grasp_qpos.clone()))
+        .map(|(h, p)| Slot::new(h, mode, pose_from_xyzq(&p.grasp_wrist), p.grasp_qpos.clone()))
         .collect();
     for s in slots.iter_mut() {
         if s.q.len() != s.hand.model().dof() {
@@ -861,9 +849,9 @@ pub fn optimize_attempt_from(
         let (pb, pq) = &pregrasp[i];
         let (gb, gq) = &grasp[i];
         poses.push(HandPose {
-            pregrasp_wrist: wrist7(pb),
-            grasp_wrist: wrist7(gb),
-            squeeze_wrist: wrist7(gb),
+            pregrasp_wrist: pose_to_xyzq(pb),
+            grasp_wrist: pose_to_xyzq(gb),
+            squeeze_wrist: pose_to_xyzq(gb),
             pregrasp_qpos: pq.clone(),
             grasp_qpos: gq.clone(),
             squeeze_qpos: sq,

@@ -1,7 +1,7 @@
 //! Whole attempts on built-in objects: determinism, and the share of attempts that end within
 //! the thresholds per mode and scale (printed; the assertion is that most do).
 
-use hugs_hand::Hand;
+use hugs_hand::{Hand, pose_from_xyzq};
 use hugs_optim::{Attempt, AttemptKey, Energy, Hands, OptimConfig, SceneGeometry, optimize_attempt};
 use hugs_schemas::ContactMode;
 use rayon::prelude::*;
@@ -121,11 +121,7 @@ fn most_attempts_converge_per_mode() {
 
 /// Mean exact distance of the mode's fingertip pads from the surface at a wrist pose and joints.
 fn pad_distance(hand: &Hand, mode: ContactMode, geo: &SceneGeometry, wrist: &[f64; 7], q: &[f64]) -> f64 {
-    use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
-    let base = Isometry3::from_parts(
-        Translation3::new(wrist[0], wrist[1], wrist[2]),
-        UnitQuaternion::from_quaternion(Quaternion::new(wrist[3], wrist[4], wrist[5], wrist[6])),
-    );
+    let base = pose_from_xyzq(wrist);
     let model = hand.model();
     let mut st = model.new_state();
     model.forward(&base, q, &mut st);
@@ -164,13 +160,6 @@ fn pregrasp_is_about_a_centimetre_out_and_squeeze_closes_further() {
     assert!(checked >= 4, "only {checked} converged attempts to check");
 }
 
-fn wrist_pose(w: &[f64; 7]) -> nalgebra::Isometry3<f64> {
-    nalgebra::Isometry3::from_parts(
-        nalgebra::Translation3::new(w[0], w[1], w[2]),
-        nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w[3], w[4], w[5], w[6])),
-    )
-}
-
 #[test]
 fn given_initial_wrists_are_where_the_attempt_starts() {
     // Two grasps of the heuristic initialization on different sides of the object; started from
@@ -206,7 +195,7 @@ fn given_initial_wrists_are_where_the_attempt_starts() {
     // Each ends nearer its own start than the other start, and within 6 cm of it (the fingers
     // start open at the given wrist and must close again, which moves the wrist some).
     for (start, other) in [(ends[i], ends[j]), (ends[j], ends[i])] {
-        let end = from(&[wrist_pose(&start)]).expect("attempt").row.right.expect("right").grasp_wrist;
+        let end = from(&[pose_from_xyzq(&start)]).expect("attempt").row.right.expect("right").grasp_wrist;
         let (own, away) = (far(&end, &start), far(&end, &other));
         assert!(
             own < away && own < 0.06,
@@ -214,7 +203,7 @@ fn given_initial_wrists_are_where_the_attempt_starts() {
         );
     }
     // One pose for a one-hand mode, not two.
-    assert!(from(&[wrist_pose(&ends[i]), wrist_pose(&ends[j])]).is_err());
+    assert!(from(&[pose_from_xyzq(&ends[i]), pose_from_xyzq(&ends[j])]).is_err());
 }
 
 #[test]
@@ -229,7 +218,7 @@ fn back_off_moves_a_penetrating_open_hand_straight_back_until_it_is_clear() {
     let mut penetrating = 0;
     for k in 0..8 {
         let row = run(Hands::Single(&right), ContactMode::SingleFull, &geo, k).row;
-        let given = wrist_pose(&row.right.expect("right").grasp_wrist);
+        let given = pose_from_xyzq(&row.right.expect("right").grasp_wrist);
         if open_hand_penetration(&right, &given, open, &geo) == 0.0 {
             // Already clear: kept as given.
             assert_eq!(back_off(&right, &given, open, &geo, 0.10), given);

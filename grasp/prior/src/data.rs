@@ -404,10 +404,7 @@ pub fn read_human_record(path: &Path) -> Result<HumanRecord, String> {
         Some(v) => {
             let p = floats(v).ok_or("`obj_pose` is not a number array")?;
             match p.len() {
-                7 => nalgebra::Isometry3::from_parts(
-                    nalgebra::Translation3::new(p[0], p[1], p[2]),
-                    UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(p[3], p[4], p[5], p[6])),
-                ),
+                7 => hugs_hand::pose_from_xyzq(&std::array::from_fn(|i| p[i])),
                 16 => {
                     let m = Matrix3::from_fn(|i, j| p[4 * i + j]);
                     nalgebra::Isometry3::from_parts(

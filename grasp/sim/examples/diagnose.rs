@@ -57,10 +57,7 @@ fn main() {
         lift.set_phase(&mut data, row, 1).expect("phase");
         let pose = row.right.as_ref().expect("right");
         let w = pose.grasp_wrist;
-        let base = nalgebra::Isometry3::from_parts(
-            nalgebra::Translation3::new(w[0], w[1], w[2]),
-            nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w[3], w[4], w[5], w[6])),
-        );
+        let base = hugs_hand::pose_from_xyzq(&w);
         let mut state = r.model().new_state();
         r.model().forward(&base, &pose.grasp_qpos, &mut state);
         let mut worst = (0.0f64, String::new());

@@ -17,12 +17,13 @@ mod common;
 
 use std::sync::Mutex;
 
+use hugs_hand::pose_from_xyzq;
 use hugs_optim::{
     AttemptKey, Energy, Hands, OptimConfig, SceneGeometry, optimize_attempt, optimize_attempt_from,
 };
 use hugs_schemas::{ContactMode, HandPose};
 use hugs_sim::{LiftScene, SimConfig, SimHands};
-use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rayon::prelude::*;
 
 fn arg(name: &str, default: usize) -> usize {
@@ -32,13 +33,6 @@ fn arg(name: &str, default: usize) -> usize {
         .and_then(|i| args.get(i + 1))
         .and_then(|v| v.parse().ok())
         .unwrap_or(default)
-}
-
-fn pose(w: &[f64; 7]) -> Isometry3<f64> {
-    Isometry3::from_parts(
-        Translation3::new(w[0], w[1], w[2]),
-        UnitQuaternion::from_quaternion(Quaternion::new(w[3], w[4], w[5], w[6])),
-    )
 }
 
 #[derive(Default, Clone, Copy)]
@@ -117,7 +111,7 @@ fn main() {
             if !out.success {
                 continue;
             }
-            let hands_of = |p: &Option<HandPose>| p.as_ref().map(|h| pose(&h.grasp_wrist));
+            let hands_of = |p: &Option<HandPose>| p.as_ref().map(|h| pose_from_xyzq(&h.grasp_wrist));
             let mut wrists: Vec<Isometry3<f64>> =
                 [hands_of(&a.row.right), hands_of(&a.row.left)].into_iter().flatten().collect();
             if mode.is_bimanual() {

@@ -881,11 +881,7 @@ impl LiftScene {
 /// O, so they must realize M = O⁻¹ W O: translation M.t, rotation Rz(yaw) Ry(pitch) Rx(roll) (the
 /// order of the hinges). Angles are shifted by whole turns towards `reference`, when given.
 fn base_coordinates(w: &[Real; 7], offset: &Isometry3<Real>, reference: Option<&[Real; 6]>) -> [Real; 6] {
-    let wrist = Isometry3::from_parts(
-        Translation3::new(w[0], w[1], w[2]),
-        UnitQuaternion::from_quaternion(Quaternion::new(w[3], w[4], w[5], w[6])),
-    );
-    let m = offset.inverse() * wrist * offset;
+    let m = offset.inverse() * hugs_hand::pose_from_xyzq(w) * offset;
     let (roll, pitch, yaw) = m.rotation.euler_angles();
     let t = m.translation.vector;
     let mut out = [t.x, t.y, t.z, yaw, pitch, roll];

@@ -4,18 +4,11 @@
 mod common;
 
 use common::{Fixture, fixture, shadow};
-use hugs_hand::Hand;
+use hugs_hand::{Hand, pose_from_xyzq};
 use hugs_optim::Hands;
 use hugs_schemas::{ContactMode, FailureReason, GraspRow};
 use hugs_sim::{LiftScene, PieceSource, SimConfig, SimHands};
-use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
-
-fn wrist_iso(w: &[f64; 7]) -> Isometry3<f64> {
-    Isometry3::from_parts(
-        Translation3::new(w[0], w[1], w[2]),
-        UnitQuaternion::from_quaternion(Quaternion::new(w[3], w[4], w[5], w[6])),
-    )
-}
+use nalgebra::Vector3;
 
 /// The first optimizer attempt (seed 7) on the 90×60×30 mm box at 6 cm that meets the optimizer's
 /// thresholds, Shadow right hand, Single-Three.
@@ -112,7 +105,7 @@ fn a_hand_pushed_2cm_into_the_object_is_rejected() {
     let pose = row.right.as_ref().expect("right");
     let model = r.model();
     let mut state = model.new_state();
-    model.forward(&wrist_iso(&pose.grasp_wrist), &pose.grasp_qpos, &mut state);
+    model.forward(&pose_from_xyzq(&pose.grasp_wrist), &pose.grasp_qpos, &mut state);
     let thumb = &r.fingertips()[0];
     let towards = state.link_pose(thumb.link).rotation * thumb.normal.into_inner() * 0.02;
     let mut pushed = row.clone();
@@ -172,7 +165,7 @@ fn the_simulated_hand_stands_where_the_optimizer_put_it() {
         lift.set_phase(&mut data, &row, phase).expect("phase");
         let model = r.model();
         let mut state = model.new_state();
-        model.forward(&wrist_iso(wrist), q, &mut state);
+        model.forward(&pose_from_xyzq(wrist), q, &mut state);
         for name in ["rh_palm", "rh_thdistal", "rh_ffdistal", "rh_mfdistal", "rh_lfdistal"] {
             let link = model.link_index(name).expect("link");
             let ours = state.link_pose(link);
@@ -282,7 +275,7 @@ fn an_export_loads_in_mujoco_with_its_keyframes() {
     let palm = model.name_to_id(MjtObjBase::mjOBJ_BODY, "rh_palm").expect("palm");
     let mut state = r.model().new_state();
     let pose = row.right.as_ref().expect("right");
-    r.model().forward(&wrist_iso(&pose.grasp_wrist), &pose.grasp_qpos, &mut state);
+    r.model().forward(&pose_from_xyzq(&pose.grasp_wrist), &pose.grasp_qpos, &mut state);
     let ours = state.link_pose(r.model().link_index("rh_palm").expect("palm link")).translation.vector;
     let sim = data.xpos()[palm];
     assert!((ours - Vector3::from(sim)).norm() < 1e-5, "palm {ours:?} vs {sim:?}");
@@ -310,7 +303,7 @@ fn a_custom_urdf_hand_runs_in_the_lift_test() {
     lift.set_phase(&mut data, row, 1).expect("phase");
     let pose = row.right.as_ref().expect("right");
     let mut state = tri.model().new_state();
-    tri.model().forward(&wrist_iso(&pose.grasp_wrist), &pose.grasp_qpos, &mut state);
+    tri.model().forward(&pose_from_xyzq(&pose.grasp_wrist), &pose.grasp_qpos, &mut state);
     let link = tri.model().link_index("thumb_tip").expect("link");
     let sim = lift.body_pose(&data, "thumb_tip").expect("body");
     assert!((state.link_pose(link).translation.vector - sim.translation.vector).norm() < 1e-6);
