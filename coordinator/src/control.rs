@@ -269,20 +269,55 @@ fn serve(
         while let Ok(e) = rx.try_recv() {
             events.push(e);
         }
+        // Claims too share one transaction; they are answered after the batch's releases and
+        // departures, which may have put jobs back.
         let mut commits = Vec::new();
+        let mut claims = Vec::new();
         let mut stop = false;
         for event in events {
             match event {
                 Event::Commit(q, req) => commits.push((q, req)),
+                Event::Claim(q) => claims.push(q),
                 Event::Stop => stop = true,
                 other => handle(&mut ledger, config, &progress, other)?,
             }
         }
+        answer_claims(&mut ledger, config, claims)?;
         answer_commits(&mut ledger, &mut progress, commits)?;
         if stop {
             return Ok(ledger);
         }
     }
+}
+
+fn answer_claims(
+    ledger: &mut Ledger,
+    config: &ServerConfig,
+    claims: Vec<Query>,
+) -> Result<(), ControlPlaneError> {
+    let mut valid = Vec::with_capacity(claims.len());
+    for q in claims {
+        match decode_envelope::<ClaimRequest>(&payload(&q), "claim") {
+            Err(e) => reply(&q, encode(ClaimReply::Refused { reason: e.to_string() })),
+            Ok(req) => valid.push((q, req)),
+        }
+    }
+    if valid.is_empty() {
+        return Ok(());
+    }
+    let workers: Vec<&str> = valid.iter().map(|(_, r)| r.worker_id.as_str()).collect();
+    let answers = ledger.claim_many(&workers, now_ms(), config.lease_ms)?;
+    for ((q, _), claim) in valid.iter().zip(answers) {
+        let answer = match claim {
+            Claim::Leased(l) => {
+                ClaimReply::Job { job: l.job, lease_id: l.lease_id, deadline_unix_ms: l.deadline_ms }
+            }
+            Claim::NoneYet => ClaimReply::NoneYet,
+            Claim::Finished => ClaimReply::Finished,
+        };
+        reply(q, encode(answer));
+    }
+    Ok(())
 }
 
 fn answer_commits(
@@ -324,7 +359,7 @@ fn answer_commits(
     Ok(())
 }
 
-/// Handles one event other than a commit or `Stop`.
+/// Handles one event other than a claim, a commit or `Stop`.
 fn handle(
     ledger: &mut Ledger,
     config: &ServerConfig,
@@ -332,7 +367,7 @@ fn handle(
     event: Event,
 ) -> Result<(), ControlPlaneError> {
     match event {
-        Event::Stop | Event::Commit(..) => {}
+        Event::Stop | Event::Commit(..) | Event::Claim(..) => {}
         Event::WorkerGone(worker) => {
             let n = ledger.release_worker(&worker)?;
             if n > 0 {
@@ -344,19 +379,6 @@ fn handle(
             } else {
                 tracing::debug!(worker, "worker left");
             }
-        }
-        Event::Claim(q) => {
-            let answer = match decode_envelope::<ClaimRequest>(&payload(&q), "claim") {
-                Err(e) => ClaimReply::Refused { reason: e.to_string() },
-                Ok(req) => match ledger.claim(&req.worker_id, now_ms(), config.lease_ms)? {
-                    Claim::Leased(l) => {
-                        ClaimReply::Job { job: l.job, lease_id: l.lease_id, deadline_unix_ms: l.deadline_ms }
-                    }
-                    Claim::NoneYet => ClaimReply::NoneYet,
-                    Claim::Finished => ClaimReply::Finished,
-                },
-            };
-            reply(&q, encode(answer));
         }
         Event::Heartbeat(q) => {
             let answer = match decode_envelope::<HeartbeatRequest>(&payload(&q), "heartbeat") {

@@ -389,54 +389,65 @@ impl Ledger {
     /// transaction): losing the last claims in a crash is harmless, because reopening the ledger
     /// puts every lease back in the queue and starts a new lease-id epoch. Commits do wait.
     pub fn claim(&mut self, worker: &str, now_ms: u64, lease_ms: u64) -> Result<Claim> {
+        Ok(self.claim_many(&[worker], now_ms, lease_ms)?.pop().expect("one answer per claim"))
+    }
+
+    /// [`Ledger::claim`] for each of `workers` in turn, in one transaction: the claims that
+    /// queued up behind each other share its cost. One answer per worker, in order.
+    pub fn claim_many(&mut self, workers: &[&str], now_ms: u64, lease_ms: u64) -> Result<Vec<Claim>> {
         self.conn.pragma_update(None, "synchronous", "NORMAL").map_err(self.err())?;
-        let claimed = self.claim_inner(worker, now_ms, lease_ms);
+        let claimed = self.claim_inner(workers, now_ms, lease_ms);
         self.conn.pragma_update(None, "synchronous", "FULL").map_err(self.err())?;
         claimed
     }
 
-    fn claim_inner(&mut self, worker: &str, now_ms: u64, lease_ms: u64) -> Result<Claim> {
+    fn claim_inner(&mut self, workers: &[&str], now_ms: u64, lease_ms: u64) -> Result<Vec<Claim>> {
         let err = sqlite_err(self.path.clone());
         let tx = self.conn.transaction_with_behavior(TransactionBehavior::Immediate).map_err(&err)?;
         let max = self.max_leases as i64;
-        let next: Option<(String, String)> = tx
-            .query_row(
-                "SELECT job_id, job FROM jobs WHERE state = 'pending' AND leases < ?1 ORDER BY ord LIMIT 1",
-                [max],
-                |r| Ok((r.get(0)?, r.get(1)?)),
-            )
-            .optional()
-            .map_err(&err)?;
-        let Some((job_id, text)) = next else {
-            // Open: leased, or pending and still offered. Given-up jobs do not hold the run.
-            let open: u64 = tx
-                .query_row(
-                    "SELECT COUNT(*) FROM jobs WHERE state = 'leased' OR (state = 'pending' AND leases < ?1)",
-                    [max],
-                    |r| r.get(0),
+        let mut out = Vec::with_capacity(workers.len());
+        for &worker in workers {
+            let next: Option<(String, String)> = tx
+                .prepare_cached(
+                    "SELECT job_id, job FROM jobs WHERE state = 'pending' AND leases < ?1 ORDER BY ord LIMIT 1",
                 )
+                .and_then(|mut s| s.query_row([max], |r| Ok((r.get(0)?, r.get(1)?))))
+                .optional()
                 .map_err(&err)?;
-            return Ok(if open == 0 { Claim::Finished } else { Claim::NoneYet });
-        };
-        let lease_id: u64 = tx
-            .query_row("SELECT CAST(value AS INTEGER) FROM meta WHERE key = 'next_lease'", [], |r| r.get(0))
+            let Some((job_id, text)) = next else {
+                // Open: leased, or pending and still offered. Given-up jobs do not hold the run.
+                let open: u64 = tx
+                    .prepare_cached(
+                        "SELECT COUNT(*) FROM jobs WHERE state = 'leased' OR (state = 'pending' AND leases < ?1)",
+                    )
+                    .and_then(|mut s| s.query_row([max], |r| r.get(0)))
+                    .map_err(&err)?;
+                out.push(if open == 0 { Claim::Finished } else { Claim::NoneYet });
+                continue;
+            };
+            let job: Job = serde_json::from_str(&text).map_err(|e| LedgerError::Corrupt {
+                path: self.path.clone(),
+                job: job_id.clone(),
+                message: format!("stored job does not decode: {e}"),
+            })?;
+            let lease_id: u64 = tx
+                .prepare_cached("SELECT CAST(value AS INTEGER) FROM meta WHERE key = 'next_lease'")
+                .and_then(|mut s| s.query_row([], |r| r.get(0)))
+                .map_err(&err)?;
+            tx.prepare_cached("UPDATE meta SET value = ?1 WHERE key = 'next_lease'")
+                .and_then(|mut s| s.execute([(lease_id + 1).to_string()]))
+                .map_err(&err)?;
+            let deadline_ms = now_ms.saturating_add(lease_ms);
+            tx.prepare_cached(
+                "UPDATE jobs SET state = 'leased', worker = ?2, lease_id = ?3, deadline_ms = ?4, leases = leases + 1
+                 WHERE job_id = ?1",
+            )
+            .and_then(|mut s| s.execute(params![job_id, worker, lease_id as i64, deadline_ms as i64]))
             .map_err(&err)?;
-        tx.execute("UPDATE meta SET value = ?1 WHERE key = 'next_lease'", [(lease_id + 1).to_string()])
-            .map_err(&err)?;
-        let deadline_ms = now_ms.saturating_add(lease_ms);
-        tx.execute(
-            "UPDATE jobs SET state = 'leased', worker = ?2, lease_id = ?3, deadline_ms = ?4, leases = leases + 1
-             WHERE job_id = ?1",
-            params![job_id, worker, lease_id as i64, deadline_ms as i64],
-        )
-        .map_err(&err)?;
+            out.push(Claim::Leased(Lease { job, lease_id, deadline_ms }));
+        }
         tx.commit().map_err(&err)?;
-        let job: Job = serde_json::from_str(&text).map_err(|e| LedgerError::Corrupt {
-            path: self.path.clone(),
-            job: job_id.clone(),
-            message: format!("stored job does not decode: {e}"),
-        })?;
-        Ok(Claim::Leased(Lease { job, lease_id, deadline_ms }))
+        Ok(out)
     }
 
     /// Extends `worker`'s lease `lease_id` to `now_ms + lease_ms`. False when the lease is no
@@ -444,10 +455,12 @@ impl Ledger {
     pub fn heartbeat(&mut self, worker: &str, lease_id: u64, now_ms: u64, lease_ms: u64) -> Result<bool> {
         let n = self
             .conn
-            .execute(
+            .prepare_cached(
                 "UPDATE jobs SET deadline_ms = ?2 WHERE state = 'leased' AND lease_id = ?1 AND worker = ?3",
-                params![lease_id as i64, now_ms.saturating_add(lease_ms) as i64, worker],
             )
+            .and_then(|mut s| {
+                s.execute(params![lease_id as i64, now_ms.saturating_add(lease_ms) as i64, worker])
+            })
             .map_err(self.err())?;
         Ok(n == 1)
     }
@@ -473,7 +486,8 @@ impl Ledger {
     pub fn expire(&mut self, now_ms: u64) -> Result<u64> {
         let n = self
             .conn
-            .execute(requeue!(" WHERE state = 'leased' AND deadline_ms < ?1"), [now_ms as i64])
+            .prepare_cached(requeue!(" WHERE state = 'leased' AND deadline_ms < ?1"))
+            .and_then(|mut s| s.execute([now_ms as i64]))
             .map_err(self.err())?;
         Ok(n as u64)
     }
@@ -510,11 +524,8 @@ impl Ledger {
         let mut answers = Vec::with_capacity(commits.len());
         for &(job_id, lease_id, record) in commits {
             let row: Option<StateRow> = tx
-                .query_row(
-                    "SELECT state, lease_id, shard, sha256 FROM jobs WHERE job_id = ?1",
-                    [job_id],
-                    |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?)),
-                )
+                .prepare_cached("SELECT state, lease_id, shard, sha256 FROM jobs WHERE job_id = ?1")
+                .and_then(|mut s| s.query_row([job_id], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?))))
                 .optional()
                 .map_err(&err)?;
             let Some((state, held, shard, sha)) = row else {
@@ -536,11 +547,13 @@ impl Ledger {
                 continue;
             }
             let stats = serde_json::to_string(&record.stats).expect("stats serialize");
-            tx.execute(
+            tx.prepare_cached(
                 "UPDATE jobs SET state = 'committed', worker = NULL, lease_id = NULL, deadline_ms = NULL,
                      shard = ?2, sha256 = ?3, rows = ?4, stats = ?5 WHERE job_id = ?1",
-                params![job_id, record.shard_path, record.shard_sha256, record.rows as i64, stats],
             )
+            .and_then(|mut s| {
+                s.execute(params![job_id, record.shard_path, record.shard_sha256, record.rows as i64, stats])
+            })
             .map_err(&err)?;
             let current = state == "leased" && held == Some(lease_id as i64);
             answers.push(Ok(if current { Committed::Recorded } else { Committed::RecordedLate }));
@@ -567,7 +580,7 @@ impl Ledger {
         let mut c = Counts::default();
         let mut q = self
             .conn
-            .prepare(
+            .prepare_cached(
                 "SELECT CASE WHEN state = 'pending' AND leases >= ?1 THEN 'given_up' ELSE state END AS s,
                         COUNT(*), COALESCE(SUM(rows), 0)
                  FROM jobs GROUP BY s",

@@ -59,6 +59,48 @@ fn jobs_are_leased_in_order_and_the_run_finishes() {
 }
 
 #[test]
+fn claims_in_one_transaction_lease_as_claims_one_by_one_do_and_survive_a_reopen() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("l.sqlite");
+    let (mut l, _) = Ledger::open(&path, "run", "h", &jobs(3)).expect("open");
+    let claims = l.claim_many(&["w1", "w2", "w1", "w3"], 0, 1_000).expect("claims");
+    let leased: Vec<(String, String, u64)> = claims[..3]
+        .iter()
+        .zip(["w1", "w2", "w1"])
+        .map(|(c, w)| match c {
+            Claim::Leased(lease) => (lease.job.job_id.clone(), w.to_string(), lease.lease_id),
+            other => panic!("expected a lease, got {other:?}"),
+        })
+        .collect();
+    let ids: Vec<&str> = leased.iter().map(|l| l.0.as_str()).collect();
+    assert_eq!(ids, ["job-000000", "job-000001", "job-000002"]);
+    assert!(leased[0].2 < leased[1].2 && leased[1].2 < leased[2].2, "lease ids grow");
+    assert_eq!(claims[3], Claim::NoneYet, "the fourth claim finds every job leased");
+    assert!(l.claim_many(&[], 0, 1_000).expect("no claims").is_empty());
+    // Each lease is its worker's: the heartbeat of the holder extends it, another's does not.
+    for (job, worker, lease_id) in &leased {
+        assert!(!l.heartbeat("w9", *lease_id, 10, 1_000).expect("heartbeat"), "{job}");
+        assert!(l.heartbeat(worker, *lease_id, 10, 1_000).expect("heartbeat"), "{job}");
+    }
+    for (job, _, lease_id) in &leased[..2] {
+        assert_eq!(l.commit(job, *lease_id, &record(job)).expect("commit"), Ok(Committed::Recorded));
+    }
+    drop(l);
+    // Reopened: the commits are there, the open lease went back, and new lease ids are new.
+    let (mut l, _) = Ledger::open(&path, "run", "h", &jobs(3)).expect("reopen");
+    assert_eq!(l.counts().expect("counts").committed, 2);
+    let again = l.claim_many(&["w4", "w5"], 0, 1_000).expect("claims");
+    match &again[0] {
+        Claim::Leased(lease) => {
+            assert_eq!(lease.job.job_id, "job-000002");
+            assert!(leased.iter().all(|l| l.2 != lease.lease_id), "lease id {} reused", lease.lease_id);
+        }
+        other => panic!("expected a lease, got {other:?}"),
+    }
+    assert_eq!(again[1], Claim::NoneYet);
+}
+
+#[test]
 fn commits_are_idempotent_and_conflicts_and_unknown_jobs_are_refused() {
     let dir = tempfile::tempdir().expect("tempdir");
     let (mut l, _) = Ledger::open(&dir.path().join("l.sqlite"), "run", "h", &jobs(2)).expect("open");
