@@ -15,6 +15,20 @@ use rusqlite::{Connection, OpenFlags, OptionalExtension, TransactionBehavior, pa
 /// The statement that puts jobs back in the queue (pending, held by no one), followed by `$rest`:
 /// further columns to set (after a comma) and the WHERE clause. One definition for every path that
 /// requeues (start-up, expiry, a lost worker, a release).
+/// A pending job still offered: leased fewer than `max_leases` (`?1`) times.
+macro_rules! offered {
+    () => {
+        "(state = 'pending' AND leases < ?1)"
+    };
+}
+
+/// A pending job given up: leased `max_leases` (`?1`) times without a commit.
+macro_rules! given_up {
+    () => {
+        "(state = 'pending' AND leases >= ?1)"
+    };
+}
+
 macro_rules! requeue {
     ($rest:literal) => {
         concat!(
@@ -408,18 +422,21 @@ impl Ledger {
         let mut out = Vec::with_capacity(workers.len());
         for &worker in workers {
             let next: Option<(String, String)> = tx
-                .prepare_cached(
-                    "SELECT job_id, job FROM jobs WHERE state = 'pending' AND leases < ?1 ORDER BY ord LIMIT 1",
-                )
+                .prepare_cached(concat!(
+                    "SELECT job_id, job FROM jobs WHERE ",
+                    offered!(),
+                    " ORDER BY ord LIMIT 1"
+                ))
                 .and_then(|mut s| s.query_row([max], |r| Ok((r.get(0)?, r.get(1)?))))
                 .optional()
                 .map_err(&err)?;
             let Some((job_id, text)) = next else {
                 // Open: leased, or pending and still offered. Given-up jobs do not hold the run.
                 let open: u64 = tx
-                    .prepare_cached(
-                        "SELECT COUNT(*) FROM jobs WHERE state = 'leased' OR (state = 'pending' AND leases < ?1)",
-                    )
+                    .prepare_cached(concat!(
+                        "SELECT COUNT(*) FROM jobs WHERE state = 'leased' OR ",
+                        offered!()
+                    ))
                     .and_then(|mut s| s.query_row([max], |r| r.get(0)))
                     .map_err(&err)?;
                 out.push(if open == 0 { Claim::Finished } else { Claim::NoneYet });
@@ -580,11 +597,12 @@ impl Ledger {
         let mut c = Counts::default();
         let mut q = self
             .conn
-            .prepare_cached(
-                "SELECT CASE WHEN state = 'pending' AND leases >= ?1 THEN 'given_up' ELSE state END AS s,
-                        COUNT(*), COALESCE(SUM(rows), 0)
-                 FROM jobs GROUP BY s",
-            )
+            .prepare_cached(concat!(
+                "SELECT CASE WHEN ",
+                given_up!(),
+                " THEN 'given_up' ELSE state END AS s, COUNT(*), COALESCE(SUM(rows), 0)
+                     FROM jobs GROUP BY s"
+            ))
             .map_err(self.err())?;
         let rows = q
             .query_map([self.max_leases as i64], |r| {
@@ -610,7 +628,7 @@ impl Ledger {
     pub fn given_up(&self) -> Result<Vec<(String, u64)>> {
         let mut q = self
             .conn
-            .prepare("SELECT job_id, leases FROM jobs WHERE state = 'pending' AND leases >= ?1 ORDER BY ord")
+            .prepare(concat!("SELECT job_id, leases FROM jobs WHERE ", given_up!(), " ORDER BY ord"))
             .map_err(self.err())?;
         let rows = q
             .query_map([self.max_leases as i64], |r| Ok((r.get::<_, String>(0)?, r.get::<_, u64>(1)?)))
