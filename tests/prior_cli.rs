@@ -110,6 +110,25 @@ for k in range(10):
         }
         assert!(v[method]["soft_precision"].as_f64() <= Some(1.0 + 1e-9));
     }
+    // The pose head: per mode with demonstrations, on held-out and on training objects, how
+    // near the retained wrists come to the demonstrations.
+    for set in ["wrists", "wrists_train"] {
+        let modes = v[set].as_object().unwrap_or_else(|| panic!("{set}: {v}"));
+        assert!(!modes.is_empty(), "{set}: {v}");
+        for (mode, w) in modes {
+            for dir in ["wrist_to_demo", "demo_to_wrist"] {
+                let w = &w[dir];
+                assert!(w["count"].as_u64() > Some(0), "{set}.{mode}.{dir}: {w}");
+                for key in ["median_distance_m", "median_angle_rad"] {
+                    let x = w[key].as_f64().unwrap_or(f64::NAN);
+                    assert!(x.is_finite() && x >= 0.0, "{set}.{mode}.{dir}.{key} = {x}");
+                }
+                assert!(w["median_angle_rad"].as_f64() <= Some(std::f64::consts::PI + 1e-9), "{w}");
+                let share = w["share_close"].as_f64().unwrap_or(f64::NAN);
+                assert!((0.0..=1.0).contains(&share), "{set}.{mode}.{dir}: share {share}");
+            }
+        }
+    }
     // Evaluating on objects the prior was trained on is refused.
     let other = Command::new(bin("hugs"))
         .args(["prior", "eval", "--prior"])

@@ -10,9 +10,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
 use hugs_hand::{Hand, pose_from_xyzq, pose_to_xyzq};
-use hugs_prior::data::{Dataset, GraspSample, PosedObject, Split, load_hugs_human, pack_pose};
-use hugs_prior::learned::{LearnedPrior, QueryParams, TrainConfig};
-use hugs_prior::{Baseline, ScaleRules, mode_metrics};
+use hugs_prior::data::{Dataset, GraspSample, PosedObject, Split, load_hugs_human, pack_pose, unpack_hand};
+use hugs_prior::learned::{LearnedPrior, QueryParams, TrainConfig, Wrist};
+use hugs_prior::{Baseline, ScaleRules, mode_metrics, nearest_wrists};
 use hugs_schemas::{ContactMode, PriorMethod};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -432,12 +432,31 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
     anyhow::ensure!(n > 0, "no held-out posed object with demonstrations");
     let mean = |k: usize| sums[k].map(|v| v / n as f64);
     let (l, r) = (mean(0), mean(1));
+    // The pose head, on the held-out objects and, for comparison, on those it was trained on.
+    let held_out = wrist_summary(&wrist_errors(&prior, &test_set)?);
+    let trained = wrist_summary(&wrist_errors(&prior, &train_set)?);
     if args.json {
         let row = |m: [f64; 3]| serde_json::json!({"kl": m[0], "soft_precision": m[1], "soft_recall": m[2]});
+        let side = |s: &Nearest| {
+            serde_json::json!({"count": s.count, "median_distance_m": s.distance, "median_angle_rad": s.angle,
+                               "share_close": s.close})
+        };
+        let poses = |summary: &[WristSummary]| -> serde_json::Map<String, serde_json::Value> {
+            summary
+                .iter()
+                .map(|w| {
+                    let v = serde_json::json!({"wrist_to_demo": side(&w.wrist_to_demo),
+                                               "demo_to_wrist": side(&w.demo_to_wrist)});
+                    (w.mode.name().to_string(), v)
+                })
+                .collect()
+        };
         println!(
             "{}",
             serde_json::json!({"split": split.describe(), "test_objects": test.len(), "test_posed_objects": n,
-                               "learned": row(l), "scale_rules": row(r)})
+                               "learned": row(l), "scale_rules": row(r),
+                               "wrists": poses(&held_out), "wrists_train": poses(&trained),
+                               "close": {"distance_m": CLOSE_M, "angle_rad": CLOSE_RAD}})
         );
     } else {
         println!("{n} held-out posed objects of {} objects ({})", test.len(), split.describe());
@@ -445,8 +464,119 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
         println!("| --- | --- | --- | --- |");
         println!("| scale rules | {:.3} | {:.3} | {:.3} |", r[0], r[1], r[2]);
         println!("| learned prior | {:.3} | {:.3} | {:.3} |", l[0], l[1], l[2]);
+        println!();
+        println!(
+            "The pose head's retained wrists and the demonstrations of the same posed object and mode \
+             (median index-MCP distance, median rotation, share within {:.0} cm and {:.0}°):",
+            CLOSE_M * 100.0,
+            CLOSE_RAD.to_degrees()
+        );
+        println!(
+            "| objects | mode | retained wrists | to the nearest demonstration | demonstrations | to the nearest retained wrist |"
+        );
+        println!("| --- | --- | --- | --- | --- | --- |");
+        let cell = |s: &Nearest| {
+            format!("{:.1} cm, {:.0}°, {:.0} %", s.distance * 100.0, s.angle.to_degrees(), s.close * 100.0)
+        };
+        for (set, summary) in [("held out", &held_out), ("trained on", &trained)] {
+            for w in summary {
+                println!(
+                    "| {set} | {} | {} | {} | {} | {} |",
+                    w.mode.name(),
+                    w.wrist_to_demo.count,
+                    cell(&w.wrist_to_demo),
+                    w.demo_to_wrist.count,
+                    cell(&w.demo_to_wrist)
+                );
+            }
+        }
     }
     Ok(())
+}
+
+/// One direction of [`nearest_wrists`], summarized: how many, the median distance and
+/// rotation, and the share within [`CLOSE_M`] and [`CLOSE_RAD`].
+struct Nearest {
+    count: usize,
+    distance: f64,
+    angle: f64,
+    close: f64,
+}
+
+impl Nearest {
+    fn of(near: &[(f64, f64)]) -> Nearest {
+        let median = |pick: fn(&(f64, f64)) -> f64| {
+            let mut v: Vec<f64> = near.iter().map(pick).collect();
+            v.sort_by(f64::total_cmp);
+            v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+        };
+        let close = near.iter().filter(|e| e.0 <= CLOSE_M && e.1 <= CLOSE_RAD).count();
+        Nearest {
+            count: near.len(),
+            distance: median(|e| e.0),
+            angle: median(|e| e.1),
+            close: close as f64 / near.len().max(1) as f64,
+        }
+    }
+}
+
+/// Per mode: each retained wrist against the nearest demonstration (are the proposals near
+/// grasps that held?) and each demonstration against the nearest retained wrist (does some
+/// proposal come near each grasp that held?).
+struct WristSummary {
+    mode: ContactMode,
+    wrist_to_demo: Nearest,
+    demo_to_wrist: Nearest,
+}
+
+fn wrist_summary(errors: &WristErrors) -> Vec<WristSummary> {
+    errors
+        .iter()
+        .filter(|(_, (to_demo, to_wrist))| !to_demo.is_empty() && !to_wrist.is_empty())
+        .map(|(&mode, (to_demo, to_wrist))| WristSummary {
+            mode,
+            wrist_to_demo: Nearest::of(to_demo),
+            demo_to_wrist: Nearest::of(to_wrist),
+        })
+        .collect()
+}
+
+/// Per mode: (each retained wrist → nearest demonstration, each demonstration → nearest
+/// retained wrist), as [`nearest_wrists`] gives them.
+type WristErrors = BTreeMap<ContactMode, (Vec<(f64, f64)>, Vec<(f64, f64)>)>;
+
+/// A retained wrist this near a demonstration (index-MCP distance, rotation) counts as close:
+/// about where `--example given_wrists` shows attempts still starting as well as from the
+/// demonstration itself.
+const CLOSE_M: f64 = 0.02;
+const CLOSE_RAD: f64 = 0.3;
+
+/// The pose head on a set of posed objects: for every posed object and mode with
+/// demonstrations, the prior's retained wrists (default query, seeded by the object's index)
+/// against those demonstrations, both ways.
+fn wrist_errors(prior: &LearnedPrior, test: &Dataset) -> anyhow::Result<WristErrors> {
+    let mut demos: BTreeMap<usize, BTreeMap<ContactMode, Vec<Wrist>>> = BTreeMap::new();
+    for g in &test.grasps {
+        let right = unpack_hand(&g.pose, 0);
+        let left = g.mode.is_bimanual().then(|| unpack_hand(&g.pose, 1));
+        demos.entry(g.object).or_default().entry(g.mode).or_default().push(Wrist { right, left, score: 0.0 });
+    }
+    let mut out = WristErrors::new();
+    for (i, by_mode) in &demos {
+        let o = &test.objects[*i];
+        let pts: Vec<nalgebra::Vector3<f64>> =
+            o.points.iter().map(|p| nalgebra::Vector3::from(*p).cast()).collect();
+        let modes: Vec<ContactMode> = by_mode.keys().copied().collect();
+        let params = QueryParams { seed: *i as u64, ..QueryParams::default() };
+        let (wrists, c) = prior.wrists(&pts, 1.0, &modes, &params)?;
+        for (m, list) in wrists {
+            let placed: Vec<Wrist> = list.into_iter().map(|w| w.translated(&c)).collect();
+            let (to_demo, to_wrist) = out.entry(m).or_default();
+            to_demo.extend(nearest_wrists(&placed, &by_mode[&m]));
+            to_wrist.extend(nearest_wrists(&by_mode[&m], &placed));
+        }
+    }
+    Ok(out)
 }
 
 fn sample_learned(args: SampleArgs) -> anyhow::Result<()> {

@@ -354,6 +354,14 @@ pub struct Wrist {
     pub score: Real,
 }
 
+impl Wrist {
+    /// The same wrist with both hands' index-MCP positions moved by `by` (from a query's
+    /// centroid-relative frame to the cloud's own: `by` = the centroid the query returned).
+    pub fn translated(self, by: &Vector3<Real>) -> Wrist {
+        Wrist { right: (self.right.0, self.right.1 + by), left: self.left.map(|l| (l.0, l.1 + by)), ..self }
+    }
+}
+
 /// Retained wrists, per mode.
 pub type ModeWrists = Vec<(ContactMode, Vec<Wrist>)>;
 

@@ -281,10 +281,50 @@ pub fn mode_metrics(p: &[Real; 5], q: &[Real; 5]) -> [Real; 3] {
     [kl, prec, rec]
 }
 
+/// For each wrist of `from`, the wrist of `to` nearest to it (a prior's wrists against the
+/// demonstrations of the same posed object and mode, or the other way round): their index-MCP
+/// distance (metres; bimanual: the larger of the two hands') and the rotation angle between
+/// them (radians; bimanual: the larger). Empty when `to` is.
+pub fn nearest_wrists(from: &[learned::Wrist], to: &[learned::Wrist]) -> Vec<(Real, Real)> {
+    let gap = |a: &learned::Wrist, b: &learned::Wrist| {
+        let hand = |x: &(nalgebra::UnitQuaternion<Real>, nalgebra::Vector3<Real>),
+                    y: &(nalgebra::UnitQuaternion<Real>, nalgebra::Vector3<Real>)| {
+            ((x.1 - y.1).norm(), x.0.angle_to(&y.0))
+        };
+        let r = hand(&a.right, &b.right);
+        match (&a.left, &b.left) {
+            (Some(la), Some(lb)) => {
+                let l = hand(la, lb);
+                (r.0.max(l.0), r.1.max(l.1))
+            }
+            _ => r,
+        }
+    };
+    from.iter().filter_map(|w| to.iter().map(|d| gap(w, d)).min_by(|a, b| a.0.total_cmp(&b.0))).collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use ContactMode::*;
+
+    #[test]
+    fn each_wrist_finds_its_nearest_demonstration_and_bimanual_takes_the_worse_hand() {
+        use nalgebra::{UnitQuaternion, Vector3};
+        let at = |x: Real, angle: Real| {
+            (UnitQuaternion::from_euler_angles(0.0, 0.0, angle), Vector3::new(x, 0.0, 0.0))
+        };
+        let one = |x: Real, angle: Real| learned::Wrist { right: at(x, angle), left: None, score: 0.0 };
+        let demos = [one(0.0, 0.0), one(0.10, 0.5)];
+        let near = nearest_wrists(&[one(0.02, 0.1), one(0.09, 0.0)], &demos);
+        assert_eq!(near.len(), 2);
+        assert!((near[0].0 - 0.02).abs() < 1e-12 && (near[0].1 - 0.1).abs() < 1e-12, "{near:?}");
+        assert!((near[1].0 - 0.01).abs() < 1e-12 && (near[1].1 - 0.5).abs() < 1e-12, "{near:?}");
+        assert!(nearest_wrists(&[one(0.0, 0.0)], &[]).is_empty());
+        let two = |r: Real, l: Real| learned::Wrist { right: at(r, 0.0), left: Some(at(l, 0.2)), score: 0.0 };
+        let near = nearest_wrists(&[two(0.0, 0.3)], &[two(0.01, 0.25)]);
+        assert!((near[0].0 - 0.05).abs() < 1e-12 && near[0].1.abs() < 1e-12, "{near:?}");
+    }
 
     #[test]
     fn allocation_sums_respects_the_cap_and_skips_zero_modes() {

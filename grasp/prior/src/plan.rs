@@ -117,14 +117,7 @@ pub fn plan_scene(
     let wrists: Vec<(ContactMode, Vec<Wrist>)> = wrists
         .into_iter()
         .map(|(m, list)| {
-            let world = list
-                .into_iter()
-                .map(|w| Wrist {
-                    right: (w.right.0, w.right.1 + c),
-                    left: w.left.map(|l| (l.0, l.1 + c)),
-                    score: w.score,
-                })
-                .collect();
+            let world = list.into_iter().map(|w| w.translated(&c)).collect();
             (m, world)
         })
         .collect();
