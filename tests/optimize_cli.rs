@@ -67,4 +67,31 @@ fn optimize_rejects_unknown_objects_modes_and_scales() {
     assert!(e.contains("--scale must be a positive number"), "{e}");
     let e = run(&["--object", "sphere_r30mm", "--pose", "40"]);
     assert!(e.contains("has no stable pose 40"), "{e}");
+    // A hand config file is a hand on its own side: `--side` must agree with it.
+    let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    let text =
+        std::fs::read_to_string(root.join("grasp/hand/hands/shadow-left.toml")).expect("shipped config");
+    let description = root.join(".deps/hands/shadow/left_hand.xml");
+    assert!(description.exists(), "{} missing: run scripts/setup.sh", description.display());
+    let text = text.replace(
+        "description = \"shadow/left_hand.xml\"",
+        &format!("description = {:?}", description.display().to_string()),
+    );
+    let config = dir.path().join("my-left.toml");
+    std::fs::write(&config, text).expect("config");
+    let config = config.display().to_string();
+    let e = run(&["--object", "sphere_r30mm", "--hand", &config, "--side", "right", "--attempts", "1"]);
+    assert!(e.contains("describes a left hand") && e.contains("--side asks for the right one"), "{e}");
+    // Without --side it is the left hand it describes.
+    let res = Command::new(bin("hugs"))
+        .args(["optimize", "--object", "sphere_r30mm", "--scale", "0.04", "--mode", "single-two"])
+        .args(["--hand", &config, "--attempts", "1", "--json", "--objects-dir"])
+        .arg(dir.path().join("objects"))
+        .output()
+        .expect("hugs runs");
+    assert!(res.status.success(), "{}", String::from_utf8_lossy(&res.stderr));
+    let row: serde_json::Value =
+        serde_json::from_slice(res.stdout.split(|b| *b == b'\n').next().unwrap_or_default())
+            .expect("json row");
+    assert!(row["left"].is_object() && row["right"].is_null(), "{row}");
 }

@@ -44,9 +44,10 @@ pub struct OptimizeArgs {
     /// Contact mode: single-two, single-three, single-full, both-three, both-full.
     #[arg(long, default_value = "single-three", value_parser = parse_mode)]
     pub mode: ContactMode,
-    /// Hand of a single-hand mode.
-    #[arg(long, value_enum, default_value_t = SideArg::Right)]
-    pub side: SideArg,
+    /// Hand of a single-hand mode: for a family, right unless given; a config file's own side,
+    /// which this must match when given.
+    #[arg(long, value_enum)]
+    pub side: Option<SideArg>,
     /// Number of attempts.
     #[arg(long, default_value_t = 8)]
     pub attempts: u32,
@@ -77,12 +78,25 @@ fn parse_mode(s: &str) -> Result<ContactMode, String> {
 }
 
 /// Loads a shipped hand by family and side, or a config file.
-pub fn load_hand(spec: &str, side: SideArg) -> anyhow::Result<Hand> {
+/// Loads a hand family (`shadow`, `leap`) on `side` (right when `None`), or a hand config file
+/// (.toml), which must describe a hand on `side` when one is given.
+pub fn load_hand(spec: &str, side: Option<SideArg>) -> anyhow::Result<Hand> {
+    let side_name = |s: SideArg| if s == SideArg::Right { "right" } else { "left" };
     if spec.ends_with(".toml") {
-        return Hand::from_config_file(Path::new(spec))
-            .with_context(|| format!("loading hand config {spec}"));
+        let hand =
+            Hand::from_config_file(Path::new(spec)).with_context(|| format!("loading hand config {spec}"))?;
+        let own = if hand.side() == hugs_hand::Side::Right { SideArg::Right } else { SideArg::Left };
+        if let Some(wanted) = side {
+            anyhow::ensure!(
+                own == wanted,
+                "hand config {spec} describes a {} hand (its `side`), but --side asks for the {} one",
+                side_name(own),
+                side_name(wanted)
+            );
+        }
+        return Ok(hand);
     }
-    let name = format!("{spec}-{}", if side == SideArg::Right { "right" } else { "left" });
+    let name = format!("{spec}-{}", side_name(side.unwrap_or(SideArg::Right)));
     Hand::shipped(&name).with_context(|| format!("loading hand {name}"))
 }
 
@@ -155,8 +169,8 @@ pub fn run(args: OptimizeArgs) -> anyhow::Result<()> {
     let (right, left);
     let hands = if args.mode.is_bimanual() {
         anyhow::ensure!(!args.hand.ends_with(".toml"), "bimanual modes take a hand family (shadow, leap)");
-        right = load_hand(&args.hand, SideArg::Right)?;
-        left = load_hand(&args.hand, SideArg::Left)?;
+        right = load_hand(&args.hand, Some(SideArg::Right))?;
+        left = load_hand(&args.hand, Some(SideArg::Left))?;
         Hands::Both(&right, &left)
     } else {
         right = load_hand(&args.hand, args.side)?;
