@@ -192,3 +192,18 @@ fn a_hand_config_edited_after_the_start_is_refused_on_resume() {
     std::fs::write(&hand, "# a custom hand\nname = \"mine\"\n").expect("restore");
     drop(prepare(&s).expect("the original file resumes again"));
 }
+
+#[test]
+fn an_out_of_range_back_off_of_given_wrists_is_refused_with_its_range() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    for bad in ["2.0", "-0.01", "nan"] {
+        let e = error(prepare(&settings(dir.path(), Some(&format!("[init]\ngiven_backoff = {bad}")), None)));
+        assert!(
+            e.contains("--optim-config") && e.contains("given_backoff must be between 0 and 0.5 m"),
+            "{e}"
+        );
+    }
+    let ok =
+        prepare(&settings(dir.path(), Some("[init]\ngiven_backoff = 0.0"), None)).expect("0 turns it off");
+    assert!(ok.info.optim_config.as_deref().is_some_and(|t| t.contains("given_backoff = 0.0")));
+}

@@ -85,8 +85,24 @@ pub struct InitParams {
     pub bimanual_probes: usize,
     /// Given wrists (the learned prior's): how far, at most, a wrist whose open hand reaches
     /// into the object or the table is moved back against the way its palm faces, in steps of
-    /// [`BACKOFF_STEP`](crate::init::BACKOFF_STEP), metres; 0 keeps given wrists as they are.
+    /// [`BACKOFF_STEP`](crate::init::BACKOFF_STEP), metres, at most [`MAX_GIVEN_BACKOFF`]; 0 keeps
+    /// given wrists as they are.
+    #[serde(deserialize_with = "given_backoff")]
     pub given_backoff: Real,
+}
+
+/// The largest `init.given_backoff`, metres: farther than this from where a grasp held is no
+/// longer that grasp's wrist.
+pub const MAX_GIVEN_BACKOFF: Real = 0.5;
+
+fn given_backoff<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Real, D::Error> {
+    let v = Real::deserialize(d)?;
+    if !(0.0..=MAX_GIVEN_BACKOFF).contains(&v) {
+        return Err(serde::de::Error::custom(format!(
+            "given_backoff must be between 0 and {MAX_GIVEN_BACKOFF} m, got {v}"
+        )));
+    }
+    Ok(v)
 }
 
 impl Default for InitParams {
