@@ -12,9 +12,6 @@ use std::path::{Path, PathBuf};
 use hugs_schemas::{Job, StatsRow};
 use rusqlite::{Connection, OpenFlags, OptionalExtension, TransactionBehavior, params};
 
-/// The statement that puts jobs back in the queue (pending, held by no one), followed by `$rest`:
-/// further columns to set (after a comma) and the WHERE clause. One definition for every path that
-/// requeues (start-up, expiry, a lost worker, a release).
 /// A pending job still offered: leased fewer than `max_leases` (`?1`) times.
 macro_rules! offered {
     () => {
@@ -29,6 +26,9 @@ macro_rules! given_up {
     };
 }
 
+/// The statement that puts jobs back in the queue (pending, held by no one), followed by `$rest`:
+/// further columns to set (after a comma) and the WHERE clause. One definition for every path that
+/// requeues (start-up, expiry, a lost worker, a release).
 macro_rules! requeue {
     ($rest:literal) => {
         concat!(
@@ -419,6 +419,7 @@ impl Ledger {
         let err = sqlite_err(self.path.clone());
         let tx = self.conn.transaction_with_behavior(TransactionBehavior::Immediate).map_err(&err)?;
         let max = self.max_leases as i64;
+        let mut next_lease: Option<u64> = None;
         let mut out = Vec::with_capacity(workers.len());
         for &worker in workers {
             let next: Option<(String, String)> = tx
@@ -447,13 +448,15 @@ impl Ledger {
                 job: job_id.clone(),
                 message: format!("stored job does not decode: {e}"),
             })?;
-            let lease_id: u64 = tx
-                .prepare_cached("SELECT CAST(value AS INTEGER) FROM meta WHERE key = 'next_lease'")
-                .and_then(|mut s| s.query_row([], |r| r.get(0)))
-                .map_err(&err)?;
-            tx.prepare_cached("UPDATE meta SET value = ?1 WHERE key = 'next_lease'")
-                .and_then(|mut s| s.execute([(lease_id + 1).to_string()]))
-                .map_err(&err)?;
+            // The lease-id counter is read once per transaction and written back once, below.
+            let lease_id = match next_lease {
+                Some(id) => id,
+                None => tx
+                    .prepare_cached("SELECT CAST(value AS INTEGER) FROM meta WHERE key = 'next_lease'")
+                    .and_then(|mut s| s.query_row([], |r| r.get(0)))
+                    .map_err(&err)?,
+            };
+            next_lease = Some(lease_id + 1);
             let deadline_ms = now_ms.saturating_add(lease_ms);
             tx.prepare_cached(
                 "UPDATE jobs SET state = 'leased', worker = ?2, lease_id = ?3, deadline_ms = ?4, leases = leases + 1
@@ -462,6 +465,11 @@ impl Ledger {
             .and_then(|mut s| s.execute(params![job_id, worker, lease_id as i64, deadline_ms as i64]))
             .map_err(&err)?;
             out.push(Claim::Leased(Lease { job, lease_id, deadline_ms }));
+        }
+        if let Some(next) = next_lease {
+            tx.prepare_cached("UPDATE meta SET value = ?1 WHERE key = 'next_lease'")
+                .and_then(|mut s| s.execute([next.to_string()]))
+                .map_err(&err)?;
         }
         tx.commit().map_err(&err)?;
         Ok(out)

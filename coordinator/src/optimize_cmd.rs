@@ -77,7 +77,6 @@ fn parse_mode(s: &str) -> Result<ContactMode, String> {
     })
 }
 
-/// Loads a shipped hand by family and side, or a config file.
 /// Loads a hand family (`shadow`, `leap`) on `side` (right when `None`), or a hand config file
 /// (.toml), which must describe a hand on `side` when one is given.
 pub fn load_hand(spec: &str, side: Option<SideArg>) -> anyhow::Result<Hand> {
