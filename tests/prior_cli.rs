@@ -89,6 +89,7 @@ for k in range(10):
     assert!(text.contains("holding out 2 of 10 objects"), "{text}");
     let log = std::fs::read_to_string(prior.join("loss.csv")).expect("loss log");
     assert_eq!(log.lines().count(), 1 + 40 + 5, "one line per iteration");
+    assert_eq!(log.lines().next(), Some("head,iteration,loss,lr,clouds"));
     let sidecar: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(prior.join("prior.json")).expect("sidecar"))
             .expect("json");

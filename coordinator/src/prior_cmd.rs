@@ -55,6 +55,15 @@ pub struct TrainArgs {
     /// Batch size.
     #[arg(long)]
     pub batch: Option<usize>,
+    /// Distinct posed objects per pose-head batch (the batch's grasps are drawn from theirs).
+    #[arg(long)]
+    pub pose_objects: Option<usize>,
+    /// Hidden width of the pose head's denoiser.
+    #[arg(long)]
+    pub denoiser_hidden: Option<usize>,
+    /// Residual blocks of the denoiser.
+    #[arg(long)]
+    pub denoiser_blocks: Option<usize>,
     /// Seed of initialization, batches and augmentation.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -348,14 +357,18 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
     cfg.mode_iterations = args.mode_iterations.unwrap_or(cfg.mode_iterations);
     cfg.pose_iterations = args.pose_iterations.unwrap_or(cfg.pose_iterations);
     cfg.batch = args.batch.unwrap_or(cfg.batch);
+    cfg.pose_objects = args.pose_objects.unwrap_or(cfg.pose_objects);
+    cfg.arch.denoiser_hidden = args.denoiser_hidden.unwrap_or(cfg.arch.denoiser_hidden);
+    cfg.arch.denoiser_blocks = args.denoiser_blocks.unwrap_or(cfg.arch.denoiser_blocks);
     println!(
-        "training on {} posed objects ({} labelled), {} grasps: {} mode + {} pose iterations, batch {}",
+        "training on {} posed objects ({} labelled), {} grasps: {} mode + {} pose iterations, batch {} ({} posed objects per pose batch)",
         ds.objects.len(),
         ds.labelled().count(),
         ds.grasps.len(),
         cfg.mode_iterations,
         cfg.pose_iterations,
-        cfg.batch
+        cfg.batch,
+        cfg.pose_objects
     );
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let log_path = args.out.join("loss.csv");
@@ -364,7 +377,7 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
     let mut log = std::io::LineWriter::new(
         std::fs::File::create(&log_path).with_context(|| format!("creating {}", log_path.display()))?,
     );
-    writeln!(log, "head,iteration,loss,lr")?;
+    writeln!(log, "head,iteration,loss,lr,clouds")?;
     let bar = ProgressBar::new((cfg.mode_iterations + cfg.pose_iterations) as u64);
     bar.set_style(
         ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} {msg} (ETA {eta})")
@@ -373,7 +386,7 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
     );
     let mut io_error = None;
     let (mut prior, tensors) = hugs_prior::learned::train(&ds, &cfg, split, |l| {
-        if let Err(e) = writeln!(log, "{},{},{},{}", l.head, l.iteration, l.loss, l.lr) {
+        if let Err(e) = writeln!(log, "{},{},{},{},{}", l.head, l.iteration, l.loss, l.lr, l.clouds) {
             io_error.get_or_insert(e);
         }
         bar.set_message(format!("{} loss {:.4}", l.head, l.loss));

@@ -31,7 +31,7 @@ fn cerr(e: candle_core::Error) -> PriorError {
     PriorError::Unsupported(format!("tensor computation failed: {e}"))
 }
 
-/// Training settings (DESIGN.md §5; iterations are this machine's defaults, see the docs).
+/// Training settings (DESIGN.md §5; the defaults are the paper's).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainConfig {
@@ -64,7 +64,7 @@ impl Default for TrainConfig {
         TrainConfig {
             arch: Architecture::default(),
             mode_iterations: 100,
-            pose_iterations: 1500,
+            pose_iterations: 7500,
             batch: 256,
             pose_objects: 16,
             lr: [1e-3, 1e-4],
@@ -117,6 +117,8 @@ pub struct LossLine {
     pub loss: f32,
     /// Learning rate.
     pub lr: f64,
+    /// Point clouds through the encoder in this iteration's batch.
+    pub clouds: usize,
 }
 
 /// A trained prior, ready to query.
@@ -198,8 +200,14 @@ pub fn train(
     if labelled.is_empty() || ds.grasps.is_empty() {
         return Err(PriorError::Empty);
     }
-    if cfg.points == 0 || cfg.batch == 0 {
-        return Err(PriorError::Unsupported("points and batch must be > 0".into()));
+    if cfg.points == 0 || cfg.batch == 0 || cfg.pose_objects == 0 {
+        return Err(PriorError::Unsupported("points, batch and pose_objects must be > 0".into()));
+    }
+    let arch = &cfg.arch;
+    if arch.point_widths.contains(&0)
+        || [arch.feature, arch.mode_hidden, arch.mode_embedding, arch.denoiser_hidden].contains(&0)
+    {
+        return Err(PriorError::Unsupported(format!("every network width must be > 0: {arch:?}")));
     }
     let dev = Device::Cpu;
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
@@ -243,7 +251,7 @@ pub fn train(
         opt.backward_step(&loss).map_err(cerr)?;
         let l: f32 = loss.to_scalar().map_err(cerr)?;
         mode_losses.push(l);
-        log(LossLine { head: "mode", iteration: it, loss: l, lr });
+        log(LossLine { head: "mode", iteration: it, loss: l, lr, clouds: n });
     }
 
     // Pose head.
@@ -257,11 +265,17 @@ pub fn train(
     for (i, g) in ds.grasps.iter().enumerate() {
         by_object[g.object].push(i);
     }
+    let want_objects = cfg.pose_objects.min(by_object.iter().filter(|g| !g.is_empty()).count());
     for it in 0..cfg.pose_iterations {
         let lr = cosine_lr(cfg.lr, it, cfg.pose_iterations);
         opt.set_learning_rate(lr);
         let n = cfg.batch;
-        let grasps: Vec<usize> = (0..n).map(|_| rng.random_range(0..ds.grasps.len())).collect();
+        let mut chosen = BTreeSet::new();
+        while chosen.len() < want_objects {
+            chosen.insert(ds.grasps[rng.random_range(0..ds.grasps.len())].object);
+        }
+        let pool: Vec<usize> = chosen.iter().flat_map(|&o| by_object[o].iter().copied()).collect();
+        let grasps: Vec<usize> = (0..n).map(|_| pool[rng.random_range(0..pool.len())]).collect();
         // One augmentation per object in the batch, shared by its grasps.
         let objs: Vec<usize> =
             grasps.iter().map(|&g| ds.grasps[g].object).collect::<BTreeSet<_>>().into_iter().collect();
@@ -295,7 +309,7 @@ pub fn train(
         opt.backward_step(&loss).map_err(cerr)?;
         let l: f32 = loss.to_scalar().map_err(cerr)?;
         pose_losses.push(l);
-        log(LossLine { head: "pose", iteration: it, loss: l, lr });
+        log(LossLine { head: "pose", iteration: it, loss: l, lr, clouds: objs.len() });
     }
     let tail = |v: &[f32]| {
         let k = (v.len() / 10).max(1).min(v.len());
@@ -530,13 +544,17 @@ impl LearnedPrior {
         let dev = Device::Cpu;
         let feat = self.pose.encode(x).map_err(cerr)?;
         let rows = modes.len() * n;
+        // The condition of each mode once, then one copy per candidate row.
         let feats = feat
-            .broadcast_as((rows, feat.dim(1).map_err(cerr)?))
+            .broadcast_as((modes.len(), feat.dim(1).map_err(cerr)?))
             .and_then(|t| t.contiguous())
             .map_err(cerr)?;
-        let ids: Vec<u32> = modes.iter().flat_map(|&m| std::iter::repeat_n(m as u32, n)).collect();
-        let ids = Tensor::from_vec(ids, rows, &dev).map_err(cerr)?;
-        let cond = self.pose.condition(&feats, &ids).map_err(cerr)?;
+        let ids =
+            Tensor::from_vec(modes.iter().map(|&m| m as u32).collect(), modes.len(), &dev).map_err(cerr)?;
+        let per_mode = self.pose.condition(&feats, &ids).map_err(cerr)?;
+        let rep: Vec<u32> = (0..modes.len() as u32).flat_map(|k| std::iter::repeat_n(k, n)).collect();
+        let cond =
+            per_mode.index_select(&Tensor::from_vec(rep, rows, &dev).map_err(cerr)?, 0).map_err(cerr)?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let noise: Vec<f32> = (0..rows * POSE_DIM).map(|_| gauss(&mut rng) as f32).collect();
         let xt = Tensor::from_vec(noise, (rows, POSE_DIM), &dev).map_err(cerr)?;

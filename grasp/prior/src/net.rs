@@ -91,11 +91,25 @@ impl Encoder {
 
     /// Encodes a batch of clouds [B, N, 3].
     pub fn forward(&self, points: &Tensor) -> Result<Tensor> {
-        let mut h = points.clone();
+        let (b, n, k) = points.dims3()?;
+        let ones = Tensor::ones((b * n, 1), points.dtype(), points.device())?;
+        let mut h = points.reshape((b * n, k))?;
         for l in &self.layers {
-            h = l.forward(&h)?.relu()?;
+            h = per_point(l, &h, &ones)?.relu()?;
         }
-        self.out.forward(&h.max(D::Minus2)?)
+        self.out.forward(&h.reshape((b, n, ()))?.max(D::Minus2)?)
+    }
+}
+
+/// `l` applied to every row of `x` [M, in], with the bias added as `ones` [M, 1] × bias: the
+/// same values as [`Linear::forward`], but the bias's gradient is then one matrix product
+/// instead of candle's single-threaded strided sum over the M rows, which took a third of a
+/// training iteration (the prior bench times an iteration of each head).
+fn per_point(l: &Linear, x: &Tensor, ones: &Tensor) -> Result<Tensor> {
+    let y = x.matmul(&l.weight().t()?)?;
+    match l.bias() {
+        Some(b) => y + ones.matmul(&b.unsqueeze(0)?)?,
+        None => Ok(y),
     }
 }
 

@@ -217,7 +217,22 @@ fn a_saved_prior_loads_back_and_refuses_damaged_weights() {
         points: 64,
         ..TrainConfig::default()
     };
-    let (mut prior, tensors) = train(&ds, &cfg, None, |_| {}).expect("training");
+    let mut clouds = Vec::new();
+    let (mut prior, tensors) = train(&ds, &cfg, None, |l| clouds.push((l.head, l.clouds))).expect("training");
+    // A pose batch encodes the clouds of `pose_objects` posed objects; a mode batch one per row.
+    assert!(ds.objects.len() > 2);
+    let narrow = TrainConfig { pose_objects: 2, ..cfg.clone() };
+    let mut narrow_clouds = Vec::new();
+    train(&ds, &narrow, None, |l| narrow_clouds.push((l.head, l.clouds))).expect("training");
+    assert!(clouds.iter().filter(|l| l.0 == "mode").all(|&(_, n)| n == 8), "{clouds:?}");
+    let pose: Vec<usize> = narrow_clouds.iter().filter(|l| l.0 == "pose").map(|l| l.1).collect();
+    assert!(pose.len() == 5 && pose.iter().all(|&n| n <= 2) && pose.contains(&2), "{pose:?}");
+    let zero = TrainConfig { pose_objects: 0, ..cfg.clone() };
+    let err = train(&ds, &zero, None, |_| {}).expect_err("no objects per pose batch");
+    assert!(err.to_string().contains("pose_objects"), "{err}");
+    let narrowest = TrainConfig { arch: Architecture { denoiser_hidden: 0, ..small_arch() }, ..cfg.clone() };
+    let err = train(&ds, &narrowest, None, |_| {}).expect_err("a zero-width denoiser");
+    assert!(err.to_string().contains("denoiser_hidden: 0"), "{err}");
     let (again, _) = train(&ds, &cfg, None, |_| {}).expect("training");
     let dir = tempfile::tempdir().expect("tmp");
     save(dir.path(), &mut prior, &tensors).expect("save");
