@@ -12,7 +12,7 @@ use clap::{Args, Subcommand};
 use hugs_hand::{Hand, pose_from_xyzq, pose_to_xyzq};
 use hugs_prior::data::{Dataset, GraspSample, PosedObject, Split, load_hugs_human, pack_pose, unpack_hand};
 use hugs_prior::learned::{LearnedPrior, QueryParams, TrainConfig, Wrist};
-use hugs_prior::{Baseline, ScaleRules, mode_metrics, nearest_wrists};
+use hugs_prior::{Baseline, NearestWrist, ScaleRules, mode_metrics, nearest_wrists};
 use hugs_schemas::{ContactMode, PriorMethod};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -480,7 +480,8 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
         println!();
         println!(
             "The pose head's retained wrists and the demonstrations of the same posed object and mode \
-             (median index-MCP distance, median rotation, share within {:.0} cm and {:.0}°):",
+             (nearest in the pose metric distance / {0:.0} cm + rotation / {1:.0}°: median index-MCP \
+             distance, median rotation, share with a partner within {0:.0} cm and {1:.0}°):",
             CLOSE_M * 100.0,
             CLOSE_RAD.to_degrees()
         );
@@ -508,7 +509,7 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
 }
 
 /// One direction of [`nearest_wrists`], summarized: how many, the median distance and
-/// rotation, and the share within [`CLOSE_M`] and [`CLOSE_RAD`].
+/// rotation, and the share with a partner within [`CLOSE_M`] and [`CLOSE_RAD`].
 struct Nearest {
     count: usize,
     distance: f64,
@@ -517,17 +518,17 @@ struct Nearest {
 }
 
 impl Nearest {
-    fn of(near: &[(f64, f64)]) -> Nearest {
-        let median = |pick: fn(&(f64, f64)) -> f64| {
+    fn of(near: &[NearestWrist]) -> Nearest {
+        let median = |pick: fn(&NearestWrist) -> f64| {
             let mut v: Vec<f64> = near.iter().map(pick).collect();
             v.sort_by(f64::total_cmp);
             v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
         };
-        let close = near.iter().filter(|e| e.0 <= CLOSE_M && e.1 <= CLOSE_RAD).count();
+        let close = near.iter().filter(|e| e.close).count();
         Nearest {
             count: near.len(),
-            distance: median(|e| e.0),
-            angle: median(|e| e.1),
+            distance: median(|e| e.distance),
+            angle: median(|e| e.angle),
             close: close as f64 / near.len().max(1) as f64,
         }
     }
@@ -556,11 +557,11 @@ fn wrist_summary(errors: &WristErrors) -> Vec<WristSummary> {
 
 /// Per mode: (each retained wrist → nearest demonstration, each demonstration → nearest
 /// retained wrist), as [`nearest_wrists`] gives them.
-type WristErrors = BTreeMap<ContactMode, (Vec<(f64, f64)>, Vec<(f64, f64)>)>;
+type WristErrors = BTreeMap<ContactMode, (Vec<NearestWrist>, Vec<NearestWrist>)>;
 
 /// A retained wrist this near a demonstration (index-MCP distance, rotation) counts as close:
 /// about where `--example given_wrists` shows attempts still starting as well as from the
-/// demonstration itself.
+/// demonstration itself. They are also the units of the pose metric that pairs wrists.
 const CLOSE_M: f64 = 0.02;
 const CLOSE_RAD: f64 = 0.3;
 
@@ -585,8 +586,8 @@ fn wrist_errors(prior: &LearnedPrior, test: &Dataset) -> anyhow::Result<WristErr
         for (m, list) in wrists {
             let placed: Vec<Wrist> = list.into_iter().map(|w| w.translated(&c)).collect();
             let (to_demo, to_wrist) = out.entry(m).or_default();
-            to_demo.extend(nearest_wrists(&placed, &by_mode[&m]));
-            to_wrist.extend(nearest_wrists(&by_mode[&m], &placed));
+            to_demo.extend(nearest_wrists(&placed, &by_mode[&m], (CLOSE_M, CLOSE_RAD)));
+            to_wrist.extend(nearest_wrists(&by_mode[&m], &placed, (CLOSE_M, CLOSE_RAD)));
         }
     }
     Ok(out)

@@ -281,11 +281,27 @@ pub fn mode_metrics(p: &[Real; 5], q: &[Real; 5]) -> [Real; 3] {
     [kl, prec, rec]
 }
 
+/// One wrist's nearest partner, as [`nearest_wrists`] finds it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NearestWrist {
+    /// Index-MCP distance, metres (bimanual: the larger of the two hands').
+    pub distance: Real,
+    /// Rotation angle, radians (bimanual: the larger).
+    pub angle: Real,
+    /// Some wrist of the other set is within both of the `unit`s at once.
+    pub close: bool,
+}
+
 /// For each wrist of `from`, the wrist of `to` nearest to it (a prior's wrists against the
-/// demonstrations of the same posed object and mode, or the other way round): their index-MCP
-/// distance (metres; bimanual: the larger of the two hands') and the rotation angle between
-/// them (radians; bimanual: the larger). Empty when `to` is.
-pub fn nearest_wrists(from: &[learned::Wrist], to: &[learned::Wrist]) -> Vec<(Real, Real)> {
+/// demonstrations of the same posed object and mode, or the other way round) in the pose metric
+/// distance / `unit.0` + angle / `unit.1`, which weighs position and rotation alike: a pair
+/// matched by position alone can be the right place with the hand turned any way. Empty when
+/// `to` is.
+pub fn nearest_wrists(
+    from: &[learned::Wrist],
+    to: &[learned::Wrist],
+    unit: (Real, Real),
+) -> Vec<NearestWrist> {
     let gap = |a: &learned::Wrist, b: &learned::Wrist| {
         let hand = |x: &(nalgebra::UnitQuaternion<Real>, nalgebra::Vector3<Real>),
                     y: &(nalgebra::UnitQuaternion<Real>, nalgebra::Vector3<Real>)| {
@@ -300,7 +316,18 @@ pub fn nearest_wrists(from: &[learned::Wrist], to: &[learned::Wrist]) -> Vec<(Re
             _ => r,
         }
     };
-    from.iter().filter_map(|w| to.iter().map(|d| gap(w, d)).min_by(|a, b| a.0.total_cmp(&b.0))).collect()
+    let metric = |g: &(Real, Real)| g.0 / unit.0 + g.1 / unit.1;
+    from.iter()
+        .filter_map(|w| {
+            let gaps: Vec<(Real, Real)> = to.iter().map(|d| gap(w, d)).collect();
+            let best = gaps.iter().min_by(|a, b| metric(a).total_cmp(&metric(b)))?;
+            Some(NearestWrist {
+                distance: best.0,
+                angle: best.1,
+                close: gaps.iter().any(|g| g.0 <= unit.0 && g.1 <= unit.1),
+            })
+        })
+        .collect()
 }
 
 #[cfg(test)]
@@ -315,15 +342,21 @@ mod tests {
             (UnitQuaternion::from_euler_angles(0.0, 0.0, angle), Vector3::new(x, 0.0, 0.0))
         };
         let one = |x: Real, angle: Real| learned::Wrist { right: at(x, angle), left: None, score: 0.0 };
+        let unit = (0.02, 0.3);
         let demos = [one(0.0, 0.0), one(0.10, 0.5)];
-        let near = nearest_wrists(&[one(0.02, 0.1), one(0.09, 0.0)], &demos);
+        let near = nearest_wrists(&[one(0.02, 0.1), one(0.09, 0.0)], &demos, unit);
         assert_eq!(near.len(), 2);
-        assert!((near[0].0 - 0.02).abs() < 1e-12 && (near[0].1 - 0.1).abs() < 1e-12, "{near:?}");
-        assert!((near[1].0 - 0.01).abs() < 1e-12 && (near[1].1 - 0.5).abs() < 1e-12, "{near:?}");
-        assert!(nearest_wrists(&[one(0.0, 0.0)], &[]).is_empty());
+        assert!((near[0].distance - 0.02).abs() < 1e-12 && (near[0].angle - 0.1).abs() < 1e-12, "{near:?}");
+        assert!((near[1].distance - 0.01).abs() < 1e-12 && (near[1].angle - 0.5).abs() < 1e-12, "{near:?}");
+        assert!(near[0].close && !near[1].close, "{near:?}");
+        assert!(nearest_wrists(&[one(0.0, 0.0)], &[], unit).is_empty());
+        // Nearest in position is not nearest in pose: 1 cm away turned 1.5 rad loses to 3 cm
+        // away turned 0.05 rad (0.5 + 5 against 1.5 + 0.17 units).
+        let near = nearest_wrists(&[one(0.0, 0.0)], &[one(0.01, 1.5), one(0.03, 0.05)], unit);
+        assert!((near[0].distance - 0.03).abs() < 1e-12 && !near[0].close, "{near:?}");
         let two = |r: Real, l: Real| learned::Wrist { right: at(r, 0.0), left: Some(at(l, 0.2)), score: 0.0 };
-        let near = nearest_wrists(&[two(0.0, 0.3)], &[two(0.01, 0.25)]);
-        assert!((near[0].0 - 0.05).abs() < 1e-12 && near[0].1.abs() < 1e-12, "{near:?}");
+        let near = nearest_wrists(&[two(0.0, 0.3)], &[two(0.01, 0.25)], unit);
+        assert!((near[0].distance - 0.05).abs() < 1e-12 && near[0].angle.abs() < 1e-12, "{near:?}");
     }
 
     #[test]
