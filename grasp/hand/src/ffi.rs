@@ -3,8 +3,13 @@
 //! Why unsafe is needed here: `mj_version` is a raw FFI function, and deleting an element of a
 //! model specification (`SpecObject::delete`) is `unsafe` because a second deletion of the same
 //! element would be a use-after-free. Each deletion below looks the element up afresh, deletes
-//! it once and drops every handle before the next lookup, which is the documented contract.
+//! it once and drops every handle before the next lookup, which is the documented contract. The
+//! lift test's [`SplitStep`] calls MuJoCo's stepping stages (`mj_step1`, `mj_forwardSkip`,
+//! `mj_step2`) on raw pointers, with model copies whose options differ, which `mujoco-rs` does
+//! not wrap.
 #![allow(unsafe_code)]
+
+use std::sync::Arc;
 
 use mujoco_rs::prelude::*;
 
@@ -82,4 +87,107 @@ fn log_to_tracing(message: &mujoco_rs::prelude::MjLogMessage) {
         MjtLogLevel::mjLOG_INFO => tracing::debug!(target: "mujoco", "{text}"),
         MjtLogLevel::mjLOG_DEBUG => tracing::debug!(target: "mujoco", "{text}"),
     }
+}
+
+/// A scene model with two copies that differ from it in solver options only, to step it with
+/// the main solver warm-started from its own last solution ([`SplitStep::step`]).
+///
+/// Why: with a noslip pass, `mj_step` warm-starts the next step's main (Newton) solver from the
+/// acceleration *after* noslip, which moved it away from Newton's own optimum, so Newton needs
+/// several times the iterations it needs from its own last solution (a Shadow Single-Full grasp
+/// held at its squeeze: 4.8 a step against 1.25; README, the lift test's benchmark). The copies: `newton`, without the noslip pass; `noslip`, whose main solver (CG)
+/// runs no iterations, so that its constraint stage is the noslip pass on top of its warm start.
+pub struct SplitStep {
+    model: Arc<MjModel>,
+    newton: MjModel,
+    noslip: MjModel,
+    /// Whether the split applies (noslip on, an implicit integrator, no energy, no fwd/inv
+    /// comparison); otherwise [`SplitStep::step`] is `mj_step`.
+    split: bool,
+}
+
+impl SplitStep {
+    /// The split step of `model`.
+    pub fn new(model: Arc<MjModel>) -> Self {
+        use mujoco_rs::mujoco_c::{mjtEnableBit, mjtIntegrator, mjtSolver};
+        let opt = &model.ffi().opt;
+        let implicit = opt.integrator == mjtIntegrator::mjINT_IMPLICIT as i32
+            || opt.integrator == mjtIntegrator::mjINT_IMPLICITFAST as i32;
+        let plain = ((mjtEnableBit::mjENBL_ENERGY as i32 | mjtEnableBit::mjENBL_FWDINV as i32)
+            & opt.enableflags)
+            == 0;
+        let split = opt.noslip_iterations > 0 && implicit && plain;
+        let mut newton = (*model).clone();
+        newton.opt_mut().noslip_iterations = 0;
+        let mut noslip = (*model).clone();
+        noslip.opt_mut().solver = mjtSolver::mjSOL_CG as i32;
+        noslip.opt_mut().iterations = 0;
+        Self { model, newton, noslip, split }
+    }
+
+    /// The model this steps.
+    pub fn model(&self) -> &Arc<MjModel> {
+        &self.model
+    }
+
+    /// Whether [`SplitStep::step`] splits (else it is `mj_step`): the model has a noslip pass,
+    /// an implicit integrator, and neither the energy nor the forward/inverse comparison flag.
+    pub fn splits(&self) -> bool {
+        self.split
+    }
+
+    /// One step of `data`: `mj_step1` (positions, velocities, collisions, constraint rows) of
+    /// the scene model; the acceleration stage (`mj_forwardSkip` past the velocity stage) of the
+    /// copy without noslip, its main solver warm-started from `newton_qacc` (the last step's
+    /// Newton solution; empty: the data's own warm start), whose solution goes back into
+    /// `newton_qacc`; then `mj_step2` of the copy whose constraint stage is the noslip pass on
+    /// top of that solution. The result is `mj_step`'s to within the solver tolerance (only the
+    /// warm start differs); where the split does not apply it is `mj_step`. Clear `newton_qacc`
+    /// whenever the state is set anew.
+    ///
+    /// Returns the main solver's iterations of the step (summed over MuJoCo's islands).
+    ///
+    /// Panics when `data` belongs to another model.
+    pub fn step(&self, data: &mut MjData<Arc<MjModel>>, newton_qacc: &mut Vec<f64>) -> u32 {
+        assert!(
+            std::ptr::eq(data.model().ffi(), self.model.ffi()),
+            "SplitStep::step: the data belongs to another model"
+        );
+        if !self.split {
+            data.step();
+            return solver_iterations(data.ffi());
+        }
+        use mujoco_rs::mujoco_c as mj;
+        let scene: *const mj::mjModel = self.model.ffi();
+        let newton: *const mj::mjModel = self.newton.ffi();
+        let noslip: *const mj::mjModel = self.noslip.ffi();
+        let nv = self.model.ffi().nv as usize;
+        // SAFETY: the three models are live and were copied from one compiled model, differing
+        // in `opt` values only, so they share sizes and layout and `data` (allocated for
+        // `self.model`, checked above) is valid for each. The position stage runs with the scene
+        // model, whose noslip pass makes MuJoCo allocate and fill the dual matrices that the
+        // noslip pass of the last call reads. Every call is MuJoCo's public API, on one thread;
+        // the copies cover `nv` entries of `nv`-long arrays.
+        unsafe {
+            let d: *mut mj::mjData = data.ffi_mut();
+            mj::mj_step1(scene, d);
+            if newton_qacc.len() == nv {
+                std::ptr::copy_nonoverlapping(newton_qacc.as_ptr(), (*d).qacc_warmstart, nv);
+            }
+            mj::mj_forwardSkip(newton, d, mj::mjtStage::mjSTAGE_VEL as i32, 1);
+            let iterations = solver_iterations(&*d);
+            newton_qacc.clear();
+            newton_qacc.extend_from_slice(std::slice::from_raw_parts((*d).qacc, nv));
+            std::ptr::copy_nonoverlapping((*d).qacc, (*d).qacc_warmstart, nv);
+            mj::mj_step2(noslip, d);
+            iterations
+        }
+    }
+}
+
+/// The main solver's iterations of the last constraint stage, summed over its islands (one
+/// entry when the island solver is off or there are no islands).
+pub fn solver_iterations(d: &mujoco_rs::mujoco_c::mjData) -> u32 {
+    let n = (d.nisland.max(1) as usize).min(d.solver_niter.len());
+    d.solver_niter[..n].iter().map(|&i| i.max(0) as u32).sum()
 }

@@ -38,7 +38,7 @@ pub type Real = f64;
 
 pub use config::{ActuatorOverrides, ContactMode, FingertipConfig, HandConfig, IndexMcp, ModesConfig, Side};
 pub use error::{HandError, Result};
-pub use ffi::route_mujoco_log_to_tracing;
+pub use ffi::{SplitStep, route_mujoco_log_to_tracing, solver_iterations};
 pub use hand::{
     Bimanual, ContactFrames, ContactPoint, DEFAULT_FINGER_FORCE, DEFAULT_FINGER_KP, Hand, hands_dir,
     load_description, shipped_config_text, shipped_hand_names,

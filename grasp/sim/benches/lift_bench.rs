@@ -1,5 +1,8 @@
 //! Lift-test throughput on one core: Shadow single-hand, Shadow bimanual, LEAP single-hand, and
-//! MuJoCo's raw `mj_step` rate on the same models and rows held still at the squeeze.
+//! MuJoCo's raw `mj_step` rate on the same models and rows held still at the squeeze, with the
+//! main solver's iterations per held step under `mj_step` and under the protocol's own warm start
+//! (`SimConfig::solver_own_warm_start`; `LIFT_BENCH_SIM='solver_own_warm_start = false'` runs
+//! the protocol with `mj_step`, to compare).
 //!
 //! `cargo bench -p hugs-sim --bench lift_bench` (add `-- quick` for fewer repetitions).
 //! `LIFT_BENCH_SIM='<SimConfig fields as TOML>'` changes the lift settings of every case and
@@ -12,27 +15,30 @@ mod common;
 
 use std::time::Instant;
 
-use common::fixture;
-use hugs_hand::Hand;
+use common::{Fixture, fixture};
+use hugs_hand::{Hand, solver_iterations};
 use hugs_optim::Hands;
 use hugs_schemas::{ContactMode, GraspRow};
 use hugs_sim::{LiftScene, SimConfig, SimHands};
 
-struct Case {
+struct Case<'h> {
     name: &'static str,
     lift: LiftScene,
     rows: Vec<GraspRow>,
+    sim: SimHands<'h>,
+    fixture: Fixture,
+    config: SimConfig,
 }
 
-fn case(
+fn case<'h>(
     name: &'static str,
     object: &str,
     scale: f64,
     mode: ContactMode,
-    right: &Hand,
-    left: Option<&Hand>,
+    right: &'h Hand,
+    left: Option<&'h Hand>,
     config: &SimConfig,
-) -> Case {
+) -> Case<'h> {
     let f = fixture(object, 0, scale);
     let (hands, sim) = match left {
         Some(l) => (Hands::Both(right, l), SimHands::Both(right, l)),
@@ -48,7 +54,7 @@ fn case(
         .filter(|r| lift.run(&mut data, r).steps > 0)
         .collect();
     assert!(!rows.is_empty(), "{name}: no grasp reaches the simulation");
-    Case { name, lift, rows }
+    Case { name, lift, rows, sim, fixture: f, config: config.clone() }
 }
 
 fn main() {
@@ -91,8 +97,10 @@ fn main() {
         })
         .collect();
     println!("one thread; every test runs the protocol to its end or to a failure");
-    println!("| case | lift tests/s | simulated steps/s | mj_step/s held at the squeeze (same rows) |");
-    println!("| --- | --- | --- | --- |");
+    println!(
+        "| case | lift tests/s | simulated steps/s | mj_step/s held at the squeeze (same rows) | main-solver iterations per held step: mj_step / own warm start |"
+    );
+    println!("| --- | --- | --- | --- | --- |");
     for c in &cases {
         let mut data = c.lift.new_data();
         let t = Instant::now();
@@ -111,21 +119,42 @@ fn main() {
         // overhead: `perf` puts the harness itself (targets, per-step checks) at about 0.1 % of
         // the time (README).
         let mut raw_secs = 0.0;
+        let mut raw_iterations = 0u64;
         for (r, &n) in c.rows.iter().zip(&row_steps) {
             c.lift.set_phase(&mut data, r, 2).expect("phase");
             let t = Instant::now();
             for _ in 0..n {
                 data.step();
+                raw_iterations += u64::from(solver_iterations(data.ffi()));
             }
             raw_secs += t.elapsed().as_secs_f64();
         }
+        // The same held steps with the main solver warm-started from its own last solution.
+        let own = LiftScene::build(
+            c.sim,
+            &c.fixture.scene,
+            &c.fixture.pieces,
+            &SimConfig { solver_own_warm_start: true, ..c.config.clone() },
+        )
+        .expect("lift scene");
+        let mut own_data = own.new_data();
+        let mut own_iterations = 0u64;
+        for (r, &n) in c.rows.iter().zip(&row_steps) {
+            own.set_phase(&mut own_data, r, 2).expect("phase");
+            let mut newton_qacc = Vec::new();
+            for _ in 0..n {
+                own_iterations += u64::from(own.step(&mut own_data, &mut newton_qacc));
+            }
+        }
         let raw_steps: f64 = row_steps.iter().map(|&n| f64::from(n)).sum();
         println!(
-            "| {} | {:.1} | {:.0} | {:.0} |",
+            "| {} | {:.1} | {:.0} | {:.0} | {:.2} / {:.2} |",
             c.name,
             tests / secs,
             steps / secs,
             raw_steps / raw_secs.max(1e-9),
+            raw_iterations as f64 / raw_steps,
+            own_iterations as f64 / raw_steps,
         );
     }
 }

@@ -99,6 +99,12 @@ pub struct SimConfig {
     pub solver_tolerance: Real,
     /// Main constraint-solver iteration cap (MuJoCo `opt.iterations`).
     pub solver_iterations: i32,
+    /// Warm-start the main solver from its own last solution, before the noslip pass, instead of
+    /// from the acceleration after it as `mj_step` does ([`hugs_hand::SplitStep`]): the same
+    /// physics to within `solver_tolerance`, about half the Newton iterations. On by default; a
+    /// settings file (or a run's recorded settings) without the key means off, `mj_step`.
+    #[serde(default)]
+    pub solver_own_warm_start: bool,
     /// Convex collision (GJK/EPA) tolerance, m (MuJoCo `opt.ccd_tolerance`).
     pub ccd_tolerance: Real,
     /// Object and table friction: sliding, torsional, rolling.
@@ -156,6 +162,7 @@ impl Default for SimConfig {
             impratio: 10.0,
             solver_tolerance: 1e-4,
             solver_iterations: 100,
+            solver_own_warm_start: true,
             ccd_tolerance: 1e-6,
             friction: [0.8, 0.02, 0.0001],
             condim: 4,

@@ -139,6 +139,8 @@ enum Owner {
 /// scene, then [`LiftScene::run`] every grasp of the scene with a [`SimData`] per thread.
 pub struct LiftScene {
     model: Arc<MjModel>,
+    /// The model's step with the main solver warm-started from its own last solution.
+    split: hugs_hand::SplitStep,
     scene_id: String,
     slots: Vec<Slot>,
     object_body: usize,
@@ -478,8 +480,10 @@ impl LiftScene {
             UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)),
         );
         let object_mass = model.body_mass()[object_body];
+        let model = Arc::new(model);
         Ok(LiftScene {
-            model: Arc::new(model),
+            split: hugs_hand::SplitStep::new(model.clone()),
+            model,
             scene_id: scene.scene_id.clone(),
             slots,
             object_body,
@@ -742,6 +746,8 @@ impl LiftScene {
             (&t_lift, &t_lift, c.hold_s),
         ];
         let mut steps = 0u32;
+        // The last Newton solution (before noslip), the next step's warm start.
+        let mut newton_qacc = Vec::new();
         // Steps since the object last touched a hand or left the table, during the lift and hold.
         let mut resting = 0u32;
         let mut rested = false;
@@ -750,7 +756,7 @@ impl LiftScene {
             let n = (duration / c.timestep).round().max(1.0) as u32;
             for i in 1..=n {
                 self.set_ctrl(data, a, b, Real::from(i) / Real::from(n));
-                data.step();
+                self.step(data, &mut newton_qacc);
                 steps += 1;
                 let contacts = self.contacts(data);
                 if let Some(reason) = self.check_step(data, &contacts) {
@@ -794,6 +800,19 @@ impl LiftScene {
         };
         outcome.success = outcome.failure.is_none();
         outcome
+    }
+
+    /// One simulation step as the protocol takes it: with `solver_own_warm_start`, the main
+    /// solver warm-started from `newton_qacc`, its last solution before the noslip pass
+    /// ([`hugs_hand::SplitStep`]; empty after the state was set anew), else `mj_step`. Returns the
+    /// main solver's iterations.
+    pub fn step(&self, data: &mut SimData, newton_qacc: &mut Vec<Real>) -> u32 {
+        if self.config.solver_own_warm_start {
+            self.split.step(data, newton_qacc)
+        } else {
+            data.step();
+            hugs_hand::solver_iterations(data.ffi())
+        }
     }
 
     /// Per-step checks: diverged state or MuJoCo warning → unstable; self collision.

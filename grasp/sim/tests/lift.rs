@@ -428,3 +428,59 @@ fn optimized_leap_box_grasps_lift() {
     let lifted = outcomes.iter().filter(|o| o.success).count();
     assert!(lifted >= 2, "{lifted} of 4 LEAP Single-Two grasps lift: {outcomes:?}");
 }
+
+#[test]
+fn the_split_step_is_mj_steps_physics_with_the_solvers_own_warm_start() {
+    use std::sync::Arc;
+
+    use hugs_hand::SplitStep;
+    use hugs_hand::mujoco_rs::prelude::MjData;
+
+    let (r, _) = shadow();
+    let (f, row) = box_grasp(&r);
+    // Tight solver tolerance: both ways converge to the same optimum, so what remains of the
+    // difference is the stages' order and content.
+    let tight = SimConfig { solver_tolerance: 1e-10, ..SimConfig::default() };
+    let lift = LiftScene::build(SimHands::Single(&r), &f.scene, &f.pieces, &tight).expect("lift scene");
+    let model = Arc::new(lift.model().clone());
+    let split = SplitStep::new(model.clone());
+    assert!(split.splits(), "the lift-test model (noslip, implicitfast) is stepped split");
+
+    let mut data = MjData::new(model.clone());
+    lift.set_phase(&mut data, &row, 1).expect("grasp phase");
+    for _ in 0..40 {
+        data.step();
+    }
+    assert!(data.ffi().ncon > 0, "the grasp touches the box");
+
+    // A second of closing on the box: the split step follows `mj_step`.
+    let (mut plain, mut own) = (data.clone(), data.clone());
+    let mut newton_qacc = Vec::new();
+    for _ in 0..250 {
+        plain.step();
+        split.step(&mut own, &mut newton_qacc);
+    }
+    let gap = plain.qpos().iter().zip(own.qpos()).map(|(p, o)| (p - o).abs()).fold(0.0, f64::max);
+    assert!(gap < 1e-12, "the split step left mj_step's trajectory by {gap}");
+    assert!(plain.ffi().ncon > 0 && own.time() == plain.time());
+
+    // And a whole lift test gives the same verdict and, to the solver tolerance, the same metrics.
+    let mj_step = SimConfig { solver_own_warm_start: false, ..tight.clone() };
+    let other = LiftScene::build(SimHands::Single(&r), &f.scene, &f.pieces, &mj_step).expect("lift scene");
+    let s = lift.run(&mut lift.new_data(), &row);
+    let p = other.run(&mut other.new_data(), &row);
+    assert_eq!((s.success, s.failure, s.steps), (p.success, p.failure, p.steps), "{s:?} {p:?}");
+    let close =
+        |x: Option<f64>, y: Option<f64>, tol: f64| (x.expect("metric") - y.expect("metric")).abs() < tol;
+    assert!(close(s.lift_height_m, p.lift_height_m, 1e-5), "{s:?} {p:?}");
+    assert!(close(s.position_deviation_m, p.position_deviation_m, 1e-5), "{s:?} {p:?}");
+    assert!(close(s.rotation_deviation_deg, p.rotation_deviation_deg, 0.01), "{s:?} {p:?}");
+}
+
+#[test]
+fn settings_without_the_warm_start_key_step_as_mj_step() {
+    assert!(SimConfig::default().solver_own_warm_start, "on by default");
+    let old: SimConfig = toml::from_str("noslip_iterations = 2").expect("settings");
+    assert!(!old.solver_own_warm_start, "a run recorded before the key keeps mj_step");
+    assert_eq!(old, SimConfig { solver_own_warm_start: false, ..SimConfig::default() });
+}
