@@ -101,7 +101,8 @@ pub struct SimConfig {
     pub solver_iterations: i32,
     /// Warm-start the main solver from its own last solution, before the noslip pass, instead of
     /// from the acceleration after it as `mj_step` does ([`hugs_hand::SplitStep`]): the same
-    /// physics to within `solver_tolerance`, about half the Newton iterations. On by default; a
+    /// physics to within `solver_tolerance`, with a third to a quarter of the Newton iterations
+    /// of a grasp held at its squeeze (README, the lift test's benchmark). On by default; a
     /// settings file (or a run's recorded settings) without the key means off, `mj_step`.
     #[serde(default)]
     pub solver_own_warm_start: bool,

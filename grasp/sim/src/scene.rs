@@ -667,6 +667,9 @@ impl LiftScene {
     ///    and its pose relative to the (right) palm may differ from the one at the grasp
     ///    configuration by less than `max_position_deviation` (else `slipped`) and
     ///    `max_rotation_deviation_deg` (else `rotated`).
+    ///
+    /// `data` comes from this scene's [`LiftScene::new_data`] (with `solver_own_warm_start`,
+    /// another scene's data panics).
     pub fn run(&self, data: &mut SimData, row: &GraspRow) -> SimOutcome {
         self.run_observed(data, row, &mut |_, _| {})
     }
