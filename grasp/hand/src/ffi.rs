@@ -125,11 +125,6 @@ impl SplitStep {
         Self { model, newton, noslip, split }
     }
 
-    /// The model this steps.
-    pub fn model(&self) -> &Arc<MjModel> {
-        &self.model
-    }
-
     /// Whether [`SplitStep::step`] splits (else it is `mj_step`): the model has a noslip pass,
     /// an implicit integrator, and neither the energy nor the forward/inverse comparison flag.
     pub fn splits(&self) -> bool {

@@ -15,30 +15,30 @@ mod common;
 
 use std::time::Instant;
 
-use common::{Fixture, fixture};
+use common::fixture;
 use hugs_hand::{Hand, solver_iterations};
 use hugs_optim::Hands;
 use hugs_schemas::{ContactMode, GraspRow};
 use hugs_sim::{LiftScene, SimConfig, SimHands};
 
-struct Case<'h> {
+struct Case {
     name: &'static str,
     lift: LiftScene,
+    /// The same scene with the main solver warm-started from its own last solution, for the
+    /// iterations of the held steps.
+    own: LiftScene,
     rows: Vec<GraspRow>,
-    sim: SimHands<'h>,
-    fixture: Fixture,
-    config: SimConfig,
 }
 
-fn case<'h>(
+fn case(
     name: &'static str,
     object: &str,
     scale: f64,
     mode: ContactMode,
-    right: &'h Hand,
-    left: Option<&'h Hand>,
+    right: &Hand,
+    left: Option<&Hand>,
     config: &SimConfig,
-) -> Case<'h> {
+) -> Case {
     let f = fixture(object, 0, scale);
     let (hands, sim) = match left {
         Some(l) => (Hands::Both(right, l), SimHands::Both(right, l)),
@@ -54,7 +54,9 @@ fn case<'h>(
         .filter(|r| lift.run(&mut data, r).steps > 0)
         .collect();
     assert!(!rows.is_empty(), "{name}: no grasp reaches the simulation");
-    Case { name, lift, rows, sim, fixture: f, config: config.clone() }
+    let own_config = SimConfig { solver_own_warm_start: true, ..config.clone() };
+    let own = LiftScene::build(sim, &f.scene, &f.pieces, &own_config).expect("lift scene");
+    Case { name, lift, own, rows }
 }
 
 fn main() {
@@ -130,13 +132,7 @@ fn main() {
             raw_secs += t.elapsed().as_secs_f64();
         }
         // The same held steps with the main solver warm-started from its own last solution.
-        let own = LiftScene::build(
-            c.sim,
-            &c.fixture.scene,
-            &c.fixture.pieces,
-            &SimConfig { solver_own_warm_start: true, ..c.config.clone() },
-        )
-        .expect("lift scene");
+        let own = &c.own;
         let mut own_data = own.new_data();
         let mut own_iterations = 0u64;
         for (r, &n) in c.rows.iter().zip(&row_steps) {
