@@ -1,5 +1,5 @@
-//! The `hugs` binary links MuJoCo (through hugs-hand): set an rpath to the library that
-//! scripts/setup.sh installed, so it runs without `LD_LIBRARY_PATH`.
+//! Sets an rpath to the MuJoCo library directory so that binaries and tests linking MuJoCo run
+//! without `LD_LIBRARY_PATH`.
 
 fn main() {
     println!("cargo:rerun-if-env-changed=MUJOCO_DYNAMIC_LINK_DIR");

@@ -7,9 +7,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use hugs_coordinator::control::{ControlClient, sha256_file, zenoh_config};
+use hugs_control::{ControlClient, zenoh_config};
+use hugs_dataset::{GraspFileMeta, sha256_file, write_grasps};
 use hugs_e2e::bin;
-use hugs_optim::{GraspFileMeta, write_grasps};
 use hugs_schemas::{
     ClaimReply, CommitReply, CommitRequest, ContactMode, GraspRow, HandPose, HeartbeatReply, Job,
     PriorMethod, ReleaseReply, ReleaseRequest,

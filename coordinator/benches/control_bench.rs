@@ -7,9 +7,10 @@
 
 use std::time::{Duration, Instant};
 
-use hugs_coordinator::control::{ControlClient, Server, ServerConfig, sha256_file, zenoh_config};
+use hugs_control::{ControlClient, zenoh_config};
+use hugs_coordinator::control::{Server, ServerConfig};
 use hugs_coordinator::ledger::Ledger;
-use hugs_optim::{GraspFileMeta, write_grasps};
+use hugs_dataset::{GraspFileMeta, sha256_file, write_grasps};
 use hugs_schemas::{
     ClaimReply, CommitReply, CommitRequest, ContactMode, GraspRow, HandPose, Job, PriorMethod,
 };

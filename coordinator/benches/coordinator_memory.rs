@@ -9,7 +9,7 @@ use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use hugs_coordinator::control::{ControlClient, zenoh_config};
+use hugs_control::{ControlClient, zenoh_config};
 use hugs_scene::{CatalogOptions, ObjectSource};
 use hugs_schemas::ClaimReply;
 use zenoh::Wait;
@@ -42,7 +42,7 @@ fn main() -> anyhow::Result<()> {
         })
         .collect();
     let catalog = dir.path().join("scenes.parquet");
-    hugs_scene::write_catalog(&scenes, &catalog)?;
+    hugs_dataset::write_catalog(&scenes, &catalog)?;
     let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let t0 = Instant::now();

@@ -1,8 +1,8 @@
 //! The control plane over Zenoh: the coordinator answers queries on `hugs/<run>/claim`,
 //! `hugs/<run>/commit`, `hugs/<run>/heartbeat`, `hugs/<run>/release` and `hugs/<run>/status` from
 //! its [`Ledger`], and
-//! watches the workers' liveliness tokens `hugs/<run>/workers/<worker id>`; [`ControlClient`] is
-//! the workers' side.
+//! watches the workers' liveliness tokens `hugs/<run>/workers/<worker id>`; the workers' side is
+//! `hugs_control::ControlClient`.
 //!
 //! Every message is a JSON [`Envelope`] with the schema version. A malformed message or one of
 //! another version gets a `refused` reply with the reason; nothing a peer sends stops the server.
@@ -12,72 +12,32 @@
 
 use std::path::{Component, Path, PathBuf};
 use std::sync::mpsc;
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::Duration;
 
+use hugs_control::{ZenohError, encode, key, now_ms, workers_prefix};
 use hugs_schemas::{
-    ClaimReply, ClaimRequest, CommitReply, CommitRequest, ControlError, Envelope, HeartbeatReply,
-    HeartbeatRequest, ReleaseReply, ReleaseRequest, RunInfo, StatusReply, decode_envelope,
+    ClaimReply, ClaimRequest, CommitReply, CommitRequest, HeartbeatReply, HeartbeatRequest, ReleaseReply,
+    ReleaseRequest, RunInfo, StatusReply, decode_envelope,
 };
-use serde::Serialize;
-use serde::de::DeserializeOwned;
-use sha2::{Digest, Sha256};
 use zenoh::Wait;
 use zenoh::query::Query;
 use zenoh::sample::SampleKind;
 
 use crate::ledger::{Claim, CommitRecord, Committed, Ledger, LedgerError};
 
-/// What can go wrong in the control plane.
+/// What stops the coordinator's server.
 #[derive(Debug, thiserror::Error)]
-pub enum ControlPlaneError {
-    /// Zenoh failed (configuration, session, declaration, query).
-    #[error("zenoh: {0}")]
-    Zenoh(String),
+pub enum ServerError {
+    /// Zenoh failed (a declaration, the server thread).
+    #[error(transparent)]
+    Zenoh(#[from] ZenohError),
     /// The ledger failed.
     #[error(transparent)]
     Ledger(#[from] LedgerError),
-    /// A reply did not decode.
-    #[error(transparent)]
-    Message(#[from] ControlError),
-    /// No coordinator answered.
-    #[error("no reply on {key} within {timeout:?}: is the coordinator running and reachable?")]
-    NoReply {
-        /// The key.
-        key: String,
-        /// How long the query waited.
-        timeout: Duration,
-    },
 }
 
-fn zerr(e: impl std::fmt::Display) -> ControlPlaneError {
-    ControlPlaneError::Zenoh(e.to_string())
-}
-
-/// A Zenoh configuration for the factory: peer mode, the given endpoints, multicast and gossip
-/// scouting off (explicit endpoints only).
-pub fn zenoh_config(listen: &[String], connect: &[String]) -> Result<zenoh::Config, ControlPlaneError> {
-    let mut c = zenoh::Config::default();
-    let json = |v: &[String]| serde_json::to_string(v).expect("strings serialize");
-    c.insert_json5("mode", r#""peer""#).map_err(zerr)?;
-    c.insert_json5("listen/endpoints", &json(listen)).map_err(zerr)?;
-    c.insert_json5("connect/endpoints", &json(connect)).map_err(zerr)?;
-    c.insert_json5("scouting/multicast/enabled", "false").map_err(zerr)?;
-    c.insert_json5("scouting/gossip/enabled", "false").map_err(zerr)?;
-    Ok(c)
-}
-
-/// The key of a control message kind in run `run`.
-pub fn key(run: &str, kind: &str) -> String {
-    format!("hugs/{run}/{kind}")
-}
-
-/// Unix time, milliseconds.
-pub fn now_ms() -> u64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_millis() as u64).unwrap_or(0)
-}
-
-fn encode<T: Serialize>(body: T) -> Vec<u8> {
-    serde_json::to_vec(&Envelope::new(body)).expect("control messages serialize")
+fn zerr(e: impl std::fmt::Display) -> ServerError {
+    ServerError::Zenoh(ZenohError::of(e))
 }
 
 /// Settings of the coordinator's server.
@@ -108,18 +68,40 @@ enum Event {
 /// ledger. Dropping it (or [`Server::stop`]) ends the thread.
 pub struct Server {
     tx: mpsc::Sender<Event>,
-    thread: Option<std::thread::JoinHandle<Result<Ledger, ControlPlaneError>>>,
+    thread: Option<std::thread::JoinHandle<Result<Ledger, ServerError>>>,
     _queryables: Vec<zenoh::query::Queryable<()>>,
     _liveliness: zenoh::pubsub::Subscriber<()>,
 }
 
 impl Server {
+    /// Opens a Zenoh session listening on `listen` and serves the prepared run on it, leases
+    /// lasting `lease_ms`.
+    pub fn listen(
+        listen: &[String],
+        prepared: crate::setup::PreparedRun,
+        settings: &crate::setup::RunSettings,
+        lease_ms: u64,
+    ) -> Result<(zenoh::Session, Server), ServerError> {
+        let session = zenoh::open(hugs_control::zenoh_config(listen, &[])?).wait().map_err(zerr)?;
+        let server = Server::start(
+            &session,
+            prepared.ledger,
+            ServerConfig {
+                run_id: settings.run_id.clone(),
+                out_dir: settings.out.clone(),
+                lease_ms,
+                info: prepared.info,
+            },
+        )?;
+        Ok((session, server))
+    }
+
     /// Serves `ledger` on `session` until stopped.
     pub fn start(
         session: &zenoh::Session,
         ledger: Ledger,
         config: ServerConfig,
-    ) -> Result<Server, ControlPlaneError> {
+    ) -> Result<Server, ServerError> {
         let (tx, rx) = mpsc::channel::<Event>();
         let mut queryables = Vec::new();
         // Commits are decoded and their shards checked (sha256, Parquet, rows) in Zenoh's
@@ -168,7 +150,7 @@ impl Server {
             queryables.push(q);
         }
         let tx_live = tx.clone();
-        let prefix = format!("hugs/{}/workers/", config.run_id);
+        let prefix = workers_prefix(&config.run_id);
         let liveliness = session
             .liveliness()
             .declare_subscriber(format!("{prefix}*"))
@@ -183,27 +165,27 @@ impl Server {
         let thread = std::thread::Builder::new()
             .name("hugs-coordinator".into())
             .spawn(move || serve(ledger, &config, &rx))
-            .map_err(|e| ControlPlaneError::Zenoh(format!("cannot start the server thread: {e}")))?;
+            .map_err(|e| zerr(format!("cannot start the server thread: {e}")))?;
         Ok(Server { tx, thread: Some(thread), _queryables: queryables, _liveliness: liveliness })
     }
 
     /// Waits until the server thread ends (it ends on its own only on a ledger error) and returns
     /// what ended it.
-    pub fn join(mut self) -> Result<(), ControlPlaneError> {
+    pub fn join(mut self) -> Result<(), ServerError> {
         self.wait().map(|_| ())
     }
 
     /// Stops the server and hands the ledger back (with every commit recorded so far).
-    pub fn stop(mut self) -> Result<Ledger, ControlPlaneError> {
+    pub fn stop(mut self) -> Result<Ledger, ServerError> {
         let _ = self.tx.send(Event::Stop);
         self.wait()
     }
 
-    fn wait(&mut self) -> Result<Ledger, ControlPlaneError> {
+    fn wait(&mut self) -> Result<Ledger, ServerError> {
         match self.thread.take().map(std::thread::JoinHandle::join) {
             Some(Ok(r)) => r,
-            Some(Err(_)) => Err(ControlPlaneError::Zenoh("the server thread panicked".into())),
-            None => Err(ControlPlaneError::Zenoh("the server was already stopped".into())),
+            Some(Err(_)) => Err(zerr("the server thread panicked")),
+            None => Err(zerr("the server was already stopped")),
         }
     }
 }
@@ -236,7 +218,7 @@ struct Progress {
 
 impl Progress {
     fn add(&mut self, job: &[hugs_schemas::StatsRow]) {
-        self.merged = crate::stats::aggregate(&self.run_id, self.merged.iter().chain(job));
+        self.merged = hugs_dataset::aggregate(&self.run_id, self.merged.iter().chain(job));
     }
 }
 
@@ -244,9 +226,9 @@ fn serve(
     mut ledger: Ledger,
     config: &ServerConfig,
     rx: &mpsc::Receiver<Event>,
-) -> Result<Ledger, ControlPlaneError> {
+) -> Result<Ledger, ServerError> {
     let jobs = ledger.committed()?;
-    let merged = crate::stats::aggregate(&config.run_id, jobs.iter().flat_map(|j| &j.record.stats));
+    let merged = hugs_dataset::aggregate(&config.run_id, jobs.iter().flat_map(|j| &j.record.stats));
     let mut progress = Progress { run_id: config.run_id.clone(), merged };
     let mut last_expiry = std::time::Instant::now();
     loop {
@@ -290,11 +272,7 @@ fn serve(
     }
 }
 
-fn answer_claims(
-    ledger: &mut Ledger,
-    config: &ServerConfig,
-    claims: Vec<Query>,
-) -> Result<(), ControlPlaneError> {
+fn answer_claims(ledger: &mut Ledger, config: &ServerConfig, claims: Vec<Query>) -> Result<(), ServerError> {
     let mut valid = Vec::with_capacity(claims.len());
     for q in claims {
         match decode_envelope::<ClaimRequest>(&payload(&q), "claim") {
@@ -324,7 +302,7 @@ fn answer_commits(
     ledger: &mut Ledger,
     progress: &mut Progress,
     commits: Vec<(Query, CommitRequest)>,
-) -> Result<(), ControlPlaneError> {
+) -> Result<(), ServerError> {
     if commits.is_empty() {
         return Ok(());
     }
@@ -365,7 +343,7 @@ fn handle(
     config: &ServerConfig,
     progress: &Progress,
     event: Event,
-) -> Result<(), ControlPlaneError> {
+) -> Result<(), ServerError> {
     match event {
         Event::Stop | Event::Commit(..) | Event::Claim(..) => {}
         Event::WorkerGone(worker) => {
@@ -432,14 +410,6 @@ fn handle(
     Ok(())
 }
 
-/// sha256 of a file, hex.
-pub fn sha256_file(path: &Path) -> std::io::Result<String> {
-    let mut f = std::fs::File::open(path)?;
-    let mut h = Sha256::new();
-    std::io::copy(&mut f, &mut h)?;
-    Ok(h.finalize().iter().map(|b| format!("{b:02x}")).collect())
-}
-
 /// Checks a commit's shard: a relative path without `..` inside `out_dir`, an existing file with
 /// the named sha256 that reads as a grasp file with the named number of rows, all of the job.
 pub fn check_shard(out_dir: &Path, req: &CommitRequest) -> Result<(), String> {
@@ -457,7 +427,7 @@ pub fn check_shard(out_dir: &Path, req: &CommitRequest) -> Result<(), String> {
     if !full.starts_with(&root) {
         return Err(format!("shard {} lies outside the run directory", path.display()));
     }
-    let sha = sha256_file(&full).map_err(|e| format!("shard {}: {e}", path.display()))?;
+    let sha = hugs_dataset::sha256_file(&full).map_err(|e| format!("shard {}: {e}", path.display()))?;
     if sha != req.shard_sha256 {
         return Err(format!(
             "shard {} has sha256 {sha}, the commit names {}",
@@ -467,7 +437,7 @@ pub fn check_shard(out_dir: &Path, req: &CommitRequest) -> Result<(), String> {
     }
     // The footer, the schema and the `job_id` column; the worker decoded every row before it
     // committed, and the sha256 says these are the bytes it decoded.
-    let summary = hugs_optim::inspect_grasps(&full).map_err(|e| e.to_string())?;
+    let summary = hugs_dataset::inspect_grasps(&full).map_err(|e| e.to_string())?;
     if summary.rows != req.rows {
         return Err(format!(
             "shard {} holds {} rows, the commit names {}",
@@ -480,75 +450,4 @@ pub fn check_shard(out_dir: &Path, req: &CommitRequest) -> Result<(), String> {
         return Err(format!("shard {} holds a row of job {other}, not {}", path.display(), req.job_id));
     }
     Ok(())
-}
-
-/// The workers' side of the control plane.
-pub struct ControlClient {
-    session: zenoh::Session,
-    run_id: String,
-    timeout: Duration,
-}
-
-impl ControlClient {
-    /// A client of run `run_id` on `session`; queries wait up to `timeout` for the coordinator.
-    pub fn new(session: zenoh::Session, run_id: &str, timeout: Duration) -> Self {
-        Self { session, run_id: run_id.into(), timeout }
-    }
-
-    /// The session (for liveliness tokens).
-    pub fn session(&self) -> &zenoh::Session {
-        &self.session
-    }
-
-    /// Sends raw bytes to `kind` and returns the raw reply (for tests of bad input).
-    pub fn raw(&self, kind: &str, bytes: Vec<u8>) -> Result<Vec<u8>, ControlPlaneError> {
-        let key = key(&self.run_id, kind);
-        let replies = self.session.get(&key).payload(bytes).timeout(self.timeout).wait().map_err(zerr)?;
-        match replies.recv() {
-            Ok(reply) => match reply.result() {
-                Ok(sample) => Ok(sample.payload().to_bytes().into_owned()),
-                Err(e) => Err(ControlPlaneError::Zenoh(format!("{key}: error reply: {e:?}"))),
-            },
-            Err(_) => Err(ControlPlaneError::NoReply { key, timeout: self.timeout }),
-        }
-    }
-
-    fn call<Req: Serialize, Rep: DeserializeOwned>(
-        &self,
-        kind: &'static str,
-        req: Req,
-    ) -> Result<Rep, ControlPlaneError> {
-        let bytes = self.raw(kind, encode(req))?;
-        Ok(decode_envelope(&bytes, kind)?)
-    }
-
-    /// Asks for a job.
-    pub fn claim(&self, worker_id: &str) -> Result<ClaimReply, ControlPlaneError> {
-        self.call("claim", ClaimRequest { worker_id: worker_id.into() })
-    }
-
-    /// Reports a job's shard; returns after the coordinator recorded (or refused) it.
-    pub fn commit(&self, req: CommitRequest) -> Result<CommitReply, ControlPlaneError> {
-        self.call("commit", req)
-    }
-
-    /// Extends a lease.
-    pub fn heartbeat(&self, worker_id: &str, lease_id: u64) -> Result<HeartbeatReply, ControlPlaneError> {
-        self.call("heartbeat", HeartbeatRequest { worker_id: worker_id.into(), lease_id })
-    }
-
-    /// Gives a lease back (see [`ReleaseRequest`]).
-    pub fn release(&self, req: ReleaseRequest) -> Result<ReleaseReply, ControlPlaneError> {
-        self.call("release", req)
-    }
-
-    /// The run's settings and paths.
-    pub fn info(&self) -> Result<RunInfo, ControlPlaneError> {
-        self.call("info", ())
-    }
-
-    /// The run's progress.
-    pub fn status(&self) -> Result<StatusReply, ControlPlaneError> {
-        self.call("status", ())
-    }
 }

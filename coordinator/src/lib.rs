@@ -1,9 +1,8 @@
-//! The coordinator of the HUGS factory: the control plane over Zenoh ([`control`]) and the ledger
-//! of a run's jobs (pending, leased, committed)
-//! in an embedded crash-safe store. The `hugs` binary (`src/main.rs`) is the command-line tool
-//! built on this crate and the science crates.
+//! The coordinator of the HUGS factory: run set-up ([`setup`]: catalog → jobs → ledger, the run's
+//! settings recorded and checked on resume), the ledger of a run's jobs ([`ledger`]: pending,
+//! leased, committed, in an embedded crash-safe store) and the control-plane server over Zenoh
+//! ([`control`]). The `hugs coordinator` and `hugs run` commands (crate `hugs-cli`) drive it.
 
 pub mod control;
 pub mod ledger;
 pub mod setup;
-pub mod stats;

@@ -8,8 +8,8 @@ use hugs_schemas::{ContactMode, Job, PriorMethod, RunInfo};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use crate::control::sha256_file;
 use crate::ledger::{Ledger, Opened};
+use hugs_dataset::sha256_file;
 
 /// Everything that determines a run's dataset (written to `<out>/run.toml`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -66,21 +66,6 @@ pub struct PreparedRun {
     pub notes: Vec<String>,
 }
 
-/// Parses a comma-separated mode list.
-pub fn parse_modes(names: &[String]) -> anyhow::Result<Vec<ContactMode>> {
-    names
-        .iter()
-        .map(|m| {
-            ContactMode::from_name(m).with_context(|| {
-                format!(
-                    "unknown mode `{m}`; expected one of {}",
-                    ContactMode::ALL.iter().map(|m| m.name()).collect::<Vec<_>>().join(", ")
-                )
-            })
-        })
-        .collect()
-}
-
 /// The canonical absolute path of an existing file or directory.
 pub fn absolute(p: &Path) -> anyhow::Result<PathBuf> {
     std::fs::canonicalize(p).with_context(|| format!("{} does not exist", p.display()))
@@ -121,7 +106,7 @@ pub fn prepare(s: &RunSettings) -> anyhow::Result<PreparedRun> {
         }
         (None, false) => None,
     };
-    let mut scenes = hugs_scene::read_catalog(&s.catalog)
+    let mut scenes = hugs_dataset::read_catalog(&s.catalog)
         .with_context(|| format!("reading catalog {}", s.catalog.display()))?;
     if let Some(n) = s.max_scenes {
         scenes.truncate(n);
@@ -145,14 +130,24 @@ pub fn prepare(s: &RunSettings) -> anyhow::Result<PreparedRun> {
     let ledger_path = s.out.join("ledger.sqlite");
     let recorded = Ledger::recorded_settings(&ledger_path)?;
     let mut notes = Vec::new();
-    let optim_config = resolve::<hugs_optim::OptimConfig>(
-        Component { name: OPTIM_SETTING, what: "optimizer", flag: "--optim-config" },
+    let (optim_config, optim_for_workers) = resolve::<hugs_optim::OptimConfig>(
+        Component {
+            name: OPTIM_SETTING,
+            what: "optimizer",
+            flag: "--optim-config",
+            added: hugs_optim::OptimConfig::ADDED_KEYS,
+        },
         s.optim_config.as_deref(),
         recorded.as_ref(),
         &mut notes,
     )?;
-    let sim_config = resolve::<hugs_sim::SimConfig>(
-        Component { name: SIM_SETTING, what: "lift-test", flag: "--sim-config" },
+    let (sim_config, sim_for_workers) = resolve::<hugs_sim::SimConfig>(
+        Component {
+            name: SIM_SETTING,
+            what: "lift-test",
+            flag: "--sim-config",
+            added: hugs_sim::SimConfig::ADDED_KEYS,
+        },
         s.sim_config.as_deref(),
         recorded.as_ref(),
         &mut notes,
@@ -178,23 +173,14 @@ pub fn prepare(s: &RunSettings) -> anyhow::Result<PreparedRun> {
     } else {
         None
     };
-    let mut h = Sha256::new();
-    h.update(serde_json::to_vec(&jobs)?);
-    h.update(s.prior.name());
-    h.update(s.prior_rules.as_deref().unwrap_or(""));
-    h.update(s.prior_threshold.to_le_bytes());
-    h.update(&optim_config);
-    h.update([0]);
-    h.update(&sim_config);
-    if let Some((_, sha)) = &learned {
-        h.update([0]);
-        h.update(sha.as_bytes());
-    }
-    if let Some(text) = &hand_text {
-        h.update([1]);
-        h.update(text.as_bytes());
-    }
-    let config_hash: String = h.finalize().iter().take(8).map(|b| format!("{b:02x}")).collect();
+    let config_hash = config_hash(
+        s,
+        &jobs,
+        &optim_config,
+        &sim_config,
+        learned.as_ref().map(|(_, sha)| sha.as_str()),
+        hand_text.as_deref(),
+    )?;
     std::fs::create_dir_all(&s.out).with_context(|| format!("creating {}", s.out.display()))?;
     let mut recorded_now = vec![(OPTIM_SETTING, optim_config.as_str()), (SIM_SETTING, sim_config.as_str())];
     if let Some(text) = &hand_text {
@@ -214,7 +200,7 @@ pub fn prepare(s: &RunSettings) -> anyhow::Result<PreparedRun> {
     for job in ledger.committed()? {
         let path = s.out.join(&job.record.shard_path);
         let ok = sha256_file(&path).is_ok_and(|sha| sha == job.record.shard_sha256)
-            && hugs_optim::inspect_grasps(&path).is_ok_and(|sum| sum.rows == job.record.rows);
+            && hugs_dataset::inspect_grasps(&path).is_ok_and(|sum| sum.rows == job.record.rows);
         if !ok {
             ledger.reopen(&job.job_id)?;
             redone.push(job.job_id);
@@ -242,12 +228,42 @@ pub fn prepare(s: &RunSettings) -> anyhow::Result<PreparedRun> {
         prior: s.prior,
         prior_rules: s.prior_rules.clone(),
         prior_threshold: s.prior_threshold,
-        optim_config: Some(optim_config),
-        sim_config: Some(sim_config),
+        optim_config: Some(optim_for_workers),
+        sim_config: Some(sim_for_workers),
         prior_model: prior_model.as_ref().map(|(p, _)| p.display().to_string()),
         prior_model_sha256: prior_model.map(|(_, sha)| sha),
     };
     Ok(PreparedRun { ledger, opened, info, jobs, redone, notes })
+}
+
+/// The identity of a run's configuration, as its ledger records it: a hash of its jobs, its
+/// prior (method, rules, threshold, learned weights), the recorded optimizer and lift-test
+/// settings text and the text of a hand config file. A resume must give the same.
+pub fn config_hash(
+    s: &RunSettings,
+    jobs: &[Job],
+    optim_text: &str,
+    sim_text: &str,
+    learned_sha256: Option<&str>,
+    hand_text: Option<&str>,
+) -> anyhow::Result<String> {
+    let mut h = Sha256::new();
+    h.update(serde_json::to_vec(jobs)?);
+    h.update(s.prior.name());
+    h.update(s.prior_rules.as_deref().unwrap_or(""));
+    h.update(s.prior_threshold.to_le_bytes());
+    h.update(optim_text);
+    h.update([0]);
+    h.update(sim_text);
+    if let Some(sha) = learned_sha256 {
+        h.update([0]);
+        h.update(sha.as_bytes());
+    }
+    if let Some(text) = hand_text {
+        h.update([1]);
+        h.update(text.as_bytes());
+    }
+    Ok(h.finalize().iter().take(8).map(|b| format!("{b:02x}")).collect())
 }
 
 /// A temporary output file untouched for this long belongs to a writer that is gone: writing a
@@ -299,15 +315,36 @@ struct Component {
     what: &'static str,
     /// The command-line flag that gives it.
     flag: &'static str,
+    /// Keys added after runs began to record their settings, with the value a run recorded
+    /// without them ran with (`SimConfig::ADDED_KEYS`).
+    added: &'static [(&'static str, &'static str)],
 }
 
-/// The settings text (TOML, every field written out) a run uses for one component, what workers
-/// are sent and what the ledger records with a new run:
-/// - a new run: the user's text (`given`) on top of this build's defaults, every field written
-///   out, so that neither a later build with other defaults nor a worker built from other sources
-///   changes what the run computes;
-/// - a resumed run: the text recorded with it. Given text must mean the same settings; without
-///   it the run keeps its own, and a note says where they differ from this build's defaults.
+/// The settings a component's text means, read as `T`. Recorded text is completed first with
+/// the values of the keys added since it was recorded (`added`), so that a run resumes with the
+/// settings it ran with; a user's text is read as it is, every missing key meaning its default.
+fn read_settings<T: serde::de::DeserializeOwned>(
+    text: &str,
+    added: &[(&str, &str)],
+) -> Result<T, toml::de::Error> {
+    let mut table: toml::Table = toml::from_str(text)?;
+    for (key, value) in added {
+        if !table.contains_key(*key) {
+            let value: toml::Table = toml::from_str(&format!("v = {value}"))?;
+            table.insert((*key).to_string(), value["v"].clone());
+        }
+    }
+    T::deserialize(table)
+}
+
+/// The settings of one component of a run: (the text the ledger records and the run's identity
+/// hashes, the text workers are sent), both TOML with every field written out:
+/// - a new run: the user's text (`given`) on top of this build's defaults, so that neither a
+///   later build with other defaults nor a worker built from other sources changes what the run
+///   computes; both texts are the same;
+/// - a resumed run: the text recorded with it, and for the workers that text completed with the
+///   keys added since ([`read_settings`]). Given text must mean the same settings; without it
+///   the run keeps its own, and a note says where they differ from this build's defaults.
 ///
 /// Refused: a run whose ledger recorded no settings (an older hugs started it, with its own
 /// defaults, which this build cannot know) and recorded text this build does not read.
@@ -316,14 +353,15 @@ fn resolve<T>(
     given: Option<&str>,
     recorded: Option<&std::collections::BTreeMap<String, String>>,
     notes: &mut Vec<String>,
-) -> anyhow::Result<String>
+) -> anyhow::Result<(String, String)>
 where
     T: Serialize + serde::de::DeserializeOwned + Default,
 {
     let given: Option<T> =
         given.map(|t| toml::from_str(t).with_context(|| format!("parsing {}", c.flag))).transpose()?;
     let Some(recorded) = recorded else {
-        return Ok(toml::to_string(&given.unwrap_or_default())?);
+        let text = toml::to_string(&given.unwrap_or_default())?;
+        return Ok((text.clone(), text));
     };
     let Some(text) = recorded.get(c.name) else {
         bail!(
@@ -333,7 +371,7 @@ where
             what = c.what
         );
     };
-    let ran: T = toml::from_str(text).with_context(|| {
+    let ran: T = read_settings(text, c.added).with_context(|| {
         format!(
             "the {} settings recorded with this run do not parse with this build of hugs (a newer \
              build started it?); finish it with that build, or choose another --out",
@@ -362,7 +400,7 @@ where
             }
         }
     }
-    Ok(text.clone())
+    Ok((text.clone(), toml::to_string(&ran)?))
 }
 
 /// Where two settings differ: `key: a / b` for every leaf (dotted keys; arrays compared whole),

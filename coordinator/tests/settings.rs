@@ -20,7 +20,7 @@ fn settings(dir: &Path, optim: Option<&str>, sim: Option<&str>) -> RunSettings {
         opts.max_poses = 1;
         let source: ObjectSource = "builtin:1".parse().expect("source");
         let built = hugs_scene::build_catalog(&source, &opts).expect("catalog");
-        hugs_scene::write_catalog(&built.scenes, &catalog).expect("write catalog");
+        hugs_dataset::write_catalog(&built.scenes, &catalog).expect("write catalog");
     }
     RunSettings {
         run_id: "settings".into(),
@@ -107,6 +107,47 @@ fn a_run_with_this_builds_defaults_resumes_without_a_note() {
     drop(first);
     let again = prepare(&settings(dir.path(), None, None)).expect("resume");
     assert!(again.notes.is_empty(), "{:?}", again.notes);
+}
+
+#[test]
+fn a_run_recorded_before_a_key_existed_resumes_with_what_it_ran_and_a_file_without_it_means_the_default() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let s = settings(dir.path(), None, None);
+    let fresh = prepare(&s).expect("new run");
+    let jobs = fresh.jobs.clone();
+    let optim = fresh.info.optim_config.clone().expect("optimizer settings");
+    let full = fresh.info.sim_config.clone().expect("lift-test settings");
+    drop(fresh);
+    // The ledger of a build before `solver_own_warm_start`: every other field recorded.
+    let legacy: String =
+        full.lines().filter(|l| !l.starts_with("solver_own_warm_start")).map(|l| format!("{l}\n")).collect();
+    assert_ne!(legacy, full);
+    std::fs::remove_dir_all(&s.out).expect("clear");
+    std::fs::create_dir_all(&s.out).expect("mkdir");
+    let hash = hugs_coordinator::setup::config_hash(&s, &jobs, &optim, &legacy, None, None).expect("hash");
+    drop(
+        Ledger::open_with_settings(
+            &s.out.join("ledger.sqlite"),
+            &s.run_id,
+            &hash,
+            &jobs,
+            &[("optim", &optim), ("sim", &legacy)],
+        )
+        .expect("legacy ledger"),
+    );
+    let resumed = prepare(&s).expect("the legacy run resumes");
+    let sim = sim_of(&resumed);
+    assert!(!sim.solver_own_warm_start, "it ran with mj_step and keeps it");
+    assert_eq!(sim, SimConfig { solver_own_warm_start: false, ..SimConfig::default() });
+    assert!(resumed.notes.iter().any(|n| n.contains("solver_own_warm_start")), "{:?}", resumed.notes);
+    drop(resumed);
+    let recorded = Ledger::recorded_settings(&s.out.join("ledger.sqlite")).expect("read").expect("a ledger");
+    assert_eq!(recorded.get("sim"), Some(&legacy), "the ledger keeps what it recorded");
+
+    // A new run given a file without the key: the key's default.
+    let other = tempfile::tempdir().expect("tempdir");
+    let new = prepare(&settings(other.path(), None, Some("noslip_iterations = 2"))).expect("new run");
+    assert!(sim_of(&new).solver_own_warm_start);
 }
 
 #[test]

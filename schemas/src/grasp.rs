@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::{ContactMode, PriorMethod, Real, SCHEMA_VERSION};
 
-/// Why a grasp failed the MuJoCo lift test (DESIGN.md §7).
+/// Why a grasp failed the MuJoCo lift test (docs/design.md §7).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum FailureReason {

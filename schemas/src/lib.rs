@@ -23,7 +23,7 @@ pub use scene::{
 };
 pub use shm::{
     AttemptSeed, GraspPayload, JobDone, JobTicket, MAX_ATTEMPTS_PER_BATCH, MAX_JOB_ID, MAX_JOINTS,
-    MAX_SCENES_PER_JOB, ShmBatch, StageReady, TicketKind,
+    MAX_SCENES_PER_JOB, PayloadError, ShmBatch, StageReady, TicketKind,
 };
 pub use stats::{StatsRow, stats_schema, stats_to_batch};
 
@@ -37,13 +37,21 @@ pub const READABLE_FILE_VERSIONS: [u32; 2] = [2, 3];
 
 /// Checks the value of the `hugs.schema_version` key of a file's Arrow metadata, if it has one,
 /// against [`READABLE_FILE_VERSIONS`]; the error says both versions.
-pub fn check_file_version(version: Option<&String>) -> Result<(), String> {
+pub fn check_file_version(version: Option<&String>) -> Result<(), FileVersionError> {
     match version {
-        Some(v) if !READABLE_FILE_VERSIONS.iter().any(|r| v == &r.to_string()) => Err(format!(
-            "written with schema version {v}; this build reads versions {READABLE_FILE_VERSIONS:?}"
-        )),
+        Some(v) if !READABLE_FILE_VERSIONS.iter().any(|r| v == &r.to_string()) => {
+            Err(FileVersionError { found: v.clone() })
+        }
         _ => Ok(()),
     }
+}
+
+/// A file written with a schema version this build does not read.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("written with schema version {found}; this build reads versions {READABLE_FILE_VERSIONS:?}")]
+pub struct FileVersionError {
+    /// The version the file names.
+    pub found: String,
 }
 
 /// Floating-point type of all geometry, poses and energies.

@@ -1,6 +1,6 @@
 use serde::{Deserialize, Serialize};
 
-/// Contact mode of a grasp (DESIGN.md §4): which fingertips of which hands must touch the object.
+/// Contact mode of a grasp (docs/design.md §4): which fingertips of which hands must touch the object.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum ContactMode {
@@ -64,7 +64,7 @@ impl std::fmt::Display for ContactMode {
     }
 }
 
-/// How the initial wrist poses and the per-mode budget of a scene were chosen (DESIGN.md §5).
+/// How the initial wrist poses and the per-mode budget of a scene were chosen (docs/design.md §5).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum PriorMethod {

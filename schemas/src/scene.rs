@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::{Real, SCHEMA_VERSION};
 
-/// The 12 target half-diagonals of DESIGN.md §3, in metres.
+/// The 12 target half-diagonals of docs/design.md §3, in metres.
 pub const SCALE_HALF_DIAGONALS: [Real; 12] =
     [0.02, 0.03, 0.04, 0.06, 0.08, 0.11, 0.13, 0.16, 0.19, 0.23, 0.26, 0.30];
 

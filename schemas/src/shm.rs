@@ -164,10 +164,10 @@ impl JobTicket {
     }
 
     /// Sets the job id; fails when it is longer than [`MAX_JOB_ID`] bytes.
-    pub fn set_job_id(&mut self, id: &str) -> Result<(), String> {
+    pub fn set_job_id(&mut self, id: &str) -> Result<(), PayloadError> {
         let b = id.as_bytes();
         if b.len() > MAX_JOB_ID {
-            return Err(format!("job id `{id}` is longer than {MAX_JOB_ID} bytes"));
+            return Err(PayloadError::JobIdTooLong { id: id.to_string() });
         }
         self.job_id = [0; MAX_JOB_ID];
         self.job_id[..b.len()].copy_from_slice(b);
@@ -182,12 +182,9 @@ impl JobTicket {
     }
 
     /// Sets the scenes; fails when there are more than [`MAX_SCENES_PER_JOB`].
-    pub fn set_scenes(&mut self, indices: &[u32]) -> Result<(), String> {
+    pub fn set_scenes(&mut self, indices: &[u32]) -> Result<(), PayloadError> {
         if indices.len() > MAX_SCENES_PER_JOB {
-            return Err(format!(
-                "a job of {} scenes is larger than a worker takes ({MAX_SCENES_PER_JOB}); use a smaller --job-size",
-                indices.len()
-            ));
+            return Err(PayloadError::TooManyScenes { scenes: indices.len() });
         }
         self.scene_index[..indices.len()].copy_from_slice(indices);
         self.n_scenes = indices.len() as u32;
@@ -301,15 +298,66 @@ mod marker_impls {
     unsafe impl<T: Copy + ZeroCopySend, const N: usize> ZeroCopySend for ShmBatch<T, N> {}
 }
 
+/// A value does not fit a shared-memory payload, or a payload does not decode.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum PayloadError {
+    /// A job id longer than [`MAX_JOB_ID`] bytes.
+    #[error("job id `{id}` is longer than {MAX_JOB_ID} bytes")]
+    JobIdTooLong {
+        /// The id.
+        id: String,
+    },
+    /// A job of more than [`MAX_SCENES_PER_JOB`] scenes.
+    #[error(
+        "a job of {scenes} scenes is larger than a worker takes ({MAX_SCENES_PER_JOB}); use a smaller --job-size"
+    )]
+    TooManyScenes {
+        /// Its scenes.
+        scenes: usize,
+    },
+    /// A hand of more than [`MAX_JOINTS`] joints.
+    #[error("the {hand} has {joints} joints; shared-memory payloads hold {MAX_JOINTS}")]
+    TooManyJoints {
+        /// Which hand.
+        hand: &'static str,
+        /// Its joints.
+        joints: usize,
+    },
+    /// The joint vectors of one hand differ in length.
+    #[error("scene {scene} attempt {attempt}: joint vectors of one hand differ in length")]
+    JointLengths {
+        /// Scene id.
+        scene: String,
+        /// Attempt index.
+        attempt: u32,
+    },
+    /// A row marked simulated has neither success nor a failure reason.
+    #[error("scene {scene} attempt {attempt}: simulated without an outcome")]
+    NoOutcome {
+        /// Scene id.
+        scene: String,
+        /// Attempt index.
+        attempt: u32,
+    },
+    /// A mode or prior id this build does not know.
+    #[error("unknown {what} id {id}")]
+    UnknownId {
+        /// `mode`, `prior` or `outcome`.
+        what: &'static str,
+        /// The id.
+        id: u32,
+    },
+}
+
 // The layouts are part of the protocol between stage processes: pin their sizes.
 const _: () = assert!(std::mem::size_of::<AttemptSeed>() == 136);
 const _: () = assert!(std::mem::size_of::<GraspPayload>() == 136 + 16 + 336 + 1536 + 80 + 40 + 8 + 8);
 
 const SIM_METRICS: usize = 5;
 
-fn copy_joints(dst: &mut [Real; MAX_JOINTS], src: &[Real], what: &str) -> Result<(), String> {
+fn copy_joints(dst: &mut [Real; MAX_JOINTS], src: &[Real], hand: &'static str) -> Result<(), PayloadError> {
     if src.len() > MAX_JOINTS {
-        return Err(format!("{what} has {} joints; shared-memory payloads hold {MAX_JOINTS}", src.len()));
+        return Err(PayloadError::TooManyJoints { hand, joints: src.len() });
     }
     dst[..src.len()].copy_from_slice(src);
     Ok(())
@@ -318,7 +366,7 @@ fn copy_joints(dst: &mut [Real; MAX_JOINTS], src: &[Real], what: &str) -> Result
 impl GraspPayload {
     /// Packs an optimized (and possibly simulated) grasp row. The strings of the row (run, job,
     /// worker, scene ids, hand family) travel out of band; [`GraspPayload::to_row`] takes them back.
-    pub fn from_row(row: &GraspRow, attempt: AttemptSeed) -> Result<GraspPayload, String> {
+    pub fn from_row(row: &GraspRow, attempt: AttemptSeed) -> Result<GraspPayload, PayloadError> {
         let mut p = GraspPayload {
             attempt,
             n_joints: [0; 2],
@@ -352,10 +400,10 @@ impl GraspPayload {
             p.hands_mask |= 1 << h;
             let n = pose.grasp_qpos.len();
             if pose.pregrasp_qpos.len() != n || pose.squeeze_qpos.len() != n {
-                return Err(format!(
-                    "scene {} attempt {}: joint vectors of one hand differ in length",
-                    row.scene_id, row.attempt_index
-                ));
+                return Err(PayloadError::JointLengths {
+                    scene: row.scene_id.clone(),
+                    attempt: row.attempt_index,
+                });
             }
             p.n_joints[h] = n as u32;
             p.wrist[h] = [pose.pregrasp_wrist, pose.grasp_wrist, pose.squeeze_wrist];
@@ -369,10 +417,10 @@ impl GraspPayload {
                 (Some(true), _) => 1,
                 (_, Some(f)) => 2 + FailureReason::ALL.iter().position(|r| *r == f).unwrap_or(0) as u32,
                 _ => {
-                    return Err(format!(
-                        "scene {} attempt {}: simulated without an outcome",
-                        row.scene_id, row.attempt_index
-                    ));
+                    return Err(PayloadError::NoOutcome {
+                        scene: row.scene_id.clone(),
+                        attempt: row.attempt_index,
+                    });
                 }
             };
         }
@@ -400,11 +448,12 @@ impl GraspPayload {
         worker_id: &str,
         scene_id: &str,
         hand: &str,
-    ) -> Result<GraspRow, String> {
+    ) -> Result<GraspRow, PayloadError> {
         let a = &self.attempt;
-        let mode = ContactMode::from_id(a.mode_id).ok_or_else(|| format!("unknown mode id {}", a.mode_id))?;
-        let prior =
-            PriorMethod::from_id(a.prior_id).ok_or_else(|| format!("unknown prior id {}", a.prior_id))?;
+        let mode = ContactMode::from_id(a.mode_id)
+            .ok_or(PayloadError::UnknownId { what: "mode", id: a.mode_id.into() })?;
+        let prior = PriorMethod::from_id(a.prior_id)
+            .ok_or(PayloadError::UnknownId { what: "prior", id: a.prior_id.into() })?;
         let mut row =
             GraspRow::new(run_id, job_id, worker_id, scene_id, a.attempt_index, a.seed, hand, mode, prior);
         let mut poses = [None, None];
@@ -414,7 +463,10 @@ impl GraspPayload {
             }
             let n = self.n_joints[h] as usize;
             if n > MAX_JOINTS {
-                return Err(format!("joint count {n} over {MAX_JOINTS}"));
+                return Err(PayloadError::TooManyJoints {
+                    hand: if h == 0 { "right hand" } else { "left hand" },
+                    joints: n,
+                });
             }
             *slot = Some(HandPose {
                 pregrasp_wrist: self.wrist[h][0],
@@ -450,7 +502,7 @@ impl GraspPayload {
             k => {
                 let f = FailureReason::ALL
                     .get((k - 2) as usize)
-                    .ok_or_else(|| format!("unknown outcome code {k}"))?;
+                    .ok_or(PayloadError::UnknownId { what: "outcome", id: k })?;
                 row.simulated = true;
                 row.success = Some(false);
                 row.failure_reason = Some(*f);

@@ -19,9 +19,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::Instant;
 
-use hugs_optim::{AttemptKey, Energy, Hands, SceneGeometry, optimize_attempt};
+use hugs_optim::{AttemptKey, Energy, SceneGeometry, optimize_attempt};
 use hugs_schemas::{ContactMode, JobTicket, PriorMethod, RunInfo, TicketKind};
-use hugs_sim::{LiftScene, SimHands, scene_pieces};
+use hugs_sim::{LiftScene, scene_pieces};
 use hugs_worker::context::RunContext;
 use hugs_worker::stages::plan_attempts;
 
@@ -59,7 +59,7 @@ fn main() -> anyhow::Result<()> {
     if std::env::args().any(|a| a == "--test" || a == "--list") {
         return Ok(());
     }
-    hugs_hand::route_mujoco_log_to_tracing();
+    hugs_mujoco::route_log_to_tracing();
     let hugs = target_bin("hugs")?;
     target_bin("hugs-worker")?;
     let dir = tempfile::tempdir()?;
@@ -89,7 +89,7 @@ fn main() -> anyhow::Result<()> {
     };
     let ctx = RunContext::load(info, "bench", None)?;
     let mut ticket = JobTicket::new(TicketKind::Start, 1);
-    ticket.set_scenes(&(0..SCENES as u32).collect::<Vec<_>>()).map_err(anyhow::Error::msg)?;
+    ticket.set_scenes(&(0..SCENES as u32).collect::<Vec<_>>())?;
     ticket.set_modes(&MODES);
     ticket.budget_per_scene = BUDGET;
     ticket.prior_id = u32::from(PriorMethod::HeurMulti.id());
@@ -109,8 +109,7 @@ fn main() -> anyhow::Result<()> {
         if a.scene_index != last_scene {
             geo = Some(SceneGeometry::from_scene(scene, &ctx.optim.grid)?);
         }
-        let (right, left) = ctx.hands(mode)?;
-        let hands = left.map_or(Hands::Single(right), |l| Hands::Both(right, l));
+        let hands = ctx.hands(mode)?;
         let key = AttemptKey { run_seed: 0, scene_id: scene.scene_id.clone(), attempt: a.attempt_index };
         let row =
             optimize_attempt(hands, mode, geo.as_ref().expect("geometry"), &ctx.optim, &key, &mut energy)?
@@ -119,13 +118,8 @@ fn main() -> anyhow::Result<()> {
         let t = Instant::now();
         if a.scene_index != last_scene {
             let pieces = scene_pieces(scene)?;
-            let single = LiftScene::build(SimHands::Single(&ctx.right), scene, &pieces, &ctx.sim)?;
-            let both = LiftScene::build(
-                SimHands::Both(&ctx.right, ctx.left.as_ref().expect("left")),
-                scene,
-                &pieces,
-                &ctx.sim,
-            )?;
+            let single = LiftScene::build(ctx.hands(ContactMode::SingleFull)?, scene, &pieces, &ctx.sim)?;
+            let both = LiftScene::build(ctx.hands(ContactMode::BothFull)?, scene, &pieces, &ctx.sim)?;
             lift = Some((single, both));
         }
         let (single, both) = lift.as_ref().expect("lift scenes");

@@ -4,9 +4,10 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, bail};
-use hugs_hand::Hand;
-use hugs_optim::{GraspFileMeta, OptimConfig};
+use anyhow::Context;
+use hugs_dataset::GraspFileMeta;
+use hugs_hand::{Hand, HandSet, Hands};
+use hugs_optim::OptimConfig;
 use hugs_schemas::{ContactMode, RunInfo, SceneRow};
 use hugs_sim::SimConfig;
 
@@ -26,10 +27,9 @@ pub struct RunContext {
     pub optim: OptimConfig,
     /// Lift-test settings.
     pub sim: SimConfig,
-    /// The right hand (every mode uses it).
-    pub right: Hand,
-    /// The left hand, loaded when the run has a bimanual mode.
-    pub left: Option<Hand>,
+    /// The run's hands: its single hand (every mode uses it) and, when the run has a bimanual
+    /// mode, the left hand.
+    pub hands: HandSet,
     /// The prior that spreads each scene's budget over the modes.
     pub baseline: hugs_prior::Baseline,
 }
@@ -58,18 +58,6 @@ fn moved(path: &str, info: &RunInfo, out: Option<&Path>) -> PathBuf {
     }
 }
 
-fn load_hand(spec: &str, side: &str) -> anyhow::Result<Hand> {
-    if spec.ends_with(".toml") {
-        if side == "left" {
-            bail!("bimanual modes need a hand family (shadow, leap), not the config file {spec}");
-        }
-        return Hand::from_config_file(Path::new(spec))
-            .with_context(|| format!("loading hand config {spec}"));
-    }
-    let name = format!("{spec}-{side}");
-    Hand::shipped(&name).with_context(|| format!("loading hand {name}"))
-}
-
 impl RunContext {
     /// Loads the catalog, hands and settings the run names.
     pub fn load(info: RunInfo, worker_id: &str, out: Option<&Path>) -> anyhow::Result<RunContext> {
@@ -81,7 +69,7 @@ impl RunContext {
             &info.modes,
         )?;
         let (out_dir, catalog) = local_paths(&info, out);
-        let scenes = hugs_scene::read_catalog(&catalog)
+        let scenes = hugs_dataset::read_catalog(&catalog)
             .with_context(|| format!("reading the run's catalog {}", catalog.display()))?;
         let index = scenes.iter().enumerate().map(|(i, s)| (s.scene_id.clone(), i as u32)).collect();
         let optim: OptimConfig = match &info.optim_config {
@@ -92,12 +80,9 @@ impl RunContext {
             Some(t) => toml::from_str(t).context("parsing the run's lift-test settings")?,
             None => SimConfig::default(),
         };
-        let right = load_hand(&info.hand, "right")?;
-        let left = if info.modes.iter().any(|m| m.is_bimanual()) {
-            Some(load_hand(&info.hand, "left")?)
-        } else {
-            None
-        };
+        let bimanual = info.modes.iter().any(|m| m.is_bimanual());
+        let hands = HandSet::load(&info.hand, bimanual)
+            .with_context(|| format!("loading the run's hand {}", info.hand))?;
         Ok(RunContext {
             info,
             worker_id: worker_id.to_string(),
@@ -106,8 +91,7 @@ impl RunContext {
             index,
             optim,
             sim,
-            right,
-            left,
+            hands,
             baseline,
         })
     }
@@ -122,18 +106,13 @@ impl RunContext {
 
     /// The hand family written into grasp rows (`shadow` for `shadow-right`).
     pub fn hand_family(&self) -> String {
-        let n = self.right.name();
+        let n = self.hands.single().name();
         n.split('-').next().unwrap_or(n).to_string()
     }
 
     /// The hands of a mode.
-    pub fn hands(&self, mode: ContactMode) -> anyhow::Result<(&Hand, Option<&Hand>)> {
-        if mode.is_bimanual() {
-            let left = self.left.as_ref().with_context(|| format!("mode {mode} needs a left hand"))?;
-            Ok((&self.right, Some(left)))
-        } else {
-            Ok((&self.right, None))
-        }
+    pub fn hands(&self, mode: ContactMode) -> anyhow::Result<Hands<'_>> {
+        self.hands.for_mode(mode).with_context(|| format!("mode {mode} needs a left hand"))
     }
 
     /// Where a job's shard goes, relative to the run directory.
@@ -147,7 +126,7 @@ impl RunContext {
         let reference = |h: &Hand| {
             if self.info.hand.ends_with(".toml") { self.info.hand.clone() } else { h.name().to_string() }
         };
-        for (side, h) in [("right", Some(&self.right)), ("left", self.left.as_ref())] {
+        for (side, h) in [("right", Some(self.hands.single())), ("left", self.hands.left())] {
             let Some(h) = h else { continue };
             meta.joint_names.insert(side.into(), h.model().joints().iter().map(|j| j.name.clone()).collect());
             meta.hands.insert(side.into(), reference(h));

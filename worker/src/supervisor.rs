@@ -8,7 +8,8 @@ use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
-use hugs_coordinator::control::{ControlClient, ControlPlaneError, key, now_ms, sha256_file, zenoh_config};
+use hugs_control::{ClientError, ControlClient, key, now_ms, zenoh_config};
+use hugs_dataset::sha256_file;
 use hugs_schemas::{
     ClaimReply, CommitReply, CommitRequest, HeartbeatReply, Job, JobDone, JobTicket, ReleaseReply,
     ReleaseRequest, RunInfo, StageReady, TicketKind,
@@ -121,7 +122,7 @@ fn fetch_info(client: &ControlClient, cfg: &WorkerConfig) -> anyhow::Result<RunI
     loop {
         match client.info() {
             Ok(info) => return Ok(info),
-            Err(ControlPlaneError::Message(e)) => {
+            Err(ClientError::Reply { source: e, .. }) => {
                 bail!("the coordinator's run description is unreadable: {e}")
             }
             Err(e) => {
@@ -461,7 +462,7 @@ fn ticket_for(ctx: &RunContext, job: &Job, seq: u64) -> anyhow::Result<JobTicket
         ctx.info.run_id
     );
     let mut t = JobTicket::new(TicketKind::Start, seq);
-    t.set_job_id(&job.job_id).map_err(anyhow::Error::msg)?;
+    t.set_job_id(&job.job_id)?;
     let idx: Vec<u32> = job
         .scene_ids
         .iter()
@@ -469,7 +470,7 @@ fn ticket_for(ctx: &RunContext, job: &Job, seq: u64) -> anyhow::Result<JobTicket
             ctx.index.get(id).copied().with_context(|| format!("scene {id} is not in the run's catalog"))
         })
         .collect::<anyhow::Result<_>>()?;
-    t.set_scenes(&idx).map_err(anyhow::Error::msg)?;
+    t.set_scenes(&idx)?;
     t.set_modes(&job.modes);
     t.budget_per_scene = job.budget_per_scene;
     t.prior_id = u32::from(ctx.info.prior.id());
@@ -481,7 +482,7 @@ fn commit(client: &ControlClient, ctx: &RunContext, h: &Held, rows: u64) -> anyh
     let rel = RunContext::shard_rel_path(&h.job.job_id);
     let path = ctx.out_dir.join(&rel);
     let (read, _) =
-        hugs_optim::read_grasps(&path).with_context(|| format!("reading back {}", path.display()))?;
+        hugs_dataset::read_grasps(&path).with_context(|| format!("reading back {}", path.display()))?;
     anyhow::ensure!(
         read.len() as u64 == rows,
         "{} holds {} rows, the sink wrote {rows}",
@@ -494,12 +495,12 @@ fn commit(client: &ControlClient, ctx: &RunContext, h: &Held, rows: u64) -> anyh
         .iter()
         .filter_map(|id| ctx.index.get(id).map(|&i| (id.as_str(), ctx.scenes[i as usize].half_diagonal)))
         .collect();
-    let stats = hugs_coordinator::stats::job_stats(
+    let stats = hugs_dataset::job_stats(
         &ctx.info.run_id,
         Some(&h.job.job_id),
         &read,
         |s| scale.get(s).copied(),
-        &ctx.optim.thresholds,
+        |r| ctx.optim.thresholds.converged(r),
     );
     let req = CommitRequest {
         worker_id: ctx.worker_id.clone(),

@@ -77,7 +77,17 @@ pub enum Side {
     Left,
 }
 
-/// The index-MCP transfer of DESIGN §4.
+impl Side {
+    /// `right` or `left`, as files and the command line name it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Side::Right => "right",
+            Side::Left => "left",
+        }
+    }
+}
+
+/// The index-MCP transfer of docs/design.md §4.
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct IndexMcp {
@@ -102,7 +112,7 @@ pub struct FingertipConfig {
     pub normal: [Real; 3],
 }
 
-/// Fingertips of each contact mode (DESIGN §4). For the bimanual modes, the fingertips this
+/// Fingertips of each contact mode (docs/design.md §4). For the bimanual modes, the fingertips this
 /// hand contributes.
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -129,7 +139,7 @@ pub struct ActuatorOverrides {
     pub force_range: Option<[Real; 2]>,
 }
 
-/// The contact modes of DESIGN §4 (one type across the project).
+/// The contact modes of docs/design.md §4 (one type across the project).
 pub use hugs_schemas::ContactMode;
 
 impl ModesConfig {

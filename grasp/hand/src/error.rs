@@ -91,12 +91,28 @@ pub enum HandError {
         message: String,
     },
     /// The linked MuJoCo library is not the version this crate was built and tested against.
-    #[error("linked MuJoCo is version {found}, expected {expected}")]
-    MujocoVersion {
-        /// `mj_version()` of the linked library (e.g. 3170 for 3.17.0).
-        found: i32,
-        /// The expected value.
-        expected: i32,
+    #[error(transparent)]
+    MujocoVersion(#[from] hugs_mujoco::VersionError),
+    /// A hand config file was asked for on the other side than the one it describes.
+    ///
+    /// How to fix: a config file is one hand; bimanual modes take a hand family (`shadow`,
+    /// `leap`), and a single hand is used on the side its `side` key names.
+    #[error("hand config {path} describes a {} hand (its `side`), not a {} one", found.name(), wanted.name())]
+    WrongSide {
+        /// The config file.
+        path: PathBuf,
+        /// The side it describes.
+        found: crate::Side,
+        /// The side asked for.
+        wanted: crate::Side,
+    },
+    /// Two hands were asked of a hand config file, which describes one.
+    ///
+    /// How to fix: bimanual modes take a hand family (`shadow`, `leap`).
+    #[error("bimanual modes need a hand family (shadow, leap), not the config file {path}")]
+    NotAFamily {
+        /// The config file.
+        path: PathBuf,
     },
     /// No shipped hand config has this name.
     #[error("no hand named `{name}`; shipped hands are: {}", available.join(", "))]

@@ -154,6 +154,40 @@ impl Hand {
         Hand::from_config_str(text, Path::new(&format!("<shipped {name}.toml>")), &hands_dir())
     }
 
+    /// Loads a hand as a grasp file or a run names it ([`Hand::reference`]): a shipped hand name
+    /// (`shadow-right`) or the path of a hand config file (`….toml`).
+    pub fn from_reference(reference: &str) -> Result<Hand> {
+        if reference.ends_with(".toml") {
+            Hand::from_config_file(Path::new(reference))
+        } else {
+            Hand::shipped(reference)
+        }
+    }
+
+    /// The hand `spec` names on `side`: a hand family (`shadow`, `leap`) gives its shipped
+    /// `<family>-<side>` hand; a hand config file (`….toml`) is one hand, on the side its
+    /// `side` key names, and asking for the other side is [`HandError::WrongSide`].
+    pub fn for_side(spec: &str, side: Side) -> Result<Hand> {
+        if spec.ends_with(".toml") {
+            let hand = Hand::from_config_file(Path::new(spec))?;
+            if hand.side() != side {
+                return Err(HandError::WrongSide { path: spec.into(), found: hand.side(), wanted: side });
+            }
+            return Ok(hand);
+        }
+        Hand::shipped(&format!("{spec}-{}", side.name()))
+    }
+
+    /// How a grasp file names this hand, loaded from `spec`: the config file's absolute path
+    /// for a custom hand, the shipped name otherwise ([`Hand::from_reference`] loads it back).
+    pub fn reference(&self, spec: &str) -> String {
+        if spec.ends_with(".toml") {
+            std::fs::canonicalize(spec).map(|p| p.display().to_string()).unwrap_or_else(|_| spec.to_string())
+        } else {
+            self.name().to_string()
+        }
+    }
+
     /// Loads a hand from a config file; relative description paths are resolved against the
     /// config file's folder.
     pub fn from_config_file(path: &Path) -> Result<Hand> {
@@ -445,6 +479,82 @@ pub fn load_description(path: &Path) -> Result<KinematicModel> {
     match path.extension().and_then(|e| e.to_str()) {
         Some(e) if e.eq_ignore_ascii_case("urdf") => crate::urdf::load_urdf(path),
         _ => crate::mjcf::load_mjcf(path),
+    }
+}
+
+/// The hands of a grasp: one (single-hand modes) or a right and a left (bimanual). What the
+/// optimizer, the lift test and the stages above them take; [`HandSet`] owns the hands it
+/// borrows from.
+#[derive(Debug, Clone, Copy)]
+pub enum Hands<'a> {
+    /// One hand (right or left, as its config says).
+    Single(&'a Hand),
+    /// Right and left.
+    Both(&'a Hand, &'a Hand),
+}
+
+impl<'a> Hands<'a> {
+    /// The hands as a list, right first.
+    pub fn list(&self) -> Vec<&'a Hand> {
+        match *self {
+            Hands::Single(h) => vec![h],
+            Hands::Both(r, l) => vec![r, l],
+        }
+    }
+
+    /// Whether there are two hands.
+    pub fn is_bimanual(&self) -> bool {
+        matches!(self, Hands::Both(..))
+    }
+}
+
+/// The hands of a run or a grasp file, owned: the hand of the single-hand modes and, when a
+/// bimanual mode is asked for, the other side's hand of the same family.
+#[derive(Debug, Clone)]
+pub struct HandSet {
+    single: Hand,
+    other: Option<Hand>,
+}
+
+impl HandSet {
+    /// The hands `spec` names ([`Hand::for_side`]): its right hand (a config file: the hand it
+    /// describes) and, when `bimanual`, its left hand as well, which a config file cannot give.
+    pub fn load(spec: &str, bimanual: bool) -> Result<HandSet> {
+        if spec.ends_with(".toml") {
+            if bimanual {
+                return Err(HandError::NotAFamily { path: spec.into() });
+            }
+            return Ok(HandSet { single: Hand::from_config_file(Path::new(spec))?, other: None });
+        }
+        let single = Hand::for_side(spec, Side::Right)?;
+        let other = if bimanual { Some(Hand::for_side(spec, Side::Left)?) } else { None };
+        Ok(HandSet { single, other })
+    }
+
+    /// A set of given hands: `single` for the single-hand modes, `left` (with `single` the right
+    /// hand) for the bimanual ones.
+    pub fn new(single: Hand, left: Option<Hand>) -> HandSet {
+        HandSet { single, other: left }
+    }
+
+    /// The hand of the single-hand modes.
+    pub fn single(&self) -> &Hand {
+        &self.single
+    }
+
+    /// The left hand of the bimanual modes, if loaded.
+    pub fn left(&self) -> Option<&Hand> {
+        self.other.as_ref()
+    }
+
+    /// The hands of a grasp in `mode`: one for a single-hand mode, right and left for a
+    /// bimanual one; `None` when a bimanual mode is asked of a set without its left hand.
+    pub fn for_mode(&self, mode: ContactMode) -> Option<Hands<'_>> {
+        if mode.is_bimanual() {
+            self.other.as_ref().map(|l| Hands::Both(&self.single, l))
+        } else {
+            Some(Hands::Single(&self.single))
+        }
     }
 }
 

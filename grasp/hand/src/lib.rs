@@ -7,6 +7,8 @@
 //! equal to MuJoCo's `mj_kinematics`), Jacobians of points and directions, contact frames per
 //! mode, sphere proxies, and surface points of the real collision geoms with exact signed
 //! distances (self and hand–hand collision as MuJoCo sees it); a [`Bimanual`] composite of two hands.
+//! [`Hands`] is what the optimizer and the lift test take (one hand or a right and a left), and
+//! [`HandSet`] the hands of a run or a grasp file that it borrows from.
 //!
 //! ```no_run
 //! # fn main() -> Result<(), hugs_hand::HandError> {
@@ -24,7 +26,6 @@
 
 mod config;
 mod error;
-mod ffi;
 mod hand;
 mod mjcf;
 mod model;
@@ -38,18 +39,15 @@ pub type Real = f64;
 
 pub use config::{ActuatorOverrides, ContactMode, FingertipConfig, HandConfig, IndexMcp, ModesConfig, Side};
 pub use error::{HandError, Result};
-pub use ffi::{SplitStep, route_mujoco_log_to_tracing, solver_iterations};
 pub use hand::{
-    Bimanual, ContactFrames, ContactPoint, DEFAULT_FINGER_FORCE, DEFAULT_FINGER_KP, Hand, hands_dir,
-    load_description, shipped_config_text, shipped_hand_names,
+    Bimanual, ContactFrames, ContactPoint, DEFAULT_FINGER_FORCE, DEFAULT_FINGER_KP, Hand, HandSet, Hands,
+    hands_dir, load_description, shipped_config_text, shipped_hand_names,
 };
 pub use mjcf::{MujocoKinematics, check_mujoco_version, load_mjcf, simulation_spec};
 pub use model::{
     CollisionGeom, Coupling, Joint, JointKind, KinematicModel, KinematicState, Link, SelfCollision,
     SelfContact, Shape, Site, Sphere,
 };
-/// MuJoCo's model-editing API, as the filter uses it with [`simulation_spec`].
-pub use mujoco_rs;
 pub use pose::{pose_from_xyzq, pose_to_xyzq};
 pub use surface::SurfacePoint;
 pub use urdf::load_urdf;

@@ -5,22 +5,16 @@
 
 use std::path::{Path, PathBuf};
 
-use mujoco_rs::prelude::*;
+use hugs_mujoco::mujoco_rs::prelude::*;
 use nalgebra::{Isometry3, Point3, Quaternion, Translation3, Unit, UnitQuaternion, Vector3};
 
 use crate::Real;
 use crate::error::{HandError, Result};
-use crate::ffi;
 use crate::model::{CollisionGeom, Coupling, Joint, JointKind, KinematicModel, Link, Shape, Site};
 
 /// Fails unless the linked MuJoCo is 3.17.0.
 pub fn check_mujoco_version() -> Result<()> {
-    let found = ffi::linked_mujoco_version();
-    if found == ffi::EXPECTED_MUJOCO_VERSION {
-        Ok(())
-    } else {
-        Err(HandError::MujocoVersion { found, expected: ffi::EXPECTED_MUJOCO_VERSION })
-    }
+    Ok(hugs_mujoco::check_version()?)
 }
 
 /// First number after "line" in a parser message (MuJoCo/tinyxml2 say "Line number=N" or
@@ -57,7 +51,7 @@ fn parse_without_free_joint(path: &Path) -> Result<MjSpec> {
         });
     }
     let mut spec = MjSpec::from_xml(path).map_err(|e| parse_error(path, e.to_string()))?;
-    ffi::strip_free_joints_and_keys(&mut spec).map_err(|e| parse_error(path, e.to_string()))?;
+    hugs_mujoco::strip_free_joints_and_keys(&mut spec).map_err(|e| parse_error(path, e.to_string()))?;
     Ok(spec)
 }
 
@@ -239,13 +233,13 @@ pub fn simulation_spec(hand: &crate::Hand) -> Result<(MjSpec, Vec<(String, Real)
     let path = hand.description();
     let parse_err = |message: String| parse_error(path, message);
     let mut spec = parse_without_free_joint(path)?;
-    ffi::delete_actuators(&mut spec).map_err(|e| parse_err(e.to_string()))?;
+    hugs_mujoco::delete_actuators(&mut spec).map_err(|e| parse_err(e.to_string()))?;
     let mut pinned = Vec::new();
     for &j in hand.locked_joints() {
         let joint = &hand.model().joints()[j];
         let value = hand.open_qpos()[j];
         if (value - joint.reference).abs() <= 1e-9 {
-            ffi::delete_joint(&mut spec, &joint.name).map_err(|e| parse_err(e.to_string()))?;
+            hugs_mujoco::delete_joint(&mut spec, &joint.name).map_err(|e| parse_err(e.to_string()))?;
         } else {
             pinned.push((joint.name.clone(), value));
         }
@@ -274,7 +268,7 @@ impl MujocoKinematics {
             line: line_from_message(&e.to_string()),
             message: e.to_string(),
         })?;
-        ffi::strip_free_joints_and_keys(&mut spec).map_err(|e| HandError::DescriptionParse {
+        hugs_mujoco::strip_free_joints_and_keys(&mut spec).map_err(|e| HandError::DescriptionParse {
             path: PathBuf::from("<string>"),
             line: None,
             message: e.to_string(),

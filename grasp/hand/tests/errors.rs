@@ -144,3 +144,28 @@ fn unknown_shipped_hand_lists_names() {
         other => panic!("wrong result: {other:?}"),
     }
 }
+
+#[test]
+fn a_hand_set_is_a_family_or_one_config_file_on_its_own_side() {
+    let tri = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/tri/tri.toml");
+    let tri = tri.to_str().expect("utf-8 path");
+    // A family: the right hand, and the left one for bimanual modes.
+    let family = hugs_hand::HandSet::load("shadow", true).expect("shadow");
+    assert_eq!(family.single().name(), "shadow-right");
+    assert_eq!(family.left().map(Hand::name), Some("shadow-left"));
+    assert!(family.for_mode(hugs_hand::ContactMode::BothFull).is_some_and(|h| h.is_bimanual()));
+    let one = hugs_hand::HandSet::load("leap", false).expect("leap");
+    assert!(one.left().is_none() && one.for_mode(hugs_hand::ContactMode::BothFull).is_none());
+    // A config file is one hand: bimanual modes are refused, and so is the other side.
+    let file = hugs_hand::HandSet::load(tri, false).expect("tri");
+    assert_eq!(file.single().name(), "tri-right");
+    let e = hugs_hand::HandSet::load(tri, true).expect_err("a file is no family");
+    assert!(matches!(e, HandError::NotAFamily { .. }) && e.to_string().contains("hand family"), "{e}");
+    let e = Hand::for_side(tri, hugs_hand::Side::Left).expect_err("the file is a right hand");
+    assert!(e.to_string().contains("describes a right hand"), "{e}");
+    // How a grasp file names a hand, and loading it back.
+    let shipped = Hand::shipped("leap-left").expect("leap-left");
+    assert_eq!(Hand::from_reference(&shipped.reference("leap")).expect("back").name(), "leap-left");
+    let custom = Hand::from_reference(&file.single().reference(tri)).expect("back");
+    assert_eq!(custom.name(), "tri-right");
+}

@@ -41,7 +41,7 @@ fn shipped_configs_agree_with_their_models() {
                 assert!(n.dot(&out_w) > 0.9, "{name} {}: normal {n:?} vs palm {out_w:?}", c.name);
             }
         }
-        // Modes of DESIGN §4.
+        // Modes of docs/design.md §4.
         let names = |m| -> Vec<&str> {
             hand.mode_contacts(m).iter().map(|&k| hand.fingertips()[k].name.as_str()).collect()
         };

@@ -7,8 +7,8 @@
 
 use std::time::Instant;
 
-use hugs_hand::Hand;
-use hugs_optim::{AttemptKey, Energy, Hands, OptimConfig, SceneGeometry, optimize_attempt};
+use hugs_hand::{Hand, Hands};
+use hugs_optim::{AttemptKey, Energy, OptimConfig, SceneGeometry, optimize_attempt};
 use hugs_schemas::ContactMode;
 use rayon::prelude::*;
 

@@ -59,7 +59,7 @@ impl Default for Rates {
     }
 }
 
-/// Convex-hull wrist sampling (DESIGN.md §5).
+/// Convex-hull wrist sampling (docs/design.md §5).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct InitParams {
@@ -142,6 +142,11 @@ impl Thresholds {
             && max_penetration <= self.penetration
             && max_contact_distance <= self.contact_distance
     }
+
+    /// Whether an optimized grasp row counts as converged.
+    pub fn converged(&self, row: &hugs_schemas::GraspRow) -> bool {
+        self.met(row.fc_residual, row.max_penetration_m, row.max_contact_distance_m)
+    }
 }
 
 impl Default for Thresholds {
@@ -179,6 +184,12 @@ impl Stage {
     pub fn new(target: Real, until: Real) -> Self {
         Stage { target, until, contact_weight: 1.0, fc_weight: 1.0, wrist_rate: 1.0 }
     }
+}
+
+impl OptimConfig {
+    /// Keys added after runs began to record their settings, with the value a run recorded
+    /// without them ran with (see `hugs_sim::SimConfig::ADDED_KEYS`): none yet.
+    pub const ADDED_KEYS: &'static [(&'static str, &'static str)] = &[];
 }
 
 /// Everything the optimizer can be told.

@@ -1,4 +1,4 @@
-//! Force-closure energy Φ = Σ_j Φ_j (DESIGN.md §6), each Φ_j the optimum of a second-order cone
+//! Force-closure energy Φ = Σ_j Φ_j (docs/design.md §6), each Φ_j the optimum of a second-order cone
 //! program solved with clarabel, and its gradient with respect to the contact positions and
 //! normals by the envelope theorem (the derivative of the Lagrangian at the optimum).
 //!

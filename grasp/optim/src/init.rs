@@ -1,4 +1,4 @@
-//! Heuristic initialization (DESIGN.md §5): convex-hull wrist sampling, palm facing the object,
+//! Heuristic initialization (docs/design.md §5): convex-hull wrist sampling, palm facing the object,
 //! collision-filtered, jittered; bimanual mirror pairing of the left hand to the right.
 
 use hugs_hand::Hand;

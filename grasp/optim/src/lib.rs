@@ -1,4 +1,4 @@
-//! Force-closure grasp optimizer after BODex's bi-level formulation (DESIGN.md §6).
+//! Force-closure grasp optimizer after BODex's bi-level formulation (docs/design.md §6).
 //!
 //! In: a scene (object placed on the table, [`SceneGeometry`]), one hand or two
 //! ([`Hands`]), a contact mode and an attempt key (run seed, scene id, attempt index).
@@ -12,19 +12,18 @@
 //! proxies; all gradients are chained through the hand Jacobians analytically.
 
 pub mod config;
+mod energy;
 pub mod fc;
 pub mod geometry;
 pub mod init;
-pub mod io;
 mod optimizer;
 
 pub use config::{InitParams, OptimConfig, Rates, SqueezeBalance, Stage, Thresholds, Weights};
+pub use energy::{Energy, Slot, Terms};
 pub use fc::{FcContact, FcEval, FcParams, ForceClosure, pure_forces};
 pub use geometry::{GridParams, SceneGeometry, stable_hash};
-pub use io::{GraspFileError, GraspFileMeta, ShardSummary, inspect_grasps, read_grasps, write_grasps};
 pub use optimizer::{
-    Attempt, AttemptKey, Energy, Hands, Quality, Slot, Terms, measure, optimize_attempt,
-    optimize_attempt_from, squeeze_row,
+    Attempt, AttemptKey, Quality, measure, optimize_attempt, optimize_attempt_from, squeeze_row,
 };
 
 /// Scalar type.
@@ -41,7 +40,39 @@ pub enum OptimError {
         /// What was wrong.
         message: String,
     },
-    /// The request itself was inconsistent.
-    #[error("{0}")]
-    Input(String),
+    /// A mode asked of another number of hands than it takes.
+    #[error("mode {mode} needs {} hand(s), got {given}", if mode.is_bimanual() { 2 } else { 1 })]
+    HandCount {
+        /// The mode.
+        mode: hugs_schemas::ContactMode,
+        /// Hands given.
+        given: usize,
+    },
+    /// A grasp row's hand poses do not match the hands given.
+    #[error("the row's hand poses do not match the {given} hand(s) given")]
+    RowHands {
+        /// Hands given.
+        given: usize,
+    },
+    /// A joint vector of another length than its hand's degrees of freedom.
+    #[error("{given} joints for {hand}'s {dof}")]
+    JointCount {
+        /// The hand.
+        hand: String,
+        /// Joints given.
+        given: usize,
+        /// The hand's degrees of freedom.
+        dof: usize,
+    },
+    /// Initial wrist poses for another number of hands than the attempt's.
+    #[error("{given} initial wrist pose(s) for {hands} hand(s)")]
+    InitialWrists {
+        /// Poses given.
+        given: usize,
+        /// Hands of the attempt.
+        hands: usize,
+    },
+    /// No initialization was tried (the probe counts are at least 1, so this means a bug).
+    #[error("no initialization was tried")]
+    NoInitialization,
 }

@@ -1,8 +1,8 @@
 //! Whole attempts on built-in objects: determinism, and the share of attempts that end within
 //! the thresholds per mode and scale (printed; the assertion is that most do).
 
-use hugs_hand::{Hand, pose_from_xyzq};
-use hugs_optim::{Attempt, AttemptKey, Energy, Hands, OptimConfig, SceneGeometry, optimize_attempt};
+use hugs_hand::{Hand, Hands, pose_from_xyzq};
+use hugs_optim::{Attempt, AttemptKey, Energy, OptimConfig, SceneGeometry, optimize_attempt};
 use hugs_schemas::ContactMode;
 use rayon::prelude::*;
 

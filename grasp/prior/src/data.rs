@@ -20,7 +20,7 @@ use sha2::{Digest, Sha256};
 use crate::PriorError;
 use crate::net::POSE_DIM;
 
-/// Translation of the placeholder left hand of one-hand grasps (DESIGN.md §5).
+/// Translation of the placeholder left hand of one-hand grasps (docs/design.md §5).
 pub const LEFT_PLACEHOLDER: [f32; 3] = [0.0, 0.0, -0.5];
 
 /// One posed object.
@@ -258,7 +258,7 @@ pub fn nearest_rotation(m: &Matrix3<Real>) -> UnitQuaternion<Real> {
     UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(u * d * vt))
 }
 
-/// Augmentation settings (DESIGN.md §5).
+/// Augmentation settings (docs/design.md §5).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Augment {
@@ -355,7 +355,7 @@ pub fn gauss(rng: &mut ChaCha8Rng) -> f64 {
     (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
 }
 
-/// The mode of a human grasp from its fingers in contact (DESIGN.md §5): one hand with ≤ 2
+/// The mode of a human grasp from its fingers in contact (docs/design.md §5): one hand with ≤ 2
 /// contacts → Single-Two, 3 → Single-Three, 4–5 → Single-Full; two hands → Both-Full if either
 /// has more than 3, else Both-Three. `None` when no finger touches.
 pub fn mode_from_contacts(right: usize, left: usize) -> Option<ContactMode> {
@@ -393,7 +393,7 @@ pub struct HumanHand {
 pub type HumanRecord = (nalgebra::Isometry3<Real>, Option<HumanHand>, Option<HumanHand>);
 
 /// Reads one `np.save`d HUGS-Human record: the object pose (identity when absent) and its hands.
-pub fn read_human_record(path: &Path) -> Result<HumanRecord, String> {
+pub(crate) fn read_human_record(path: &Path) -> Result<HumanRecord, String> {
     use hugs_scene::npy::{floats, get, npy_pickle, unwrap_object_array};
     use serde_pickle::Value;
     let bytes = std::fs::read(path).map_err(|e| e.to_string())?;

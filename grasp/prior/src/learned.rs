@@ -28,10 +28,10 @@ pub const WEIGHTS_FILE: &str = "prior.safetensors";
 pub const SIDECAR_FILE: &str = "prior.json";
 
 fn cerr(e: candle_core::Error) -> PriorError {
-    PriorError::Unsupported(format!("tensor computation failed: {e}"))
+    PriorError::Tensor(e.to_string())
 }
 
-/// Training settings (DESIGN.md §5; the defaults are the paper's).
+/// Training settings (docs/design.md §5; the defaults are the paper's).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainConfig {
@@ -166,7 +166,7 @@ fn batch_clouds(
 /// Re-initializes every variable from `seed` (candle's CPU initialization is not seedable):
 /// weight matrices Kaiming-normal in their fan-in, embeddings standard normal, biases zero.
 fn reseed(vars: &VarMap, seed: u64) -> Result<(), PriorError> {
-    let data = vars.data().lock().map_err(|_| PriorError::Unsupported("variable map poisoned".into()))?;
+    let data = vars.data().lock().map_err(|_| PriorError::Tensor("variable map poisoned".into()))?;
     let mut names: Vec<&String> = data.keys().collect();
     names.sort();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -201,13 +201,13 @@ pub fn train(
         return Err(PriorError::Empty);
     }
     if cfg.points == 0 || cfg.batch == 0 || cfg.pose_objects == 0 {
-        return Err(PriorError::Unsupported("points, batch and pose_objects must be > 0".into()));
+        return Err(PriorError::Config("points, batch and pose_objects must be > 0".into()));
     }
     let arch = &cfg.arch;
     if arch.point_widths.contains(&0)
         || [arch.feature, arch.mode_hidden, arch.mode_embedding, arch.denoiser_hidden].contains(&0)
     {
-        return Err(PriorError::Unsupported(format!("every network width must be > 0: {arch:?}")));
+        return Err(PriorError::Config(format!("every network width must be > 0: {arch:?}")));
     }
     let dev = Device::Cpu;
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
@@ -317,7 +317,7 @@ pub fn train(
     };
     let mut tensors = HashMap::new();
     for (prefix, vars) in [("mode", &mode_vars), ("pose", &pose_vars)] {
-        let data = vars.data().lock().map_err(|_| PriorError::Unsupported("variable map poisoned".into()))?;
+        let data = vars.data().lock().map_err(|_| PriorError::Tensor("variable map poisoned".into()))?;
         for (k, v) in data.iter() {
             tensors.insert(format!("{prefix}.{k}"), v.as_tensor().clone());
         }
@@ -446,7 +446,7 @@ impl LearnedPrior {
 
     fn cloud(points: &[Vector3<Real>], scale_ratio: Real) -> Result<(Tensor, Vector3<Real>), PriorError> {
         if points.is_empty() || !(scale_ratio.is_finite() && scale_ratio > 0.0) {
-            return Err(PriorError::Unsupported("a query needs points and a positive scale ratio".into()));
+            return Err(PriorError::Config("a query needs points and a positive scale ratio".into()));
         }
         let c = points.iter().sum::<Vector3<Real>>() / points.len() as Real;
         let flat: Vec<f32> = points

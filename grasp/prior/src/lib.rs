@@ -1,4 +1,4 @@
-//! The HUGS prior, baseline half (DESIGN.md §5): how a scene's attempt budget is spread over
+//! The HUGS prior, baseline half (docs/design.md §5): how a scene's attempt budget is spread over
 //! contact modes.
 //!
 //! - [`allocate`]: B_c = π(c|o)·B with largest-remainder rounding and a per-mode cap.
@@ -11,13 +11,18 @@
 //! - The learned prior ([`learned`], networks in [`net`], demonstrations in [`data`]): a point
 //!   encoder with a mode head, π(c|o), and a mode-conditioned wrist-pose diffusion, π(T0|c,o),
 //!   trained on HUGS-Human files or on a factory run's validated grasps.
-//! - [`mode_metrics`]: KL(q‖p), soft precision and soft recall of a predicted mode distribution
-//!   (the paper's appendix).
+//! - [`eval`]: KL(q‖p), soft precision and soft recall of a predicted mode distribution (the
+//!   paper's appendix), and how near the pose head's wrists come to the demonstrations.
+//! - [`run`]: a factory run's validated grasps as demonstrations.
 
 pub mod data;
+pub mod eval;
 pub mod learned;
 pub mod net;
 pub mod plan;
+pub mod run;
+
+pub use eval::{NearestWrist, mode_metrics, nearest_wrists};
 
 use std::collections::BTreeMap;
 
@@ -30,9 +35,42 @@ pub enum PriorError {
     /// The rules have no bin.
     #[error("the scale rules have no data")]
     Empty,
-    /// The method needs data this prior does not have, or is not implemented.
-    #[error("{0}")]
-    Unsupported(String),
+    /// Heur-Single was asked for without scale rules.
+    ///
+    /// How to fix: fit them from a factory run (`hugs prior fit`) and pass them (`--prior-rules`).
+    #[error("heur-single needs scale rules (hugs prior fit)")]
+    NeedsRules,
+    /// A learned prior's method was asked of the scale rules, or a baseline's of the learned
+    /// prior.
+    #[error("prior `{}` {}", method.name(), if method.is_learned() { "is the learned prior: its modes come from the trained model (--prior-model)" } else { "is not a learned prior" })]
+    WrongPrior {
+        /// The method asked for.
+        method: PriorMethod,
+    },
+    /// Bimanual modes were asked for without a left hand.
+    #[error("bimanual modes need a left hand")]
+    NoLeftHand,
+    /// Training or query settings that cannot work.
+    #[error("prior settings: {0}")]
+    Config(String),
+    /// A tensor computation failed (candle's message).
+    #[error("tensor computation failed: {0}")]
+    Tensor(String),
+    /// A demonstration source cannot be used (a shard without hands or scenes in its metadata,
+    /// a mesh that does not load, an unknown kind of source).
+    #[error("demonstrations {origin}: {message}")]
+    Demonstrations {
+        /// Where they come from: a file, a directory or the command line's spec.
+        origin: String,
+        /// What was wrong.
+        message: String,
+    },
+    /// A run's file cannot be read.
+    #[error(transparent)]
+    Dataset(#[from] hugs_dataset::FileError),
+    /// A hand a run names cannot be loaded.
+    #[error(transparent)]
+    Hand(#[from] hugs_hand::HandError),
     /// A rules file is malformed.
     #[error("scale rules {path}: {message}")]
     Parse {
@@ -223,9 +261,7 @@ impl Baseline {
         match self.method {
             PriorMethod::HeurFix => Ok(vec![(ContactMode::SingleFull, 1.0)]),
             PriorMethod::HeurSingle => {
-                let rules = self.rules.as_ref().ok_or_else(|| {
-                    PriorError::Unsupported("heur-single needs scale rules (hugs prior fit)".into())
-                })?;
+                let rules = self.rules.as_ref().ok_or(PriorError::NeedsRules)?;
                 let dist = rules.bin(half_diagonal)?.distribution();
                 let best = dist
                     .iter()
@@ -246,10 +282,7 @@ impl Baseline {
                     Ok(pick(chosen))
                 }
             },
-            m => Err(PriorError::Unsupported(format!(
-                "prior `{}` is the learned prior: its modes come from the trained model (learned::LearnedPrior)",
-                m.name()
-            ))),
+            method => Err(PriorError::WrongPrior { method }),
         }
     }
 
@@ -263,71 +296,6 @@ impl Baseline {
     ) -> Result<Vec<(ContactMode, u32)>, PriorError> {
         Ok(allocate(&self.modes(half_diagonal, allowed)?, budget, cap))
     }
-}
-
-/// KL(q‖p), soft precision and soft recall of a predicted mode distribution `p` against the
-/// empirical `q` (the paper's appendix): KL = Σ q log(q/p) with p floored at 1e-6 and
-/// renormalized; SoftPrec = Σ_{t: q_t > 0} p_t; SoftRec = Σ of q over the |{t: q_t > 0}| modes
-/// of largest p (ties to the lower id).
-pub fn mode_metrics(p: &[Real; 5], q: &[Real; 5]) -> [Real; 3] {
-    let floor: Vec<Real> = p.iter().map(|v| v.max(1e-6)).collect();
-    let z: Real = floor.iter().sum();
-    let kl = q.iter().zip(&floor).filter(|(q, _)| **q > 0.0).map(|(q, p)| q * (q / (p / z)).ln()).sum();
-    let prec = p.iter().zip(q).filter(|(_, q)| **q > 0.0).map(|(p, _)| *p).sum();
-    let k = q.iter().filter(|v| **v > 0.0).count();
-    let mut order: Vec<usize> = (0..5).collect();
-    order.sort_by(|&a, &b| p[b].total_cmp(&p[a]).then(a.cmp(&b)));
-    let rec = order.iter().take(k).map(|&i| q[i]).sum();
-    [kl, prec, rec]
-}
-
-/// One wrist's nearest partner, as [`nearest_wrists`] finds it.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct NearestWrist {
-    /// Index-MCP distance, metres (bimanual: the larger of the two hands').
-    pub distance: Real,
-    /// Rotation angle, radians (bimanual: the larger).
-    pub angle: Real,
-    /// Some wrist of the other set is within both of the `unit`s at once.
-    pub close: bool,
-}
-
-/// For each wrist of `from`, the wrist of `to` nearest to it (a prior's wrists against the
-/// demonstrations of the same posed object and mode, or the other way round) in the pose metric
-/// distance / `unit.0` + angle / `unit.1`, which weighs position and rotation alike: a pair
-/// matched by position alone can be the right place with the hand turned any way. Empty when
-/// `to` is.
-pub fn nearest_wrists(
-    from: &[learned::Wrist],
-    to: &[learned::Wrist],
-    unit: (Real, Real),
-) -> Vec<NearestWrist> {
-    let gap = |a: &learned::Wrist, b: &learned::Wrist| {
-        let hand = |x: &(nalgebra::UnitQuaternion<Real>, nalgebra::Vector3<Real>),
-                    y: &(nalgebra::UnitQuaternion<Real>, nalgebra::Vector3<Real>)| {
-            ((x.1 - y.1).norm(), x.0.angle_to(&y.0))
-        };
-        let r = hand(&a.right, &b.right);
-        match (&a.left, &b.left) {
-            (Some(la), Some(lb)) => {
-                let l = hand(la, lb);
-                (r.0.max(l.0), r.1.max(l.1))
-            }
-            _ => r,
-        }
-    };
-    let metric = |g: &(Real, Real)| g.0 / unit.0 + g.1 / unit.1;
-    from.iter()
-        .filter_map(|w| {
-            let gaps: Vec<(Real, Real)> = to.iter().map(|d| gap(w, d)).collect();
-            let best = gaps.iter().min_by(|a, b| metric(a).total_cmp(&metric(b)))?;
-            Some(NearestWrist {
-                distance: best.0,
-                angle: best.1,
-                close: gaps.iter().any(|g| g.0 <= unit.0 && g.1 <= unit.1),
-            })
-        })
-        .collect()
 }
 
 #[cfg(test)]

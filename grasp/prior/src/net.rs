@@ -1,4 +1,4 @@
-//! The learned prior's networks (DESIGN.md §5), in candle on the CPU.
+//! The learned prior's networks (docs/design.md §5), in candle on the CPU.
 //!
 //! - [`Encoder`]: a PointNet-style point encoder in place of the paper's MinkowskiEngine sparse
 //!   convolution (no sparse-convolution library runs in Rust on a CPU): a shared per-point MLP

@@ -1,4 +1,4 @@
-//! A scene's attempts under the learned prior (DESIGN.md §5): π(c|o) → B_c by largest remainder
+//! A scene's attempts under the learned prior (docs/design.md §5): π(c|o) → B_c by largest remainder
 //! with a per-mode cap of ⌈B/2⌉ (`hugs`; lifted where the other modes cannot take the rest) or the whole budget on the most probable mode
 //! (`hugs-single`); each attempt of mode c takes retained wrist j mod K of c, mapped from the
 //! index-MCP frame to the robot's base (bimanual: backed off 10 cm, away from the side the palm
@@ -98,7 +98,7 @@ pub fn plan_scene(
             let best = modes.iter().max_by(|a, b| a.1.total_cmp(&b.1).then(b.0.cmp(&a.0))).map(|m| m.0);
             modes.iter().map(|&(m, _)| (m, if Some(m) == best { budget } else { 0 })).collect()
         }
-        m => return Err(PriorError::Unsupported(format!("`{}` is not a learned prior", m.name()))),
+        method => return Err(PriorError::WrongPrior { method }),
     };
     if !method.learned_wrists() {
         let attempts = split
@@ -111,7 +111,7 @@ pub fn plan_scene(
     }
     let sample: Vec<ContactMode> = split.iter().filter(|(_, n)| *n > 0).map(|(m, _)| *m).collect();
     if sample.iter().any(|m| m.is_bimanual()) && left.is_none() {
-        return Err(PriorError::Unsupported("bimanual modes need a left hand".into()));
+        return Err(PriorError::NoLeftHand);
     }
     let (wrists, c) = prior.wrists(points, ratio, &sample, params)?;
     let wrists: Vec<(ContactMode, Vec<Wrist>)> = wrists

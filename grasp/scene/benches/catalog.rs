@@ -4,7 +4,8 @@
 
 use std::time::Instant;
 
-use hugs_scene::{CatalogOptions, ObjectSource, build_catalog, write_catalog};
+use hugs_dataset::write_catalog;
+use hugs_scene::{CatalogOptions, ObjectSource, build_catalog};
 
 fn peak_rss_mib() -> Option<f64> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;

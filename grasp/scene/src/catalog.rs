@@ -2,9 +2,8 @@
 
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
-use std::sync::Arc;
 
-use hugs_schemas::{SCALE_HALF_DIAGONALS, SceneRow, scene_schema, scenes_from_batch, scenes_to_batch};
+use hugs_schemas::{SCALE_HALF_DIAGONALS, SceneRow};
 use nalgebra::{UnitQuaternion, Vector3};
 use rayon::prelude::*;
 
@@ -55,7 +54,7 @@ pub struct CatalogOptions {
 }
 
 impl CatalogOptions {
-    /// Defaults: 6 poses, the 12 scales of DESIGN.md §3, built-in OBJs under `objects_dir`.
+    /// Defaults: 6 poses, the 12 scales of docs/design.md §3, built-in OBJs under `objects_dir`.
     pub fn new(objects_dir: impl Into<PathBuf>) -> Self {
         CatalogOptions {
             max_poses: 6,
@@ -94,14 +93,6 @@ pub enum CatalogError {
         path: PathBuf,
         /// The error.
         source: std::io::Error,
-    },
-    /// Parquet or Arrow failed.
-    #[error("{path}: parquet: {reason}")]
-    Parquet {
-        /// Path.
-        path: PathBuf,
-        /// The error text.
-        reason: String,
     },
 }
 
@@ -206,7 +197,7 @@ pub fn place(scene: &SceneRow, mesh: &Mesh) -> Mesh {
     Mesh { vertices: mesh.vertices.iter().map(|v| rot * (v * f) + tr).collect(), faces: mesh.faces.clone() }
 }
 
-/// Density rule of DESIGN.md §7: d(s) = 700 (s / 0.06)^-2 kg/m³.
+/// Density rule of docs/design.md §7: d(s) = 700 (s / 0.06)^-2 kg/m³.
 pub fn density(half_diagonal: Real) -> Real {
     700.0 * (half_diagonal / 0.06).powi(-2)
 }
@@ -370,56 +361,4 @@ pub fn sanitize(s: &str) -> String {
 
 pub(crate) fn absolute(p: &Path) -> PathBuf {
     std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf())
-}
-
-/// Writes the catalog's scenes as Parquet (zstd), atomically.
-pub fn write_catalog(scenes: &[SceneRow], path: &Path) -> Result<(), CatalogError> {
-    use parquet::arrow::ArrowWriter;
-    use parquet::basic::{Compression, ZstdLevel};
-    use parquet::file::properties::WriterProperties;
-    let perr = |e: parquet::errors::ParquetError| CatalogError::Parquet {
-        path: path.to_path_buf(),
-        reason: e.to_string(),
-    };
-    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent)
-            .map_err(|source| CatalogError::Write { path: parent.to_path_buf(), source })?;
-    }
-    let tmp = path.with_extension("parquet.tmp");
-    let file =
-        std::fs::File::create(&tmp).map_err(|source| CatalogError::Write { path: tmp.clone(), source })?;
-    let props = WriterProperties::builder()
-        .set_compression(Compression::ZSTD(ZstdLevel::default()))
-        .set_max_row_group_row_count(Some(65_536))
-        .build();
-    let mut w = ArrowWriter::try_new(file, Arc::new(scene_schema()), Some(props)).map_err(perr)?;
-    for chunk in scenes.chunks(65_536) {
-        w.write(&scenes_to_batch(chunk)).map_err(perr)?;
-    }
-    let file = w.into_inner().map_err(perr)?;
-    file.sync_all().map_err(|source| CatalogError::Write { path: tmp.clone(), source })?;
-    std::fs::rename(&tmp, path).map_err(|source| CatalogError::Write { path: path.to_path_buf(), source })
-}
-
-/// Reads a catalog written by [`write_catalog`].
-pub fn read_catalog(path: &Path) -> Result<Vec<SceneRow>, CatalogError> {
-    use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
-    let perr = |reason: String| CatalogError::Parquet { path: path.to_path_buf(), reason };
-    let file = std::fs::File::open(path)
-        .map_err(|source| CatalogError::Source { path: path.to_path_buf(), source })?;
-    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| perr(e.to_string()))?;
-    let md = builder.schema().metadata();
-    if let Some(table) = md.get("hugs.table")
-        && table != "scenes"
-    {
-        return Err(perr(format!("not a scene catalog: its metadata key `hugs.table` is `{table}`")));
-    }
-    hugs_schemas::check_file_version(md.get("hugs.schema_version")).map_err(perr)?;
-    let reader = builder.build().map_err(|e| perr(e.to_string()))?;
-    let mut out = Vec::new();
-    for batch in reader {
-        let batch = batch.map_err(|e| perr(e.to_string()))?;
-        out.extend(scenes_from_batch(&batch).map_err(|e| perr(e.to_string()))?);
-    }
-    Ok(out)
 }

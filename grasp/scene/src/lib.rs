@@ -16,8 +16,7 @@ mod sdf;
 
 pub use catalog::{
     Catalog, CatalogError, CatalogOptions, ObjectReport, ObjectSource, PreparedObject, Skipped,
-    build_catalog, density, load_scene_mesh, object_mass, place, read_catalog, sanitize, scene_id,
-    write_catalog,
+    build_catalog, density, load_scene_mesh, object_mass, place, sanitize, scene_id,
 };
 pub use dgn::read_scene_rotation;
 pub use mesh::{MassProperties, Mesh, MeshError, Repairs};

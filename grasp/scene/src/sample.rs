@@ -6,7 +6,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::{Mesh, Real};
 
-/// Points of the prior's object cloud (DESIGN.md §3).
+/// Points of the prior's object cloud (docs/design.md §3).
 pub const POINT_CLOUD_SIZE: usize = 1024;
 
 /// Samples `n` points uniformly by area on the mesh surface. The same mesh, `n` and `seed` give the

@@ -2,10 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
-use hugs_scene::{
-    CatalogOptions, Mesh, ObjectSource, PreparedObject, build_catalog, cuboid, density, read_catalog,
-    write_catalog,
-};
+use hugs_scene::{CatalogOptions, Mesh, ObjectSource, PreparedObject, build_catalog, cuboid, density};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
 fn world_vertices(row: &hugs_schemas::SceneRow) -> Vec<Vector3<f64>> {
@@ -65,7 +62,7 @@ fn builtin_catalog_scenes_rest_on_the_table_at_exact_scales() {
 
 #[test]
 fn density_rule_gives_the_design_masses() {
-    // DESIGN.md §7: d(0.06) = 700 kg/m³, mass grows about linearly with scale.
+    // docs/design.md §7: d(0.06) = 700 kg/m³, mass grows about linearly with scale.
     assert!((density(0.06) - 700.0).abs() < 1e-9);
     assert!((density(0.03) - 2800.0).abs() < 1e-9);
     assert!((density(0.30) - 28.0).abs() < 1e-9);
@@ -232,57 +229,4 @@ for i, pose in enumerate([[0, 0, 0.01, 1, 0, 0, 0], [0, 0, 0.03, s, s, 0, 0]]):
     assert!(b.mesh_path.ends_with("objects/core-mug-b.obj"), "{}", b.mesh_path);
     // ... with its pieces next to it, where the lift test finds them.
     assert!(dir.path().join("objects/core-mug-b.pieces/convex_piece_0.obj").is_file());
-}
-
-#[test]
-fn catalog_parquet_round_trips_and_has_the_schema() {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let opts = CatalogOptions::new(dir.path().join("objects"));
-    let cat = build_catalog(&ObjectSource::Builtin(3), &opts).expect("catalog");
-    let path = dir.path().join("scenes.parquet");
-    write_catalog(&cat.scenes, &path).expect("write");
-    let file = std::fs::File::open(&path).expect("open");
-    let reader =
-        parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file).expect("parquet");
-    let schema = reader.schema().clone();
-    let want = hugs_schemas::scene_schema();
-    assert_eq!(schema.fields(), want.fields());
-    assert_eq!(read_catalog(&path).expect("read"), cat.scenes);
-    // A truncated file is an error that names it, not a panic.
-    let bytes = std::fs::read(&path).expect("read");
-    std::fs::write(&path, &bytes[..bytes.len() / 2]).expect("truncate");
-    let err = read_catalog(&path).expect_err("truncated");
-    assert!(err.to_string().contains("scenes.parquet"), "{err}");
-}
-
-#[test]
-fn a_catalog_of_another_schema_version_or_another_table_is_refused_by_name() {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let opts = CatalogOptions::new(dir.path().join("objects"));
-    let cat = build_catalog(&ObjectSource::Builtin(1), &opts).expect("catalog");
-    let write_with = |name: &str, key: &str, value: &str| {
-        let batch = hugs_schemas::scenes_to_batch(&cat.scenes);
-        let mut schema = (*batch.schema()).clone();
-        schema.metadata.insert(key.to_string(), value.to_string());
-        let schema = std::sync::Arc::new(schema);
-        let path = dir.path().join(name);
-        let mut w = parquet::arrow::ArrowWriter::try_new(
-            std::fs::File::create(&path).expect("create"),
-            schema.clone(),
-            None,
-        )
-        .expect("writer");
-        let batch = arrow::array::RecordBatch::try_new(schema, batch.columns().to_vec()).expect("batch");
-        w.write(&batch).expect("write");
-        w.close().expect("close");
-        path
-    };
-    let err = read_catalog(&write_with("future.parquet", "hugs.schema_version", "99")).expect_err("v99");
-    let text = err.to_string();
-    assert!(text.contains("future.parquet") && text.contains("schema version 99"), "{text}");
-    let err = read_catalog(&write_with("grasps.parquet", "hugs.table", "grasps")).expect_err("a grasp file");
-    assert!(err.to_string().contains("not a scene catalog"), "{err}");
-    // The versions this build reads are read.
-    let ok = write_with("current.parquet", "hugs.schema_version", &hugs_schemas::SCHEMA_VERSION.to_string());
-    assert_eq!(read_catalog(&ok).expect("current version"), cat.scenes);
 }

@@ -16,10 +16,10 @@ mod common;
 use std::time::Instant;
 
 use common::fixture;
-use hugs_hand::{Hand, solver_iterations};
-use hugs_optim::Hands;
+use hugs_hand::{Hand, Hands};
+use hugs_mujoco::solver_iterations;
 use hugs_schemas::{ContactMode, GraspRow};
-use hugs_sim::{LiftScene, SimConfig, SimHands};
+use hugs_sim::{LiftScene, SimConfig};
 
 struct Case {
     name: &'static str,
@@ -41,8 +41,8 @@ fn case(
 ) -> Case {
     let f = fixture(object, 0, scale);
     let (hands, sim) = match left {
-        Some(l) => (Hands::Both(right, l), SimHands::Both(right, l)),
-        None => (Hands::Single(right), SimHands::Single(right)),
+        Some(l) => (Hands::Both(right, l), Hands::Both(right, l)),
+        None => (Hands::Single(right), Hands::Single(right)),
     };
     // Grasps that pass the initial checks, so that each test runs the whole protocol.
     let lift = LiftScene::build(sim, &f.scene, &f.pieces, config).expect("lift scene");
@@ -60,7 +60,7 @@ fn case(
 }
 
 fn main() {
-    hugs_hand::route_mujoco_log_to_tracing();
+    hugs_mujoco::route_log_to_tracing();
     let quick = std::env::args().any(|a| a == "quick");
     let rounds = if quick { 2 } else { 6 };
     let sr = Hand::shipped("shadow-right").expect("hand");
@@ -119,7 +119,7 @@ fn main() {
         // Raw stepping: every row held at its squeeze targets, stepped as many times as its
         // protocol stepped. Another motion than the protocol's (nothing moves), so a rate, not an
         // overhead: `perf` puts the harness itself (targets, per-step checks) at about 0.1 % of
-        // the time (README).
+        // the time.
         let mut raw_secs = 0.0;
         let mut raw_iterations = 0u64;
         for (r, &n) in c.rows.iter().zip(&row_steps) {

@@ -1,4 +1,4 @@
-//! The MuJoCo lift-test filter of the HUGS factory (DESIGN.md §7).
+//! The MuJoCo lift-test filter of the HUGS factory (docs/design.md §7).
 //!
 //! In: the hand(s) an optimizer used ([`hugs_hand::Hand`]), a scene (object mesh, stable pose,
 //! scale, mass; [`hugs_schemas::SceneRow`]) and grasp rows ([`hugs_schemas::GraspRow`]).
@@ -19,14 +19,15 @@
 //! ```no_run
 //! # fn main() -> Result<(), Box<dyn std::error::Error>> {
 //! use std::path::Path;
-//! use hugs_sim::{DecompositionParams, LiftScene, SimConfig, SimHands, convex_pieces};
+//! use hugs_hand::Hands;
+//! use hugs_sim::{DecompositionParams, LiftScene, SimConfig, convex_pieces};
 //! let hand = hugs_hand::Hand::shipped("shadow-right")?;
 //! // A file `hugs optimize` wrote; it carries its scene rows in the metadata.
-//! let (rows, meta) = hugs_optim::read_grasps(Path::new("out/grasps/box_90x60x30mm-single-three.parquet"))?;
+//! let (rows, meta) = hugs_dataset::read_grasps(Path::new("out/grasps/box_90x60x30mm-single-three.parquet"))?;
 //! let scene = &meta.scenes[0];
 //! let (mesh, _) = hugs_scene::Mesh::load(Path::new(&scene.mesh_path))?.prepare(&scene.object_id)?;
 //! let pieces = convex_pieces(&scene.object_id, &mesh, &DecompositionParams::default())?;
-//! let lift = LiftScene::build(SimHands::Single(&hand), scene, &pieces, &SimConfig::default())?;
+//! let lift = LiftScene::build(Hands::Single(&hand), scene, &pieces, &SimConfig::default())?;
 //! let mut data = lift.new_data();
 //! for row in &rows {
 //!     let outcome = lift.run(&mut data, row);
@@ -35,11 +36,14 @@
 //! # Ok(()) }
 //! ```
 
+mod filter;
 pub mod object;
 mod scene;
 
+pub use filter::Filter;
+
 pub use object::{ConvexPieces, DecompositionParams, PieceSource, convex_pieces, given_pieces, scene_pieces};
-pub use scene::{LiftScene, SimData, SimHands, SimOutcome, export_scene};
+pub use scene::{LiftScene, SimData, SimOutcome, export_scene};
 
 use serde::{Deserialize, Serialize};
 
@@ -61,6 +65,14 @@ pub enum SimError {
     /// The hand description or config could not be used.
     #[error(transparent)]
     Hand(#[from] hugs_hand::HandError),
+    /// A scene's lift test could not be set up (remembered by a [`Filter`]).
+    #[error("scene {scene}: the lift test cannot be set up: {message}")]
+    Setup {
+        /// Scene id.
+        scene: String,
+        /// Why.
+        message: String,
+    },
     /// MuJoCo refused the assembled scene.
     #[error("scene {scene}: MuJoCo: {message}")]
     Mujoco {
@@ -69,9 +81,32 @@ pub enum SimError {
         /// MuJoCo's message.
         message: String,
     },
-    /// The request was inconsistent (e.g. a bimanual row for a single-hand scene).
-    #[error("{0}")]
-    Input(String),
+    /// A grasp row this scene cannot test: a hand it lacks or the scene does not have, joint
+    /// vectors of another length, values that are not finite or not a pose.
+    #[error("scene {scene} attempt {attempt}: {message}")]
+    Row {
+        /// Scene id.
+        scene: String,
+        /// Attempt index.
+        attempt: u32,
+        /// What is wrong with the row.
+        message: String,
+    },
+    /// A bimanual row or scene, but no left hand is loaded.
+    #[error("scene {scene}: a bimanual grasp, but no left hand is loaded")]
+    NoLeftHand {
+        /// Scene id.
+        scene: String,
+    },
+    /// The hands cannot be put in one scene: a description with other than one root body, or
+    /// two hands on the same side.
+    #[error("hand {hand}: {message}")]
+    Hands {
+        /// The hand.
+        hand: String,
+        /// What is wrong.
+        message: String,
+    },
     /// Writing an export failed.
     #[error("{path}: {source}")]
     Io {
@@ -82,7 +117,7 @@ pub enum SimError {
     },
 }
 
-/// Lift-test settings. Every field has the default of DESIGN.md §7; a TOML file may set any of
+/// Lift-test settings. Every field has the default of docs/design.md §7; a TOML file may set any of
 /// them.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -94,17 +129,14 @@ pub struct SimConfig {
     /// Ratio of frictional to normal constraint impedance.
     pub impratio: Real,
     /// Main constraint-solver tolerance (MuJoCo `opt.tolerance`; MuJoCo's default is 1e-8).
-    /// 1e-4 runs the Shadow lift tests of the quality example 9 % faster; it changed 40 of their
-    /// 1,536 verdicts (1e-10: 8), with 6 fewer successes (README, the lift test's benchmark).
+    /// The quality example's `--sim` option compares the verdicts of two tolerances.
     pub solver_tolerance: Real,
     /// Main constraint-solver iteration cap (MuJoCo `opt.iterations`).
     pub solver_iterations: i32,
     /// Warm-start the main solver from its own last solution, before the noslip pass, instead of
-    /// from the acceleration after it as `mj_step` does ([`hugs_hand::SplitStep`]): the same
-    /// physics to within `solver_tolerance`, with a third to a quarter of the Newton iterations
-    /// of a grasp held at its squeeze (README, the lift test's benchmark). On by default; a
-    /// settings file (or a run's recorded settings) without the key means off, `mj_step`.
-    #[serde(default)]
+    /// from the acceleration after it as `mj_step` does ([`hugs_mujoco::SplitStep`]): the same
+    /// physics to within `solver_tolerance`, with fewer Newton iterations per step (`lift_bench`
+    /// prints both). Off: `mj_step`.
     pub solver_own_warm_start: bool,
     /// Convex collision (GJK/EPA) tolerance, m (MuJoCo `opt.ccd_tolerance`).
     pub ccd_tolerance: Real,
@@ -153,6 +185,13 @@ pub struct SimConfig {
     pub finger_kv: Real,
     /// A joint speed above this (rad/s or m/s) counts as a diverged simulation.
     pub max_speed: Real,
+}
+
+impl SimConfig {
+    /// Keys added after runs began to record their settings, each with the value (TOML) that a
+    /// run recorded without it ran with: the recorded settings of such a run are completed with
+    /// these, not with the defaults, when it resumes.
+    pub const ADDED_KEYS: &'static [(&'static str, &'static str)] = &[("solver_own_warm_start", "false")];
 }
 
 impl Default for SimConfig {

@@ -1,11 +1,11 @@
 //! Fixtures shared by the lift-test tests and the bench: built-in scenes and optimizer grasps.
 #![allow(dead_code, missing_docs)]
 
-use hugs_hand::Hand;
-use hugs_optim::{AttemptKey, Energy, Hands, OptimConfig, SceneGeometry, optimize_attempt};
+use hugs_hand::{Hand, Hands};
+use hugs_optim::{AttemptKey, Energy, OptimConfig, SceneGeometry, optimize_attempt};
 use hugs_scene::{Mesh, PreparedObject};
 use hugs_schemas::{ContactMode, GraspRow, SceneRow};
-use hugs_sim::{ConvexPieces, DecompositionParams, LiftScene, SimConfig, SimHands, convex_pieces};
+use hugs_sim::{ConvexPieces, DecompositionParams, LiftScene, SimConfig, convex_pieces};
 
 pub struct Fixture {
     pub scene: SceneRow,
@@ -25,7 +25,7 @@ pub fn fixture(object: &str, pose: usize, scale: f64) -> Fixture {
 }
 
 impl Fixture {
-    pub fn lift(&self, hands: SimHands<'_>) -> LiftScene {
+    pub fn lift(&self, hands: Hands<'_>) -> LiftScene {
         LiftScene::build(hands, &self.scene, &self.pieces, &SimConfig::default()).expect("lift scene")
     }
 

@@ -4,10 +4,10 @@
 mod common;
 
 use common::{Fixture, fixture, shadow};
-use hugs_hand::{Hand, pose_from_xyzq};
-use hugs_optim::Hands;
-use hugs_schemas::{ContactMode, FailureReason, GraspRow};
-use hugs_sim::{LiftScene, PieceSource, SimConfig, SimHands};
+use hugs_hand::{Hand, HandSet, Hands, pose_from_xyzq};
+
+use hugs_schemas::{ContactMode, FailureReason, GraspRow, SceneRow};
+use hugs_sim::{Filter, LiftScene, PieceSource, SimConfig};
 use nalgebra::Vector3;
 
 /// The first optimizer attempt (seed 7) on the 90×60×30 mm box at 6 cm that meets the optimizer's
@@ -23,7 +23,7 @@ fn box_grasp(hand: &Hand) -> (Fixture, GraspRow) {
 fn an_optimized_box_grasp_lifts_and_fails_with_the_hand_opened() {
     let (r, _) = shadow();
     let (f, row) = box_grasp(&r);
-    let lift = f.lift(SimHands::Single(&r));
+    let lift = f.lift(Hands::Single(&r));
     let mut data = lift.new_data();
     let o = lift.run(&mut data, &row);
     assert!(o.success, "the optimized grasp fails the lift test: {o:?}");
@@ -47,7 +47,7 @@ fn an_optimized_box_grasp_lifts_and_fails_with_the_hand_opened() {
     let before_lift = ((c.close_s + c.squeeze_s) / c.timestep).round() as u32;
     assert!(o.steps < whole && o.steps > before_lift, "{} steps of {whole}", o.steps);
     let to_end = LiftScene::build(
-        SimHands::Single(&r),
+        Hands::Single(&r),
         &f.scene,
         &f.pieces,
         &SimConfig { drop_exit_s: 0.0, ..SimConfig::default() },
@@ -61,8 +61,8 @@ fn an_optimized_box_grasp_lifts_and_fails_with_the_hand_opened() {
 fn the_same_grasp_filtered_twice_gives_the_same_outcome() {
     let (r, _) = shadow();
     let (f, row) = box_grasp(&r);
-    let a = f.lift(SimHands::Single(&r));
-    let b = f.lift(SimHands::Single(&r));
+    let a = f.lift(Hands::Single(&r));
+    let b = f.lift(Hands::Single(&r));
     let mut da = a.new_data();
     let mut db = b.new_data();
     let first = a.run(&mut da, &row);
@@ -88,7 +88,7 @@ fn an_open_hand_beside_the_object_drops_it() {
     for q in [&mut pose.pregrasp_qpos, &mut pose.grasp_qpos, &mut pose.squeeze_qpos] {
         q.copy_from_slice(r.open_qpos());
     }
-    let lift = f.lift(SimHands::Single(&r));
+    let lift = f.lift(Hands::Single(&r));
     let o = lift.run(&mut lift.new_data(), &beside);
     assert_eq!(o.failure, Some(FailureReason::Dropped), "{o:?}");
     assert!(o.lift_height_m.expect("lift").abs() < 0.005, "the untouched box moved: {o:?}");
@@ -99,7 +99,7 @@ fn an_open_hand_beside_the_object_drops_it() {
 fn a_hand_pushed_2cm_into_the_object_is_rejected() {
     let (r, _) = shadow();
     let (f, row) = box_grasp(&r);
-    let lift = f.lift(SimHands::Single(&r));
+    let lift = f.lift(Hands::Single(&r));
     let mut data = lift.new_data();
     // Push the hand 2 cm along the thumb pad's inward normal: the thumb ends 2 cm deep in the box.
     let pose = row.right.as_ref().expect("right");
@@ -125,7 +125,7 @@ fn a_hand_pushed_2cm_into_the_object_is_rejected() {
 fn non_finite_or_misshapen_input_is_invalid_input() {
     let (r, _) = shadow();
     let (f, row) = box_grasp(&r);
-    let lift = f.lift(SimHands::Single(&r));
+    let lift = f.lift(Hands::Single(&r));
     let mut data = lift.new_data();
     let mut nan = row.clone();
     nan.right.as_mut().expect("right").grasp_qpos[3] = f64::NAN;
@@ -156,7 +156,7 @@ fn non_finite_or_misshapen_input_is_invalid_input() {
 fn the_simulated_hand_stands_where_the_optimizer_put_it() {
     let (r, _) = shadow();
     let (f, row) = box_grasp(&r);
-    let lift = f.lift(SimHands::Single(&r));
+    let lift = f.lift(Hands::Single(&r));
     let mut data = lift.new_data();
     let pose = row.right.as_ref().expect("right");
     for (phase, wrist, q) in
@@ -183,7 +183,7 @@ fn object_masses_follow_the_density_rule() {
     for object in ["box_90x60x30mm", "sphere_r30mm", "mug_r35_h80mm", "torus_R50_r15mm"] {
         for s in [0.02, 0.06, 0.30] {
             let f = fixture(object, 0, s);
-            let lift = f.lift(SimHands::Single(&r));
+            let lift = f.lift(Hands::Single(&r));
             let volume = f.pieces.mesh_volume * f.scene.scale_factor.powi(3);
             let rule = (700.0 * (s / 0.06f64).powi(-2) * volume).min(0.5);
             let mass = lift.object_mass();
@@ -193,8 +193,8 @@ fn object_masses_follow_the_density_rule() {
             );
         }
     }
-    // The rule's medians of DESIGN.md §7, on a 2:1:1 box: about 0.032 / 0.096 kg, capped at 0.5.
-    let m = |s: f64| fixture("box_120x40x40mm", 0, s).lift(SimHands::Single(&r)).object_mass();
+    // The rule's medians of docs/design.md §7, on a 2:1:1 box: about 0.032 / 0.096 kg, capped at 0.5.
+    let m = |s: f64| fixture("box_120x40x40mm", 0, s).lift(Hands::Single(&r)).object_mass();
     assert!(m(0.06) > 3.0 * m(0.02) * 0.9 && m(0.30) <= 0.5 + 1e-12);
 }
 
@@ -217,7 +217,7 @@ fn non_convex_objects_are_decomposed_and_convex_ones_are_their_hull() {
 fn bimanual_and_leap_scenes_run() {
     let (r, l) = shadow();
     let f = fixture("box_120x40x40mm", 0, 0.20);
-    let lift = f.lift(SimHands::Both(&r, &l));
+    let lift = f.lift(Hands::Both(&r, &l));
     // Two hands sharing a scene are prefixed; the object keeps its name.
     assert!(lift.body_pose(&lift.new_data(), "rh_rh_palm").is_some());
     assert!(lift.body_pose(&lift.new_data(), "lh_lh_palm").is_some());
@@ -231,7 +231,7 @@ fn bimanual_and_leap_scenes_run() {
     let leap = Hand::shipped("leap-right").expect("hand");
     let f = fixture("box_90x60x30mm", 0, 0.08);
     let lift =
-        LiftScene::build(SimHands::Single(&leap), &f.scene, &f.pieces, &Default::default()).expect("leap");
+        LiftScene::build(Hands::Single(&leap), &f.scene, &f.pieces, &Default::default()).expect("leap");
     let rows = f.optimize(Hands::Single(&leap), ContactMode::SingleThree, 3, 2);
     let mut data = lift.new_data();
     for (row, _) in &rows {
@@ -246,19 +246,13 @@ fn bimanual_and_leap_scenes_run() {
 
 #[test]
 fn an_export_loads_in_mujoco_with_its_keyframes() {
-    use hugs_hand::mujoco_rs::prelude::*;
+    use hugs_mujoco::mujoco_rs::prelude::*;
     let (r, _) = shadow();
     let (f, row) = box_grasp(&r);
     let dir = tempfile::tempdir().expect("tempdir");
-    let path = hugs_sim::export_scene(
-        SimHands::Single(&r),
-        &f.scene,
-        &f.pieces,
-        &Default::default(),
-        &row,
-        dir.path(),
-    )
-    .expect("export");
+    let path =
+        hugs_sim::export_scene(Hands::Single(&r), &f.scene, &f.pieces, &Default::default(), &row, dir.path())
+            .expect("export");
     // Load it from another working directory, as a user would.
     let mut spec = MjSpec::from_xml(&path).expect("scene.xml parses");
     let model = spec.compile().expect("scene.xml compiles");
@@ -287,8 +281,8 @@ fn a_custom_urdf_hand_runs_in_the_lift_test() {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../hand/tests/data/tri/tri.toml");
     let tri = Hand::from_config_file(&path).expect("tri hand");
     let f = fixture("box_60x60x60mm", 0, 0.04);
-    let lift = LiftScene::build(SimHands::Single(&tri), &f.scene, &f.pieces, &Default::default())
-        .expect("tri scene");
+    let lift =
+        LiftScene::build(Hands::Single(&tri), &f.scene, &f.pieces, &Default::default()).expect("tri scene");
     let rows = f.optimize(Hands::Single(&tri), ContactMode::SingleThree, 1, 3);
     let mut data = lift.new_data();
     for (row, _) in &rows {
@@ -382,12 +376,12 @@ fn pieces_that_come_with_a_mesh_are_used() {
 /// settings whatever the hand file says; so must the base actuators' and joints'.
 #[test]
 fn object_and_table_contacts_use_the_lift_settings_not_the_hand_files_defaults() {
-    use hugs_hand::mujoco_rs::prelude::*;
+    use hugs_mujoco::mujoco_rs::prelude::*;
     let (r, l) = shadow();
     let leap = Hand::shipped("leap-right").expect("hand");
     let f = fixture("box_90x60x30mm", 0, 0.06);
     let config = hugs_sim::SimConfig::default();
-    for hands in [SimHands::Single(&r), SimHands::Single(&leap), SimHands::Both(&r, &l)] {
+    for hands in [Hands::Single(&r), Hands::Single(&leap), Hands::Both(&r, &l)] {
         let lift = LiftScene::build(hands, &f.scene, &f.pieces, &config).expect("scene");
         let m = lift.model();
         let object = m.name_to_id(MjtObjBase::mjOBJ_BODY, "object").expect("object");
@@ -421,7 +415,7 @@ fn object_and_table_contacts_use_the_lift_settings_not_the_hand_files_defaults()
 fn optimized_leap_box_grasps_lift() {
     let leap = Hand::shipped("leap-right").expect("hand");
     let f = fixture("box_90x60x30mm", 0, 0.06);
-    let lift = f.lift(SimHands::Single(&leap));
+    let lift = f.lift(Hands::Single(&leap));
     let rows = f.optimize(Hands::Single(&leap), ContactMode::SingleTwo, 0, 4);
     let mut data = lift.new_data();
     let outcomes: Vec<_> = rows.iter().map(|(row, _)| lift.run(&mut data, row)).collect();
@@ -433,15 +427,15 @@ fn optimized_leap_box_grasps_lift() {
 fn the_split_step_is_mj_steps_physics_with_the_solvers_own_warm_start() {
     use std::sync::Arc;
 
-    use hugs_hand::SplitStep;
-    use hugs_hand::mujoco_rs::prelude::MjData;
+    use hugs_mujoco::SplitStep;
+    use hugs_mujoco::mujoco_rs::prelude::MjData;
 
     let (r, _) = shadow();
     let (f, row) = box_grasp(&r);
     // Tight solver tolerance: both ways converge to the same optimum, so what remains of the
     // difference is the stages' order and content.
     let tight = SimConfig { solver_tolerance: 1e-10, ..SimConfig::default() };
-    let lift = LiftScene::build(SimHands::Single(&r), &f.scene, &f.pieces, &tight).expect("lift scene");
+    let lift = LiftScene::build(Hands::Single(&r), &f.scene, &f.pieces, &tight).expect("lift scene");
     let model = Arc::new(lift.model().clone());
     let split = SplitStep::new(model.clone());
     assert!(split.splits(), "the lift-test model (noslip, implicitfast) is stepped split");
@@ -466,7 +460,7 @@ fn the_split_step_is_mj_steps_physics_with_the_solvers_own_warm_start() {
 
     // And a whole lift test gives the same verdict and, to the solver tolerance, the same metrics.
     let mj_step = SimConfig { solver_own_warm_start: false, ..tight.clone() };
-    let other = LiftScene::build(SimHands::Single(&r), &f.scene, &f.pieces, &mj_step).expect("lift scene");
+    let other = LiftScene::build(Hands::Single(&r), &f.scene, &f.pieces, &mj_step).expect("lift scene");
     let s = lift.run(&mut lift.new_data(), &row);
     let p = other.run(&mut other.new_data(), &row);
     assert_eq!((s.success, s.failure, s.steps), (p.success, p.failure, p.steps), "{s:?} {p:?}");
@@ -478,9 +472,55 @@ fn the_split_step_is_mj_steps_physics_with_the_solvers_own_warm_start() {
 }
 
 #[test]
-fn settings_without_the_warm_start_key_step_as_mj_step() {
+fn a_settings_file_without_the_warm_start_key_means_the_default() {
     assert!(SimConfig::default().solver_own_warm_start, "on by default");
-    let old: SimConfig = toml::from_str("noslip_iterations = 2").expect("settings");
-    assert!(!old.solver_own_warm_start, "a run recorded before the key keeps mj_step");
-    assert_eq!(old, SimConfig { solver_own_warm_start: false, ..SimConfig::default() });
+    let partial: SimConfig = toml::from_str("noslip_iterations = 2").expect("settings");
+    assert_eq!(partial, SimConfig::default(), "a missing key means its default");
+    // A run recorded before the key existed ran with `mj_step`: that is what its recorded
+    // settings are completed with when it resumes.
+    assert_eq!(SimConfig::ADDED_KEYS, &[("solver_own_warm_start", "false")]);
+}
+
+#[test]
+fn the_filter_service_gives_each_row_the_outcome_of_its_own_scene_and_hands() {
+    let (r, l) = shadow();
+    let (single, row) = box_grasp(&r);
+    let pair = fixture("box_120x40x40mm", 0, 0.20);
+    let both = pair.optimize(Hands::Both(&r, &l), ContactMode::BothFull, 3, 1).remove(0).0;
+    // The filter loads each scene's mesh as the catalog wrote it.
+    let dir = tempfile::tempdir().expect("tempdir");
+    let on_disk = |f: &Fixture| {
+        let path = dir.path().join(format!("{}.obj", f.scene.object_id));
+        f.mesh.write_obj(&path, "test").expect("write mesh");
+        SceneRow { mesh_path: path.display().to_string(), ..f.scene.clone() }
+    };
+    let (single_scene, pair_scene) = (on_disk(&single), on_disk(&pair));
+    let alone = |hands: Hands<'_>, scene: &SceneRow, row: &GraspRow| {
+        let pieces = hugs_sim::scene_pieces(scene).expect("pieces");
+        let lift = LiftScene::build(hands, scene, &pieces, &SimConfig::default()).expect("lift scene");
+        lift.run(&mut lift.new_data(), row)
+    };
+    let want_single = alone(Hands::Single(&r), &single_scene, &row);
+    let want_both = alone(Hands::Both(&r, &l), &pair_scene, &both);
+    let hands = HandSet::new(r.clone(), Some(l.clone()));
+    let mut filter = Filter::new(&hands, SimConfig::default());
+    // Rows of two scenes and both hand sets, interleaved: each as its own scene gives it.
+    for _ in 0..2 {
+        assert_eq!(filter.test(&single_scene, &row).expect("single"), want_single);
+        assert_eq!(filter.test(&pair_scene, &both).expect("bimanual"), want_both);
+    }
+    // A row it cannot test is an error, and `apply` records it as invalid input.
+    let mut handless = row.clone();
+    handless.right = None;
+    let e = filter.test(&single_scene, &handless).expect_err("no hand");
+    assert!(e.to_string().contains("no hand pose"), "{e}");
+    assert!(filter.apply(&single_scene, &mut handless).is_some());
+    assert_eq!(handless.failure_reason, Some(FailureReason::InvalidInput));
+    // Without the left hand, a bimanual row cannot be tested; a missing mesh is the scene's error.
+    let right_only = HandSet::new(r.clone(), None);
+    let e =
+        Filter::new(&right_only, SimConfig::default()).test(&pair_scene, &both).expect_err("no left hand");
+    assert!(matches!(e, hugs_sim::SimError::NoLeftHand { .. }), "{e}");
+    let e = filter.test(&single.scene, &row).expect_err("no mesh file");
+    assert!(e.to_string().contains("box_90x60x30mm"), "{e}");
 }

@@ -1,0 +1,108 @@
+//! The `hugs` command: thin glue that parses arguments, sets up logging and calls the libraries.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+
+mod args;
+mod coordinator;
+mod filter;
+mod grasp_file;
+mod hand;
+mod optimize;
+mod prior;
+mod report;
+mod run;
+mod scenes;
+mod sim;
+
+// The learned prior's tensors are large and short-lived: glibc returns them to the system on
+// every free, and the page faults and TLB shootdowns cost more than the arithmetic (prior_bench:
+// 0.58 → 0.35 s per pose-head iteration with mimalloc).
+#[global_allocator]
+static ALLOC: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+/// HUGS dataset factory: dexterous grasps across contact modes and object scales.
+#[derive(Parser, Debug)]
+#[command(name = "hugs", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Scene catalogs: objects × stable poses × scales.
+    #[command(subcommand)]
+    Scenes(ScenesCommand),
+    /// Hand models: dof, joints, fingertips, contact modes, forward kinematics.
+    Hand(hand::HandArgs),
+    /// Optimize force-closure grasps of one scene (heuristic initialization).
+    Optimize(optimize::OptimizeArgs),
+    /// MuJoCo lift test of every grasp in a grasp file; writes the file with the simulation
+    /// columns filled.
+    Filter(filter::FilterArgs),
+    /// Run the factory on this machine: the coordinator and N workers (local mode). Running it
+    /// again on the same --out resumes.
+    Run(run::LocalRunArgs),
+    /// Serve a run's jobs to workers over Zenoh (the factory's coordinator).
+    Coordinator(coordinator::CoordinatorArgs),
+    /// Priors: fit scale rules, train the learned prior, sample a prior for a scene, evaluate
+    /// mode prediction on held-out objects.
+    #[command(subcommand)]
+    Prior(prior::PriorCommand),
+    /// Simulation utilities.
+    #[command(subcommand)]
+    Sim(SimCommand),
+}
+
+#[derive(Subcommand, Debug)]
+enum SimCommand {
+    /// Write one grasp as a standalone MJCF scene with pregrasp/grasp/squeeze keyframes.
+    Export(sim::ExportArgs),
+}
+
+#[derive(Subcommand, Debug)]
+enum ScenesCommand {
+    /// Build the scene catalog of a set of objects and write it as Parquet.
+    Build(scenes::BuildArgs),
+    /// Print the summary of an existing catalog.
+    Summary {
+        /// Catalog file written by `hugs scenes build`.
+        catalog: PathBuf,
+    },
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+            tracing_subscriber::EnvFilter::new("info,zenoh=error,iceoryx2_bb_loggers=error")
+        }))
+        .with_writer(std::io::stderr)
+        .init();
+    // Before any thread touches MuJoCo: its messages go to the log, not to stdout.
+    hugs_mujoco::route_log_to_tracing();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Scenes(ScenesCommand::Build(args)) => scenes::build(args),
+        Command::Scenes(ScenesCommand::Summary { catalog }) => hugs_dataset::read_catalog(&catalog)
+            .with_context(|| format!("reading catalog {}", catalog.display()))
+            .map(|rows| print!("{}", scenes::summary(&rows, &[]))),
+        Command::Hand(args) => hand::run(args),
+        Command::Optimize(args) => optimize::run(args),
+        Command::Filter(args) => filter::run(args),
+        Command::Coordinator(args) => coordinator::run(args),
+        Command::Run(args) => run::run(args),
+        Command::Prior(cmd) => prior::run(cmd),
+        Command::Sim(SimCommand::Export(args)) => sim::export(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,344 @@
+//! `hugs run`: the whole factory on this machine — the coordinator in this process and N
+//! `hugs-worker` processes over Zenoh on loopback — with a progress bar and, at the end, the
+//! per-mode table, `<out>/stats/*.parquet` and `<out>/report.md`. Running it again on the same
+//! directory resumes; on a finished run it says so.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use clap::Args;
+use hugs_control::ControlClient;
+use hugs_coordinator::setup::{RunSettings, prepare};
+use hugs_dataset::{aggregate, write_stats};
+use hugs_scene::{CatalogOptions, ObjectSource};
+use hugs_schemas::{ContactMode, StatsRow};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::{Deserialize, Serialize};
+
+use hugs_coordinator::control::Server;
+
+use crate::args::RunArgs;
+use crate::report::{report_given_up, report_opened};
+
+/// Arguments of `hugs run`.
+#[derive(Args, Debug)]
+pub struct LocalRunArgs {
+    /// Objects: `builtin`, `builtin:N` (the first N built-in objects), a directory of meshes, or
+    /// `dgn2k:<DIR>`.
+    #[arg(long, default_value = "builtin")]
+    pub objects: String,
+    /// Stable poses kept per object.
+    #[arg(long, default_value_t = 6)]
+    pub max_poses: usize,
+    /// Worker processes.
+    #[arg(long, default_value_t = 2)]
+    pub workers: usize,
+    /// Optimizer processes per worker [default: cores / workers, at least 1].
+    #[arg(long)]
+    pub optimizers: Option<u32>,
+    /// Run directory: scenes.parquet, objects/, ledger.sqlite, grasps/, stats/, run.toml,
+    /// report.md.
+    #[arg(long, default_value = "out/run")]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub run: RunArgs,
+}
+
+/// `<out>/run.toml`: everything that determines the dataset.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RunToml {
+    /// Object source.
+    objects: String,
+    /// Stable poses per object.
+    max_poses: usize,
+    /// The run (`optim_config` and `sim_config` as the user gave them at the start).
+    run: RunSettings,
+    /// The optimizer settings the run uses, every field (as recorded in its ledger; written for
+    /// reading, not compared on resume: the ledger checks them).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    optim: Option<toml::Table>,
+    /// The lift-test settings the run uses, the same way.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    sim: Option<toml::Table>,
+}
+
+fn worker_exe() -> anyhow::Result<PathBuf> {
+    let me = std::env::current_exe().context("locating the hugs executable")?;
+    let exe = me.with_file_name("hugs-worker");
+    if !exe.is_file() {
+        bail!(
+            "{} is missing: build both binaries (`cargo build --release --bins`) before `hugs run`",
+            exe.display()
+        );
+    }
+    Ok(exe)
+}
+
+fn spawn_worker(
+    exe: &Path,
+    endpoint: &str,
+    run_id: &str,
+    id: &str,
+    optimizers: u32,
+) -> anyhow::Result<Child> {
+    let mut cmd = Command::new(exe);
+    cmd.args(["--connect", endpoint, "--run-id", run_id, "--worker-id", id, "--exit-with-parent"])
+        .args(["--optimizers", &optimizers.to_string()]);
+    if std::env::var_os("RUST_LOG").is_none() {
+        // Workers say only what goes wrong; the progress bar says the rest.
+        cmd.env("RUST_LOG", "warn,zenoh=error,iceoryx2_bb_loggers=error");
+    }
+    cmd.spawn().with_context(|| format!("starting {}", exe.display()))
+}
+
+/// Runs `hugs run`.
+pub fn run(args: LocalRunArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(args.workers >= 1, "--workers must be at least 1");
+    anyhow::ensure!(args.max_poses >= 1, "--max-poses must be at least 1");
+    let source: ObjectSource = args.objects.parse().map_err(anyhow::Error::msg)?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let catalog = args.out.join("scenes.parquet");
+    let settings = args.run.settings(&catalog, &args.out)?;
+    let toml_path = args.out.join("run.toml");
+    let mut wanted = RunToml {
+        objects: args.objects.clone(),
+        max_poses: args.max_poses,
+        run: settings.clone(),
+        optim: None,
+        sim: None,
+    };
+    let found: Option<RunToml> = if toml_path.exists() {
+        let text = std::fs::read_to_string(&toml_path)?;
+        Some(toml::from_str(&text).with_context(|| format!("parsing {}", toml_path.display()))?)
+    } else {
+        None
+    };
+    if let Some(found) = &found {
+        // The optimizer and lift-test settings are compared by the ledger (`prepare`), which
+        // knows what the run recorded and says where they differ; without the flags a resumed
+        // run keeps its own.
+        let same = |a: &RunToml| RunToml {
+            run: RunSettings {
+                catalog: PathBuf::new(),
+                out: PathBuf::new(),
+                optim_config: None,
+                sim_config: None,
+                ..a.run.clone()
+            },
+            optim: None,
+            sim: None,
+            ..a.clone()
+        };
+        if same(found) != same(&wanted) {
+            bail!(
+                "{} holds a run with other settings (see {}); resume it with the same arguments or choose another --out",
+                args.out.display(),
+                toml_path.display()
+            );
+        }
+    }
+    if !catalog.exists() {
+        let mut opts = CatalogOptions::new(args.out.join("objects"));
+        opts.max_poses = args.max_poses;
+        let built = hugs_scene::build_catalog(&source, &opts).context("building the scene catalog")?;
+        for s in &built.skipped {
+            eprintln!("skipped object {}: {}", s.object, s.reason);
+        }
+        anyhow::ensure!(!built.scenes.is_empty(), "no usable object in {}", args.objects);
+        hugs_dataset::write_catalog(&built.scenes, &catalog)?;
+    }
+    let mut prepared = prepare(&settings)?;
+    if let Some(found) = found {
+        // A resume without the flags keeps what the user gave at the start.
+        wanted.run.optim_config = wanted.run.optim_config.or(found.run.optim_config);
+        wanted.run.sim_config = wanted.run.sim_config.or(found.run.sim_config);
+    }
+    let table = |text: &Option<String>| text.as_deref().map(toml::from_str::<toml::Table>).transpose();
+    wanted.optim = table(&prepared.info.optim_config).context("the run's optimizer settings")?;
+    wanted.sim = table(&prepared.info.sim_config).context("the run's lift-test settings")?;
+    std::fs::write(&toml_path, toml::to_string_pretty(&wanted)?)?;
+    prepared.ledger.set_max_leases(args.run.max_leases);
+    report_opened(&prepared, &settings.run_id, settings.job_size);
+    let total_attempts: u64 =
+        prepared.jobs.iter().map(|j| j.scene_ids.len() as u64 * u64::from(j.budget_per_scene)).sum();
+    let counts = prepared.ledger.counts()?;
+    if counts.done() {
+        eprintln!("run {} is already finished ({} jobs); nothing to do", settings.run_id, counts.total());
+        let jobs: Vec<StatsRow> =
+            prepared.ledger.committed()?.into_iter().flat_map(|j| j.record.stats).collect();
+        return finish(&args.out, &settings.run_id, &jobs);
+    }
+
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let scenes: usize = prepared.jobs.iter().map(|j| j.scene_ids.len()).sum();
+    let (session, server) =
+        Server::listen(std::slice::from_ref(&endpoint), prepared, &settings, args.run.lease_s * 1000)?;
+    let client = ControlClient::new(session.clone(), &settings.run_id, Duration::from_secs(5));
+    let exe = worker_exe()?;
+    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let optimizers = args.optimizers.unwrap_or((cores / args.workers).max(1) as u32);
+    let mut workers: Vec<(String, Child)> = Vec::new();
+    let mut spawned = 0usize;
+    for _ in 0..args.workers {
+        spawned += 1;
+        let id = format!("w{spawned}-{}", std::process::id());
+        workers.push((id.clone(), spawn_worker(&exe, &endpoint, &settings.run_id, &id, optimizers)?));
+    }
+    eprintln!(
+        "run {}: coordinator on {endpoint}, {} workers × {optimizers} optimizer(s), output in {}",
+        settings.run_id,
+        args.workers,
+        args.out.display()
+    );
+    let bar = ProgressBar::new(total_attempts);
+    bar.set_style(
+        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} attempts, {per_sec}, {msg}, ETA {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    bar.set_prefix(format!("{scenes} scenes"));
+    let started = Instant::now();
+    let mut restarts = 0;
+    let st = loop {
+        std::thread::sleep(Duration::from_millis(300));
+        if let Ok(st) = client.status() {
+            let attempts: u64 = st.stats.iter().map(|s| s.attempts).sum();
+            let validated: u64 = st.stats.iter().map(|s| s.validated).sum();
+            bar.set_position(attempts);
+            bar.set_message(format!(
+                "{validated} validated ({:.0} %), jobs {}/{}",
+                100.0 * validated as f64 / attempts.max(1) as f64,
+                st.jobs_committed,
+                st.jobs_total
+            ));
+            if st.jobs_committed + st.jobs_given_up == st.jobs_total {
+                break st;
+            }
+        }
+        // A worker that died is replaced; its jobs come back to the queue when its liveliness
+        // token disappears.
+        for slot in workers.iter_mut() {
+            if let Some(status) = slot.1.try_wait()? {
+                restarts += 1;
+                if restarts > 10 {
+                    bar.abandon();
+                    bail!("workers keep exiting (last: {} with {status}); see the messages above", slot.0);
+                }
+                bar.suspend(|| eprintln!("worker {} exited ({status}); starting another", slot.0));
+                spawned += 1;
+                let id = format!("w{spawned}-{}", std::process::id());
+                *slot = (id.clone(), spawn_worker(&exe, &endpoint, &settings.run_id, &id, optimizers)?);
+            }
+        }
+    };
+    bar.finish_and_clear();
+    // Workers see "finished" on their next claim and exit.
+    let deadline = Instant::now() + Duration::from_secs(15);
+    for (_, child) in workers.iter_mut() {
+        while Instant::now() < deadline && matches!(child.try_wait(), Ok(None)) {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        if matches!(child.try_wait(), Ok(None)) {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+    let ledger = server.stop()?;
+    report_given_up(&ledger);
+    let attempts: u64 = st.stats.iter().map(|s| s.attempts).sum();
+    eprintln!(
+        "run {} finished: {} jobs, {attempts} attempts in {:.1} s",
+        settings.run_id,
+        st.jobs_total,
+        started.elapsed().as_secs_f64()
+    );
+    let jobs: Vec<StatsRow> = ledger.committed()?.into_iter().flat_map(|j| j.record.stats).collect();
+    finish(&args.out, &settings.run_id, &jobs)
+}
+
+/// Writes `stats/jobs.parquet`, `stats/summary.parquet` and `report.md`, and prints the table.
+fn finish(out: &Path, run_id: &str, jobs: &[StatsRow]) -> anyhow::Result<()> {
+    let summary = aggregate(run_id, jobs);
+    write_stats(&out.join("stats/jobs.parquet"), jobs)?;
+    write_stats(&out.join("stats/summary.parquet"), &summary)?;
+    let table = table(&summary);
+    std::fs::write(
+        out.join("report.md"),
+        format!(
+            "# Run {run_id}\n\nLift-test success per contact mode and half-diagonal (from `stats/summary.parquet`).\n\n```\n{table}```\n"
+        ),
+    )?;
+    print!("{table}");
+    println!(
+        "grasps: {}/grasps/part-*.parquet, statistics: {0}/stats/, settings: {0}/run.toml",
+        out.display()
+    );
+    Ok(())
+}
+
+/// The per-mode table: budget, attempts, converged, validated, success rate, and the success
+/// rate per scale bin.
+pub fn table(summary: &[StatsRow]) -> String {
+    let mut bins: Vec<i64> = summary.iter().map(|s| (s.scale_bin_m * 1000.0).round() as i64).collect();
+    bins.sort_unstable();
+    bins.dedup();
+    let mut s = String::new();
+    let _ = write!(
+        s,
+        "{:<14}{:>8}{:>10}{:>11}{:>11}{:>9}  success by half-diagonal (cm):",
+        "mode", "budget", "attempts", "converged", "validated", "success"
+    );
+    for b in &bins {
+        let _ = write!(s, "{:>6}", format!("{:.0}", *b as f64 / 10.0));
+    }
+    s.push('\n');
+    for mode in ContactMode::ALL {
+        let rows: Vec<&StatsRow> = summary.iter().filter(|r| r.mode == mode).collect();
+        if rows.is_empty() {
+            continue;
+        }
+        let sum = |f: fn(&StatsRow) -> u64| rows.iter().map(|r| f(r)).sum::<u64>();
+        let (att, val) = (sum(|r| r.attempts), sum(|r| r.validated));
+        let _ = write!(
+            s,
+            "{:<14}{:>8}{:>10}{:>11}{:>11}{:>8.1}%{:32}",
+            mode.name(),
+            sum(|r| r.budget),
+            att,
+            sum(|r| r.converged),
+            val,
+            100.0 * val as f64 / att.max(1) as f64,
+            ""
+        );
+        for b in &bins {
+            let cell: Vec<&&StatsRow> =
+                rows.iter().filter(|r| (r.scale_bin_m * 1000.0).round() as i64 == *b).collect();
+            let a: u64 = cell.iter().map(|r| r.attempts).sum();
+            let v: u64 = cell.iter().map(|r| r.validated).sum();
+            if a == 0 {
+                let _ = write!(s, "{:>6}", "-");
+            } else {
+                let _ = write!(s, "{:>5.0}%", 100.0 * v as f64 / a as f64);
+            }
+        }
+        s.push('\n');
+    }
+    let (att, val): (u64, u64) =
+        (summary.iter().map(|r| r.attempts).sum(), summary.iter().map(|r| r.validated).sum());
+    let _ = writeln!(
+        s,
+        "{:<14}{:>8}{:>10}{:>11}{:>11}{:>8.1}%",
+        "all",
+        summary.iter().map(|r| r.budget).sum::<u64>(),
+        att,
+        summary.iter().map(|r| r.converged).sum::<u64>(),
+        val,
+        100.0 * val as f64 / att.max(1) as f64
+    );
+    s
+}

@@ -1,0 +1,198 @@
+//! Statistics of a run (docs/design.md §8): per job and aggregated per (hand, mode, scale bin) —
+//! budget, attempts, optimizer convergence, validated grasps, success rate and pose diversity —
+//! and the `stats/*.parquet` files.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::Arc;
+
+use hugs_schemas::{ContactMode, GraspRow, Real, StatsRow, stats_schema, stats_to_batch};
+use nalgebra::DMatrix;
+
+use crate::FileError;
+
+/// The pose vector of a grasp for the diversity measure: per hand used, the grasp wrist pose
+/// (position and quaternion) and the grasp joints.
+fn pose_vector(row: &GraspRow) -> Vec<Real> {
+    let mut v = Vec::new();
+    for pose in [&row.right, &row.left].into_iter().flatten() {
+        v.extend_from_slice(&pose.grasp_wrist);
+        v.extend_from_slice(&pose.grasp_qpos);
+    }
+    v
+}
+
+/// Explained-variance ratio of the first principal component of `vectors` (rows), from the
+/// eigenvalues of the centred Gram matrix (the same non-zero spectrum as the covariance, and
+/// smaller when there are fewer grasps than dimensions). None for fewer than two vectors or
+/// vectors of different lengths; 1 when they are all equal.
+pub fn first_component_ratio(vectors: &[Vec<Real>]) -> Option<Real> {
+    let n = vectors.len();
+    let d = vectors.first()?.len();
+    if n < 2 || d == 0 || vectors.iter().any(|v| v.len() != d) {
+        return None;
+    }
+    let mut x = DMatrix::<Real>::from_fn(n, d, |i, j| vectors[i][j]);
+    for j in 0..d {
+        let mean = x.column(j).mean();
+        x.column_mut(j).add_scalar_mut(-mean);
+    }
+    let gram = &x * x.transpose();
+    let trace = gram.trace();
+    if trace.is_nan() || trace <= 1e-18 {
+        return Some(1.0);
+    }
+    let eig = gram.symmetric_eigenvalues();
+    let top = eig.iter().copied().fold(Real::MIN, Real::max);
+    Some((top / trace).clamp(0.0, 1.0))
+}
+
+/// Statistics of one job's rows, one per (hand, mode, scale bin); `scale_of` maps a scene id to
+/// its half-diagonal (rows of scenes it does not know are counted in bin 0), `converged` says
+/// whether a row met the optimizer's convergence thresholds.
+pub fn job_stats(
+    run_id: &str,
+    job_id: Option<&str>,
+    rows: &[GraspRow],
+    scale_of: impl Fn(&str) -> Option<Real>,
+    converged: impl Fn(&GraspRow) -> bool,
+) -> Vec<StatsRow> {
+    // (hand, mode, bin in µm) → rows
+    let mut cells: BTreeMap<(String, ContactMode, i64), Vec<&GraspRow>> = BTreeMap::new();
+    for r in rows {
+        let bin = scale_of(&r.scene_id).unwrap_or(0.0);
+        cells.entry((r.hand.clone(), r.mode, (bin * 1e6).round() as i64)).or_default().push(r);
+    }
+    cells
+        .into_iter()
+        .map(|((hand, mode, bin_um), members)| {
+            let attempts = members.len() as u64;
+            let validated: Vec<&&GraspRow> = members.iter().filter(|r| r.success == Some(true)).collect();
+            let mut by_scene: BTreeMap<&str, Vec<Vec<Real>>> = BTreeMap::new();
+            for r in &validated {
+                by_scene.entry(r.scene_id.as_str()).or_default().push(pose_vector(r));
+            }
+            let ratios: Vec<Real> = by_scene.values().filter_map(|v| first_component_ratio(v)).collect();
+            StatsRow {
+                run_id: run_id.to_string(),
+                job_id: job_id.map(str::to_string),
+                hand,
+                mode,
+                scale_bin_m: bin_um as Real / 1e6,
+                budget: attempts,
+                attempts,
+                converged: members.iter().filter(|r| converged(r)).count() as u64,
+                validated: validated.len() as u64,
+                success_rate: validated.len() as Real / attempts.max(1) as Real,
+                pose_diversity: (!ratios.is_empty())
+                    .then(|| ratios.iter().sum::<Real>() / ratios.len() as Real),
+                pose_diversity_scenes: ratios.len() as u64,
+            }
+        })
+        .collect()
+}
+
+/// Merges statistics rows (of jobs) into one row per (hand, mode, scale bin), `job_id` None.
+/// Pose diversity is averaged over the scenes of all merged rows.
+pub fn aggregate<'a>(run_id: &str, rows: impl IntoIterator<Item = &'a StatsRow>) -> Vec<StatsRow> {
+    let mut cells: BTreeMap<(String, ContactMode, i64), StatsRow> = BTreeMap::new();
+    let mut div_sum: BTreeMap<(String, ContactMode, i64), Real> = BTreeMap::new();
+    for r in rows {
+        let k = (r.hand.clone(), r.mode, (r.scale_bin_m * 1e6).round() as i64);
+        let c = cells.entry(k.clone()).or_insert_with(|| StatsRow {
+            run_id: run_id.to_string(),
+            job_id: None,
+            hand: r.hand.clone(),
+            mode: r.mode,
+            scale_bin_m: r.scale_bin_m,
+            budget: 0,
+            attempts: 0,
+            converged: 0,
+            validated: 0,
+            success_rate: 0.0,
+            pose_diversity: None,
+            pose_diversity_scenes: 0,
+        });
+        c.budget += r.budget;
+        c.attempts += r.attempts;
+        c.converged += r.converged;
+        c.validated += r.validated;
+        c.pose_diversity_scenes += r.pose_diversity_scenes;
+        if let Some(d) = r.pose_diversity {
+            *div_sum.entry(k).or_default() += d * r.pose_diversity_scenes as Real;
+        }
+    }
+    cells
+        .into_iter()
+        .map(|(k, mut c)| {
+            c.success_rate = c.validated as Real / c.attempts.max(1) as Real;
+            if c.pose_diversity_scenes > 0 {
+                c.pose_diversity =
+                    Some(div_sum.get(&k).copied().unwrap_or(0.0) / c.pose_diversity_scenes as Real);
+            }
+            c
+        })
+        .collect()
+}
+
+/// Writes statistics rows to a Parquet file (zstd), atomically.
+pub fn write_stats(path: &Path, rows: &[StatsRow]) -> Result<(), FileError> {
+    let batch =
+        stats_to_batch(rows).map_err(|e| FileError::Schema { path: path.to_owned(), message: e.to_string() });
+    crate::write_parquet(path, Arc::new(stats_schema()), [batch])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hugs_schemas::{HandPose, PriorMethod};
+
+    fn row(scene: &str, attempt: u32, mode: ContactMode, ok: bool, x: Real) -> GraspRow {
+        let mut r = GraspRow::new("r", "j", "w", scene, attempt, 1, "shadow", mode, PriorMethod::HeurMulti);
+        r.right = Some(HandPose {
+            pregrasp_wrist: [0.0; 7],
+            grasp_wrist: [x, 2.0 * x, 0.0, 1.0, 0.0, 0.0, 0.0],
+            squeeze_wrist: [0.0; 7],
+            pregrasp_qpos: vec![0.0; 2],
+            grasp_qpos: vec![x * x, 0.0],
+            squeeze_qpos: vec![0.0; 2],
+        });
+        r.simulated = true;
+        r.success = Some(ok);
+        r.fc_residual = if ok { 0.1 } else { 2.0 };
+        r
+    }
+
+    #[test]
+    fn job_stats_count_and_aggregate_merges() {
+        let rows = vec![
+            row("a", 0, ContactMode::SingleTwo, true, 0.0),
+            row("a", 1, ContactMode::SingleTwo, true, 1.0),
+            row("a", 2, ContactMode::SingleTwo, false, 2.0),
+            row("b", 0, ContactMode::SingleTwo, true, 0.0),
+            row("b", 1, ContactMode::BothFull, false, 0.0),
+        ];
+        let scale = |s: &str| Some(if s == "a" { 0.06 } else { 0.02 });
+        let st = job_stats("r", Some("j"), &rows, scale, |r| r.fc_residual <= 0.5);
+        assert_eq!(st.len(), 3);
+        let a = st.iter().find(|s| s.scale_bin_m == 0.06).expect("bin 0.06");
+        assert_eq!((a.attempts, a.validated, a.converged), (3, 2, 2));
+        assert_eq!(a.pose_diversity_scenes, 1);
+        // Two points: all variance on one component.
+        assert!((a.pose_diversity.expect("diversity") - 1.0).abs() < 1e-12);
+        let agg = aggregate("r", st.iter().chain(st.iter()));
+        assert_eq!(agg.len(), 3);
+        let a2 = agg.iter().find(|s| s.scale_bin_m == 0.06).expect("bin");
+        assert_eq!((a2.attempts, a2.validated, a2.pose_diversity_scenes), (6, 4, 2));
+        assert!((a2.success_rate - 4.0 / 6.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn first_component_ratio_of_a_plane_and_a_line() {
+        let line: Vec<Vec<Real>> = (0..5).map(|i| vec![i as Real, 2.0 * i as Real]).collect();
+        assert!((first_component_ratio(&line).expect("ratio") - 1.0).abs() < 1e-12);
+        let square = vec![vec![1.0, 0.0], vec![-1.0, 0.0], vec![0.0, 1.0], vec![0.0, -1.0]];
+        assert!((first_component_ratio(&square).expect("ratio") - 0.5).abs() < 1e-12);
+        assert_eq!(first_component_ratio(&line[..1]), None);
+    }
+}
