@@ -5,8 +5,9 @@
 # stable pose, 12 half-diagonals = 48 scenes, 8 attempts per scene over the four contact modes).
 # Output in out/run/: grasps/part-*.parquet, stats/*.parquet, run.toml, report.md. Idempotent:
 # installs what it needs; a second run resumes an interrupted one or says the run is finished.
-# Extra arguments go to `hugs run` (e.g. --objects builtin --max-poses 6 --budget 40 --out out/full
-# for the whole built-in catalog).
+# Extra arguments go to `hugs run`: flags this script does not set (e.g. --prior, --hand leap, --seed);
+# for the whole built-in catalog run `target/release/hugs run --objects builtin --max-poses 6
+# --budget 40 --out out/full` after it.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 bash scripts/setup.sh
