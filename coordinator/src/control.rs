@@ -114,7 +114,7 @@ impl Server {
                 .callback(move |query| {
                     let checked = decode_envelope::<CommitRequest>(&payload(&query), "commit")
                         .map_err(|e| e.to_string())
-                        .and_then(|req| check_shard(&out_dir, &req).map(|()| req));
+                        .and_then(|req| check_shard(&out_dir, &req).map(|()| req).map_err(|e| e.to_string()));
                     match checked {
                         Ok(req) => {
                             let _ = tx_commit.send(Event::Commit(query, req));
@@ -410,44 +410,86 @@ fn handle(
     Ok(())
 }
 
+/// Why a commit's shard is refused.
+#[derive(Debug, thiserror::Error)]
+pub enum ShardRefusal {
+    /// The path is absolute or climbs out (`..`).
+    #[error("shard path `{0}` must be relative to the run directory, without `..`")]
+    Path(String),
+    /// The run directory or the shard cannot be resolved.
+    #[error("{path}: {source}")]
+    Missing {
+        /// The path.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The shard resolves (through a link) outside the run directory.
+    #[error("shard {0} lies outside the run directory")]
+    Outside(PathBuf),
+    /// The shard's bytes are not the ones the commit names.
+    #[error("shard {path} has sha256 {found}, the commit names {named}")]
+    Sha256 {
+        /// The shard.
+        path: PathBuf,
+        /// Its sha256.
+        found: String,
+        /// The commit's.
+        named: String,
+    },
+    /// The shard is not a readable grasp file of this schema.
+    #[error(transparent)]
+    Unreadable(#[from] hugs_dataset::FileError),
+    /// The shard holds another number of rows than the commit names.
+    #[error("shard {path} holds {found} rows, the commit names {named}")]
+    Rows {
+        /// The shard.
+        path: PathBuf,
+        /// Its rows.
+        found: u64,
+        /// The commit's.
+        named: u64,
+    },
+    /// A row of the shard belongs to another job.
+    #[error("shard {path} holds a row of job {other}, not {job}")]
+    OtherJob {
+        /// The shard.
+        path: PathBuf,
+        /// The other job.
+        other: String,
+        /// The commit's job.
+        job: String,
+    },
+}
+
 /// Checks a commit's shard: a relative path without `..` inside `out_dir`, an existing file with
 /// the named sha256 that reads as a grasp file with the named number of rows, all of the job.
-pub fn check_shard(out_dir: &Path, req: &CommitRequest) -> Result<(), String> {
+pub fn check_shard(out_dir: &Path, req: &CommitRequest) -> Result<(), ShardRefusal> {
     let rel = Path::new(&req.shard_path);
     if rel.is_absolute() || rel.components().any(|c| !matches!(c, Component::Normal(_))) {
-        return Err(format!(
-            "shard path `{}` must be relative to the run directory, without `..`",
-            req.shard_path
-        ));
+        return Err(ShardRefusal::Path(req.shard_path.clone()));
     }
     let path = out_dir.join(rel);
-    let root =
-        std::fs::canonicalize(out_dir).map_err(|e| format!("run directory {}: {e}", out_dir.display()))?;
-    let full = std::fs::canonicalize(&path).map_err(|e| format!("shard {}: {e}", path.display()))?;
-    if !full.starts_with(&root) {
-        return Err(format!("shard {} lies outside the run directory", path.display()));
+    fn missing(path: &Path) -> impl FnOnce(std::io::Error) -> ShardRefusal + '_ {
+        move |source| ShardRefusal::Missing { path: path.to_owned(), source }
     }
-    let sha = hugs_dataset::sha256_file(&full).map_err(|e| format!("shard {}: {e}", path.display()))?;
+    let root = std::fs::canonicalize(out_dir).map_err(missing(out_dir))?;
+    let full = std::fs::canonicalize(&path).map_err(missing(&path))?;
+    if !full.starts_with(&root) {
+        return Err(ShardRefusal::Outside(path));
+    }
+    let sha = hugs_dataset::sha256_file(&full).map_err(missing(&path))?;
     if sha != req.shard_sha256 {
-        return Err(format!(
-            "shard {} has sha256 {sha}, the commit names {}",
-            path.display(),
-            req.shard_sha256
-        ));
+        return Err(ShardRefusal::Sha256 { path, found: sha, named: req.shard_sha256.clone() });
     }
     // The footer, the schema and the `job_id` column; the worker decoded every row before it
     // committed, and the sha256 says these are the bytes it decoded.
-    let summary = hugs_dataset::inspect_grasps(&full).map_err(|e| e.to_string())?;
+    let summary = hugs_dataset::inspect_grasps(&full)?;
     if summary.rows != req.rows {
-        return Err(format!(
-            "shard {} holds {} rows, the commit names {}",
-            path.display(),
-            summary.rows,
-            req.rows
-        ));
+        return Err(ShardRefusal::Rows { path, found: summary.rows, named: req.rows });
     }
     if let Some(other) = summary.job_ids.iter().find(|j| **j != req.job_id) {
-        return Err(format!("shard {} holds a row of job {other}, not {}", path.display(), req.job_id));
+        return Err(ShardRefusal::OtherJob { path, other: other.clone(), job: req.job_id.clone() });
     }
     Ok(())
 }

@@ -151,7 +151,7 @@ fn pose_index(file: &Path) -> Result<u32, String> {
 }
 
 /// Reads `scene.<obj>.pose` = [x y z qw qx qy qz] from an `np.save`d dict and returns its rotation.
-pub fn read_scene_rotation(file: &Path, object: &str) -> Result<UnitQuaternion<Real>, String> {
+pub(crate) fn read_scene_rotation(file: &Path, object: &str) -> Result<UnitQuaternion<Real>, String> {
     let err = |m: String| format!("{}: {m}", file.display());
     let bytes = std::fs::read(file).map_err(|e| err(e.to_string()))?;
     let value = npy_pickle(&bytes).map_err(err)?;

@@ -18,7 +18,6 @@ pub use catalog::{
     Catalog, CatalogError, CatalogOptions, ObjectReport, ObjectSource, PreparedObject, Skipped,
     build_catalog, density, load_scene_mesh, object_mass, place, sanitize, scene_id,
 };
-pub use dgn::read_scene_rotation;
 pub use mesh::{MassProperties, Mesh, MeshError, Repairs};
 pub use poses::{Hull, StablePose, rotation_to_down, stable_poses};
 pub use procedural::{
