@@ -10,6 +10,8 @@ use super::{GraspBatch, ParentWatch, StageKind, TICK, announce};
 use crate::context::RunContext;
 use crate::ipc::{Doorbell, Inbox, Names, Outbox};
 
+/// Runs the filter stage until shut down: each optimized grasp it receives is lift-tested
+/// ([`Filter`]) and sent on to the sink.
 pub(super) fn run(
     ctx: &RunContext,
     names: &Names,

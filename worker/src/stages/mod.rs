@@ -7,7 +7,6 @@
 //! itself and the sink; it learns both by subscribing to the optimizers' and the filter's output
 //! (zero-copy, it only reads the attempt key). So every buffer stays far below its capacity, a
 //! slow stage holds the prior back, and the optimizers that are free get the next attempt.
-
 //!
 //! One file per kind: [`prior`], [`optimize`], [`filter`], [`sink`].
 

@@ -29,6 +29,8 @@ fn invalid_row(ctx: &RunContext, a: &AttemptSeed, scene_id: &str, mode: ContactM
 /// environment variable names aborts (SIGABRT), as a stage that crashes on a poison input would.
 pub const FAILPOINT_ABORT_SCENE: &str = "HUGS_FAILPOINT_ABORT_SCENE";
 
+/// Runs optimizer stage `index` until shut down: each attempt it receives is optimized and
+/// sent on to the filter.
 pub(super) fn run(
     ctx: &RunContext,
     names: &Names,

@@ -183,6 +183,8 @@ impl Planner {
     }
 }
 
+/// Runs the prior stage until shut down: it plans each ticket's attempts and hands them to the
+/// `optimizers` optimizer stages under credit-based flow control.
 pub(super) fn run(
     ctx: &RunContext,
     names: &Names,

@@ -19,6 +19,8 @@ struct SinkJob {
     started: Instant,
 }
 
+/// Runs the sink stage until shut down: it gathers each job's rows and, once the job is
+/// complete, writes its shard and tells the supervisor.
 pub(super) fn run(
     ctx: &RunContext,
     names: &Names,
