@@ -6,19 +6,13 @@ use anyhow::Context;
 use hugs_schemas::GraspPayload;
 use hugs_sim::Filter;
 
-use super::{GraspBatch, ParentWatch, StageKind, TICK, announce};
-use crate::context::RunContext;
-use crate::ipc::{Doorbell, Inbox, Names, Outbox};
+use super::{GraspBatch, Stage, StageKind, TICK, announce};
+use crate::ipc::{Inbox, Outbox};
 
 /// Runs the filter stage until shut down: each optimized grasp it receives is lift-tested
 /// ([`Filter`]) and sent on to the sink.
-pub(super) fn run(
-    ctx: &RunContext,
-    names: &Names,
-    node: &iceoryx2::prelude::Node<crate::ipc::Svc>,
-    bell: &Doorbell,
-    parent: &ParentWatch,
-) -> anyhow::Result<()> {
+pub(super) fn run(stage: Stage<'_>) -> anyhow::Result<()> {
+    let Stage { ctx, names, node, bell, parent } = stage;
     hugs_mujoco::route_log_to_tracing();
     let inbox: Inbox<GraspBatch> = Inbox::open(node, &names.optimized())?;
     let out: Outbox<GraspBatch> =

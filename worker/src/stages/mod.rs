@@ -131,12 +131,24 @@ pub fn run_stage(ctx: &RunContext, kind: StageKind, index: u32, optimizers: u32)
     let node = node(&format!("{}-{}-{index}", ctx.worker_id, kind.name()))?;
     let parent = ParentWatch::new();
     let bell = Doorbell::open(&node, &names.bell(&kind.bell(index)))?;
+    let stage = Stage { ctx, names: &names, node: &node, bell: &bell, parent: &parent };
     match kind {
-        StageKind::Prior => prior::run(ctx, &names, &node, &bell, &parent, optimizers),
-        StageKind::Optimize => optimize::run(ctx, &names, &node, &bell, &parent, index),
-        StageKind::Filter => filter::run(ctx, &names, &node, &bell, &parent),
-        StageKind::Sink => sink::run(ctx, &names, &node, &bell, &parent),
+        StageKind::Prior => prior::run(stage, optimizers),
+        StageKind::Optimize => optimize::run(stage, index),
+        StageKind::Filter => filter::run(stage),
+        StageKind::Sink => sink::run(stage),
     }
+}
+
+/// What every stage runs with: the run, the worker's iceoryx2 service names, the stage's node and
+/// doorbell, and the watch on its supervisor.
+#[derive(Clone, Copy)]
+struct Stage<'a> {
+    ctx: &'a RunContext,
+    names: &'a Names,
+    node: &'a iceoryx2::prelude::Node<crate::ipc::Svc>,
+    bell: &'a Doorbell,
+    parent: &'a ParentWatch,
 }
 
 /// A small cache of the last few scenes' precomputed geometry.

@@ -9,9 +9,9 @@ use hugs_optim::{AttemptKey, Energy, SceneGeometry, optimize_attempt_from};
 use hugs_schemas::{AttemptSeed, ContactMode, FailureReason, GraspPayload, GraspRow, PriorMethod, Real};
 use nalgebra::Isometry3;
 
-use super::{AttemptBatch, GraspBatch, Lru, ParentWatch, StageKind, TICK, announce};
+use super::{AttemptBatch, GraspBatch, Lru, Stage, StageKind, TICK, announce};
 use crate::context::RunContext;
-use crate::ipc::{Doorbell, Inbox, Names, Outbox};
+use crate::ipc::{Inbox, Outbox};
 
 /// A grasp row for an attempt the optimizer could not run (its input is unusable): it is
 /// recorded as failed with `invalid-input`, so that the dataset still holds one row per attempt.
@@ -31,14 +31,8 @@ pub const FAILPOINT_ABORT_SCENE: &str = "HUGS_FAILPOINT_ABORT_SCENE";
 
 /// Runs optimizer stage `index` until shut down: each attempt it receives is optimized and
 /// sent on to the filter.
-pub(super) fn run(
-    ctx: &RunContext,
-    names: &Names,
-    node: &iceoryx2::prelude::Node<crate::ipc::Svc>,
-    bell: &Doorbell,
-    parent: &ParentWatch,
-    index: u32,
-) -> anyhow::Result<()> {
+pub(super) fn run(stage: Stage<'_>, index: u32) -> anyhow::Result<()> {
+    let Stage { ctx, names, node, bell, parent } = stage;
     let inbox: Inbox<AttemptBatch> = Inbox::open(node, &names.attempts(index))?;
     let out: Outbox<GraspBatch> =
         Outbox::open(node, &names.optimized(), &[names.bell("filter"), names.bell("prior")])?;

@@ -12,11 +12,11 @@ use hugs_schemas::{AttemptSeed, ContactMode, JobTicket, PriorMethod, Real, Scene
 use nalgebra::Isometry3;
 
 use super::{
-    AttemptBatch, AttemptId, GraspBatch, Lru, PER_OPTIMIZER, ParentWatch, StageKind, TICK, WINDOW, announce,
+    AttemptBatch, AttemptId, GraspBatch, Lru, PER_OPTIMIZER, Stage, StageKind, TICK, WINDOW, announce,
     attempt_id,
 };
 use crate::context::RunContext;
-use crate::ipc::{Doorbell, Inbox, Names, Outbox};
+use crate::ipc::{Inbox, Outbox};
 
 /// The attempts of a job's scenes as a heuristic prior plans them (learned priors go through
 /// [`Planner`]).
@@ -185,14 +185,8 @@ impl Planner {
 
 /// Runs the prior stage until shut down: it plans each ticket's attempts and hands them to the
 /// `optimizers` optimizer stages under credit-based flow control.
-pub(super) fn run(
-    ctx: &RunContext,
-    names: &Names,
-    node: &iceoryx2::prelude::Node<crate::ipc::Svc>,
-    bell: &Doorbell,
-    parent: &ParentWatch,
-    optimizers: u32,
-) -> anyhow::Result<()> {
+pub(super) fn run(stage: Stage<'_>, optimizers: u32) -> anyhow::Result<()> {
+    let Stage { ctx, names, node, bell, parent } = stage;
     let tickets: Inbox<JobTicket> = Inbox::open(node, &names.tickets())?;
     let optimized: Inbox<GraspBatch> = Inbox::open(node, &names.optimized())?;
     let validated: Inbox<GraspBatch> = Inbox::open(node, &names.validated())?;

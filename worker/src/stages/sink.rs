@@ -7,9 +7,9 @@ use anyhow::Context;
 use hugs_schemas::{GraspPayload, GraspRow, JobDone, JobTicket, TicketKind};
 
 use super::prior::planned_count;
-use super::{GraspBatch, ParentWatch, StageKind, TICK, WINDOW, announce};
+use super::{GraspBatch, Stage, StageKind, TICK, WINDOW, announce};
 use crate::context::RunContext;
-use crate::ipc::{Doorbell, Inbox, Names, Outbox};
+use crate::ipc::{Inbox, Outbox};
 
 struct SinkJob {
     ticket: JobTicket,
@@ -21,13 +21,8 @@ struct SinkJob {
 
 /// Runs the sink stage until shut down: it gathers each job's rows and, once the job is
 /// complete, writes its shard and tells the supervisor.
-pub(super) fn run(
-    ctx: &RunContext,
-    names: &Names,
-    node: &iceoryx2::prelude::Node<crate::ipc::Svc>,
-    bell: &Doorbell,
-    parent: &ParentWatch,
-) -> anyhow::Result<()> {
+pub(super) fn run(stage: Stage<'_>) -> anyhow::Result<()> {
+    let Stage { ctx, names, node, bell, parent } = stage;
     let tickets: Inbox<JobTicket> = Inbox::open(node, &names.tickets())?;
     let inbox: Inbox<GraspBatch> = Inbox::open(node, &names.validated())?;
     let done: Outbox<JobDone> = Outbox::open(node, &names.done(), &[names.bell("supervisor")])?;
