@@ -7,7 +7,7 @@ use std::time::Instant;
 use anyhow::Context;
 use clap::Args;
 use hugs_dataset::write_grasps;
-use hugs_sim::Filter;
+use hugs_sim::{Filter, row_hands};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 
@@ -32,7 +32,7 @@ pub fn run(args: FilterArgs) -> anyhow::Result<()> {
     let mut filter = Filter::keeping(&loaded.hands, config, usize::MAX, 1);
     let mut groups: BTreeMap<(String, bool), Vec<usize>> = BTreeMap::new();
     for (i, r) in loaded.rows.iter().enumerate() {
-        let bimanual = filter.hands_of(r)?.is_bimanual();
+        let bimanual = row_hands(&loaded.hands, r)?.is_bimanual();
         groups.entry((r.scene_id.clone(), bimanual)).or_default().push(i);
     }
     // Every scene and mesh is checked before anything is simulated.

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 use clap::Args;
-use hugs_sim::{Filter, scene_pieces};
+use hugs_sim::{row_hands, scene_pieces};
 
 use crate::grasp_file::GraspInput;
 
@@ -34,7 +34,7 @@ pub fn export(args: ExportArgs) -> anyhow::Result<()> {
     };
     let scene = loaded.scene(&row.scene_id)?;
     let pieces = scene_pieces(scene)?;
-    let hands = Filter::new(&loaded.hands, config.clone()).hands_of(row)?;
+    let hands = row_hands(&loaded.hands, row)?;
     let path = hugs_sim::export_scene(hands, scene, &pieces, &config, row, &args.out)
         .with_context(|| format!("exporting row {} to {}", args.row, args.out.display()))?;
     println!("{}", path.display());

@@ -547,10 +547,15 @@ impl HandSet {
         self.other.as_ref()
     }
 
-    /// The hands of a grasp in `mode`: one for a single-hand mode, right and left for a
-    /// bimanual one; `None` when a bimanual mode is asked of a set without its left hand.
+    /// The hands of a grasp in `mode` ([`HandSet::hands`]).
     pub fn for_mode(&self, mode: ContactMode) -> Option<Hands<'_>> {
-        if mode.is_bimanual() {
+        self.hands(mode.is_bimanual())
+    }
+
+    /// The hands of a grasp: the single hand, or right and left for a bimanual one; `None` when
+    /// a bimanual grasp is asked of a set without its left hand.
+    pub fn hands(&self, bimanual: bool) -> Option<Hands<'_>> {
+        if bimanual {
             self.other.as_ref().map(|l| Hands::Both(&self.single, l))
         } else {
             Some(Hands::Single(&self.single))

@@ -57,31 +57,14 @@ impl<'a> Filter<'a> {
         &self.config
     }
 
-    /// The hands a row of a grasp needs: both for a bimanual row, else the set's single hand.
-    pub fn hands_of(&self, row: &GraspRow) -> Result<Hands<'a>, SimError> {
-        let bimanual = row.left.is_some() && row.right.is_some();
-        let hands = self.hands;
-        match (bimanual, hands.left()) {
-            (true, Some(left)) => Ok(Hands::Both(hands.single(), left)),
-            (true, None) => Err(SimError::NoLeftHand { scene: row.scene_id.clone() }),
-            (false, _) if row.left.is_none() && row.right.is_none() => Err(SimError::Row {
-                scene: row.scene_id.clone(),
-                attempt: row.attempt_index,
-                message: "the row has no hand pose".into(),
-            }),
-            (false, _) => Ok(Hands::Single(hands.single())),
-        }
-    }
-
     /// The assembled lift test of `scene` with one hand or both (a cached one when it is among
     /// the last few asked for), and data to run it with.
     pub fn scene(&mut self, scene: &SceneRow, bimanual: bool) -> Result<&mut (LiftScene, SimData), SimError> {
         let pieces = self.pieces(scene)?;
-        let hands = match (bimanual, self.hands.left()) {
-            (true, Some(left)) => Hands::Both(self.hands.single(), left),
-            (true, None) => return Err(SimError::NoLeftHand { scene: scene.scene_id.clone() }),
-            (false, _) => Hands::Single(self.hands.single()),
-        };
+        let hands = self
+            .hands
+            .hands(bimanual)
+            .ok_or_else(|| SimError::NoLeftHand { scene: scene.scene_id.clone() })?;
         let config = &self.config;
         let built = self.scenes.get_or_insert_with((scene.scene_id.clone(), bimanual), || {
             LiftScene::build(hands, scene, &pieces, config)
@@ -98,7 +81,7 @@ impl<'a> Filter<'a> {
 
     /// The lift test of `row` on `scene`.
     pub fn test(&mut self, scene: &SceneRow, row: &GraspRow) -> Result<SimOutcome, SimError> {
-        let bimanual = self.hands_of(row)?.is_bimanual();
+        let bimanual = row_hands(self.hands, row)?.is_bimanual();
         let (lift, data) = self.scene(scene, bimanual)?;
         Ok(lift.run(data, row))
     }
@@ -120,6 +103,20 @@ impl<'a> Filter<'a> {
             }
         }
     }
+}
+
+/// The hands of `hands` that a grasp row needs: both for a row with a left and a right hand
+/// pose, else the set's single hand.
+pub fn row_hands<'h>(hands: &'h HandSet, row: &GraspRow) -> Result<Hands<'h>, SimError> {
+    if row.left.is_none() && row.right.is_none() {
+        return Err(SimError::Row {
+            scene: row.scene_id.clone(),
+            attempt: row.attempt_index,
+            message: "the row has no hand pose".into(),
+        });
+    }
+    let bimanual = row.left.is_some() && row.right.is_some();
+    hands.hands(bimanual).ok_or_else(|| SimError::NoLeftHand { scene: row.scene_id.clone() })
 }
 
 /// The last few values made, most recent first.

@@ -40,7 +40,7 @@ mod filter;
 pub mod object;
 mod scene;
 
-pub use filter::Filter;
+pub use filter::{Filter, row_hands};
 
 pub use object::{ConvexPieces, DecompositionParams, PieceSource, convex_pieces, given_pieces, scene_pieces};
 pub use scene::{LiftScene, SimData, SimOutcome, export_scene};
