@@ -79,9 +79,14 @@ pub fn key(run: &str, kind: &str) -> String {
 }
 
 /// The key prefix of the workers' liveliness tokens in run `run` (a worker's token is the prefix
-/// followed by its id).
+/// followed by its id, [`worker_token`]).
 pub fn workers_prefix(run: &str) -> String {
     format!("hugs/{run}/workers/")
+}
+
+/// The key of worker `worker`'s liveliness token in run `run`.
+pub fn worker_token(run: &str, worker: &str) -> String {
+    format!("{}{worker}", workers_prefix(run))
 }
 
 /// Unix time, milliseconds.

@@ -8,7 +8,7 @@ use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
-use hugs_control::{ClientError, ControlClient, key, now_ms, zenoh_config};
+use hugs_control::{ClientError, ControlClient, now_ms, worker_token, zenoh_config};
 use hugs_dataset::sha256_file;
 use hugs_schemas::{
     ClaimReply, CommitReply, CommitRequest, HeartbeatReply, Job, JobDone, JobTicket, ReleaseReply,
@@ -150,7 +150,7 @@ pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
         zenoh::open(zenoh_config(&[], &cfg.connect)?).wait().map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
     let _token = session
         .liveliness()
-        .declare_token(key(&cfg.run_id, &format!("workers/{}", cfg.worker_id)))
+        .declare_token(worker_token(&cfg.run_id, &cfg.worker_id))
         .wait()
         .map_err(|e| anyhow::anyhow!("zenoh liveliness: {e}"))?;
     let client = ControlClient::new(session.clone(), &cfg.run_id, Duration::from_secs(10));
