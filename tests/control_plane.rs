@@ -11,7 +11,7 @@ use hugs_control::{ControlClient, zenoh_config};
 use hugs_dataset::{GraspFileMeta, sha256_file, write_grasps};
 use hugs_e2e::bin;
 use hugs_schemas::{
-    ClaimReply, CommitReply, CommitRequest, ContactMode, GraspRow, HandPose, HeartbeatReply, Job,
+    ClaimReply, CommitReply, CommitRequest, ContactMode, GraspRow, HandPose, HeartbeatReply, Job, LeaseId,
     PriorMethod, ReleaseReply, ReleaseRequest,
 };
 use zenoh::Wait;
@@ -87,7 +87,7 @@ fn row(job: &Job, scene: &str, attempt: u32) -> GraspRow {
 }
 
 /// Writes the job's shard (one row per budgeted attempt) and returns its commit.
-fn shard(run: &Path, job: &Job, lease_id: u64) -> CommitRequest {
+fn shard(run: &Path, job: &Job, lease_id: LeaseId) -> CommitRequest {
     let rows: Vec<GraspRow> = job
         .scene_ids
         .iter()
@@ -103,11 +103,10 @@ fn shard(run: &Path, job: &Job, lease_id: u64) -> CommitRequest {
         shard_path: rel.clone(),
         shard_sha256: sha256_file(&run.join(&rel)).expect("sha"),
         rows: rows.len() as u64,
-        stats: Vec::new(),
     }
 }
 
-fn claim(c: &ControlClient, worker: &str) -> (Job, u64) {
+fn claim(c: &ControlClient, worker: &str) -> (Job, LeaseId) {
     match c.claim(worker).expect("claim") {
         ClaimReply::Job { job, lease_id, .. } => (job, lease_id),
         other => panic!("expected a job, got {other:?}"),
@@ -177,7 +176,7 @@ fn the_coordinator_serves_checks_commits_refuses_garbage_and_resumes() {
     assert_eq!(c.commit(commit.clone()).expect("again"), CommitReply::Committed);
     assert_eq!(c.heartbeat("w1", l0).expect("heartbeat"), HeartbeatReply::Lost);
     // A committed job cannot be released.
-    let release = |job: &str, lease_id: u64| ReleaseRequest {
+    let release = |job: &str, lease_id: LeaseId| ReleaseRequest {
         worker_id: "w1".into(),
         job_id: job.into(),
         lease_id,
@@ -260,7 +259,10 @@ fn the_coordinator_serves_checks_commits_refuses_garbage_and_resumes() {
     for expected in ["job-000000", "job-000001", "job-000002"] {
         let (job, lease) = claim(&c, "w1");
         assert_eq!(job.job_id, expected);
-        assert_eq!(c.commit(shard(&run, &job, lease)).expect("commit"), CommitReply::Committed);
+        // `./` is no climb out of the run directory.
+        let commit = shard(&run, &job, lease);
+        let commit = CommitRequest { shard_path: format!("./{}", commit.shard_path), ..commit };
+        assert_eq!(c.commit(commit).expect("commit"), CommitReply::Committed);
     }
     assert_eq!(c.claim("w1").expect("claim"), ClaimReply::Finished);
     assert_eq!(c.status().expect("status").jobs_committed, 3);

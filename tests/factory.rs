@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant, SystemTime};
 
-use hugs_e2e::{bin, python};
+use hugs_e2e::{bin, python_check};
 
 /// Scenes 6, one job each, 4 attempts per scene (one per mode): a run of a few seconds.
 const RUN_ARGS: &[&str] = &[
@@ -127,29 +127,8 @@ fn wait_first_shard(out: &Path) {
     }
 }
 
-fn python_check(script: &str, args: &[&Path]) -> String {
-    let out = Command::new(python()).arg("-c").arg(script).args(args).output().expect("python runs");
-    assert!(out.status.success(), "python failed:\n{}", String::from_utf8_lossy(&out.stderr));
-    String::from_utf8_lossy(&out.stdout).trim().to_string()
-}
-
-/// Compares two runs' datasets: the same rows with the same values, except the columns that
-/// say where and how fast a row was made (`worker_id`, `optimize_time_s`).
-const SAME_DATASET: &str = r#"
-import sys, pyarrow.parquet as pq
-def load(d):
-    t = pq.read_table(d + '/grasps').drop_columns(['worker_id', 'optimize_time_s'])
-    return t.sort_by([('scene_id', 'ascending'), ('attempt_index', 'ascending')])
-a, b = load(sys.argv[1]), load(sys.argv[2])
-if a.equals(b):
-    print('same', a.num_rows)
-else:
-    print('differ', a.num_rows, b.num_rows, [c for c in a.column_names if c in b.column_names and not a[c].equals(b[c])])
-"#;
-
 fn assert_same_dataset(a: &Path, b: &Path) {
-    let verdict = python_check(SAME_DATASET, &[a, b]);
-    assert_eq!(verdict, "same 24", "{} vs {}", a.display(), b.display());
+    hugs_e2e::assert_same_dataset(a, b, 24);
 }
 
 #[test]

@@ -24,3 +24,34 @@ pub fn python() -> PathBuf {
     assert!(p.exists(), "{} missing: run scripts/setup.sh", p.display());
     p
 }
+
+/// Runs a Python script (with `args`) in `.deps/venv` and returns its stdout, trimmed; panics with
+/// its stderr when it fails.
+pub fn python_check(script: &str, args: &[&std::path::Path]) -> String {
+    let out =
+        std::process::Command::new(python()).arg("-c").arg(script).args(args).output().expect("python runs");
+    assert!(out.status.success(), "python failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8_lossy(&out.stdout).trim().to_string()
+}
+
+/// Compares two runs' datasets with pyarrow: the same rows with the same values, except the
+/// columns that say where and how fast a row was made (`worker_id`, `optimize_time_s`). Prints
+/// `same <rows>`, or `differ …` with the columns that differ.
+const SAME_DATASET: &str = r#"
+import sys, pyarrow.parquet as pq
+def load(d):
+    t = pq.read_table(d + '/grasps').drop_columns(['worker_id', 'optimize_time_s'])
+    return t.sort_by([('scene_id', 'ascending'), ('attempt_index', 'ascending')])
+a, b = load(sys.argv[1]), load(sys.argv[2])
+if a.equals(b):
+    print('same', a.num_rows)
+else:
+    print('differ', a.num_rows, b.num_rows, [c for c in a.column_names if c in b.column_names and not a[c].equals(b[c])])
+"#;
+
+/// Asserts that the run directories `a` and `b` hold the same dataset of `rows` rows (see
+/// [`SAME_DATASET`]).
+pub fn assert_same_dataset(a: &std::path::Path, b: &std::path::Path, rows: usize) {
+    let verdict = python_check(SAME_DATASET, &[a, b]);
+    assert_eq!(verdict, format!("same {rows}"), "{} vs {}", a.display(), b.display());
+}

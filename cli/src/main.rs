@@ -16,6 +16,7 @@ mod prior;
 mod report;
 mod run;
 mod scenes;
+mod secrets;
 mod sim;
 
 // The learned prior's tensors are large and short-lived: glibc returns them to the system on
@@ -56,6 +57,9 @@ enum Command {
     /// Simulation utilities.
     #[command(subcommand)]
     Sim(SimCommand),
+    /// A run's credentials for a cluster: its CA, certificates and Zenoh configuration files.
+    #[command(subcommand)]
+    Secrets(secrets::SecretsCommand),
 }
 
 #[derive(Subcommand, Debug)]
@@ -97,6 +101,7 @@ fn main() -> ExitCode {
         Command::Run(args) => run::run(args),
         Command::Prior(cmd) => prior::run(cmd),
         Command::Sim(SimCommand::Export(args)) => sim::export(args),
+        Command::Secrets(cmd) => secrets::run(cmd),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

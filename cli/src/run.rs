@@ -87,7 +87,10 @@ fn spawn_worker(
 ) -> anyhow::Result<Child> {
     let mut cmd = Command::new(exe);
     cmd.args(["--connect", endpoint, "--run-id", run_id, "--worker-id", id, "--exit-with-parent"])
-        .args(["--optimizers", &optimizers.to_string()]);
+        .args(["--optimizers", &optimizers.to_string()])
+        // Local mode is plain TCP on loopback: a Zenoh configuration meant for a cluster is not
+        // the workers'.
+        .env_remove(hugs_control::CONFIG_ENV);
     if std::env::var_os("RUST_LOG").is_none() {
         // Workers say only what goes wrong; the progress bar says the rest.
         cmd.env("RUST_LOG", "warn,zenoh=error,iceoryx2_bb_loggers=error");
@@ -176,8 +179,8 @@ pub fn run(args: LocalRunArgs) -> anyhow::Result<()> {
     let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let scenes: usize = prepared.jobs.iter().map(|j| j.scene_ids.len()).sum();
-    let (session, server) =
-        Server::listen(std::slice::from_ref(&endpoint), prepared, &settings, args.run.lease_s * 1000)?;
+    let config = hugs_control::zenoh_config(std::slice::from_ref(&endpoint), &[])?;
+    let (session, server) = Server::listen(config, prepared, &settings, args.run.lease_s * 1000)?;
     let client = ControlClient::new(session.clone(), &settings.run_id, Duration::from_secs(5));
     let exe = worker_exe()?;
     let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
@@ -190,7 +193,7 @@ pub fn run(args: LocalRunArgs) -> anyhow::Result<()> {
         workers.push((id.clone(), spawn_worker(&exe, &endpoint, &settings.run_id, &id, optimizers)?));
     }
     eprintln!(
-        "run {}: coordinator on {endpoint}, {} workers × {optimizers} optimizer(s), output in {}",
+        "run {}: coordinator on {endpoint} (plain TCP, loopback only: local mode; `hugs coordinator --zenoh-config` serves a cluster over TLS), {} workers × {optimizers} optimizer(s), output in {}",
         settings.run_id,
         args.workers,
         args.out.display()

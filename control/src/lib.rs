@@ -5,12 +5,23 @@
 //! with one reply. The kinds are `claim`, `commit`, `heartbeat`, `release`, `status` and `info`;
 //! workers also hold a liveliness token on `hugs/<run>/workers/<worker id>`. [`ControlClient`]
 //! is the workers' side; the coordinator's server is `hugs_coordinator::control::Server`.
+//!
+//! A session's Zenoh configuration is a file ([`load_config`]: `--zenoh-config`, or
+//! `ZENOH_CONFIG`), or plain TCP on loopback in local mode ([`zenoh_config`]). [`secrets::init`]
+//! writes a run's credentials and the files that use them: mutual TLS with the run's own CA and
+//! access-control rules for the worker certificate; [`check_worker_tls`] checks a worker's
+//! credentials against the coordinator before it joins.
+
+pub mod secrets;
+mod tls;
+
+pub use tls::{CONFIG_ENV, TlsCheck, TlsError, all_tls, check_worker_tls, endpoints, load_config};
 
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use hugs_schemas::{
     ClaimReply, ClaimRequest, CommitReply, CommitRequest, ControlError, Envelope, HeartbeatReply,
-    HeartbeatRequest, ReleaseReply, ReleaseRequest, RunInfo, StatusReply, decode_envelope,
+    HeartbeatRequest, LeaseId, ReleaseReply, ReleaseRequest, RunInfo, StatusReply, decode_envelope,
 };
 use serde::Serialize;
 use serde::de::DeserializeOwned;
@@ -50,6 +61,15 @@ pub enum ClientError {
         /// What was wrong with it.
         source: ControlError,
     },
+    /// The coordinator answered with an error: it refused the request (another schema version,
+    /// a malformed message).
+    #[error("{key}: refused by the coordinator: {reason}")]
+    Refused {
+        /// The key.
+        key: String,
+        /// The coordinator's reason.
+        reason: String,
+    },
     /// No coordinator answered.
     #[error("no reply on {key} within {timeout:?}: is the coordinator running and reachable?")]
     NoReply {
@@ -71,6 +91,19 @@ pub fn zenoh_config(listen: &[String], connect: &[String]) -> Result<zenoh::Conf
     c.insert_json5("scouting/multicast/enabled", "false").map_err(ZenohError::of)?;
     c.insert_json5("scouting/gossip/enabled", "false").map_err(ZenohError::of)?;
     Ok(c)
+}
+
+/// Checks a run id: it becomes a key chunk (`hugs/<run>/…`), so it is 1 to 64 ASCII letters,
+/// digits, `-`, `_` and `.`.
+pub fn check_run_id(run: &str) -> Result<(), String> {
+    let ok = !run.is_empty()
+        && run.len() <= 64
+        && run.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'));
+    if ok {
+        Ok(())
+    } else {
+        Err(format!("run id `{run}` must be 1 to 64 ASCII letters, digits, `-`, `_` or `.`"))
+    }
 }
 
 /// The key of a control message kind in run `run`.
@@ -131,7 +164,14 @@ impl ControlClient {
         match replies.recv() {
             Ok(reply) => match reply.result() {
                 Ok(sample) => Ok(sample.payload().to_bytes().into_owned()),
-                Err(e) => Err(zenoh(format!("error reply: {e:?}"))),
+                Err(e) => Err(ClientError::Refused {
+                    key,
+                    reason: e
+                        .payload()
+                        .try_to_string()
+                        .map(|s| s.into_owned())
+                        .unwrap_or_else(|_| "(not text)".into()),
+                }),
             },
             Err(_) => Err(ClientError::NoReply { key, timeout: self.timeout }),
         }
@@ -158,7 +198,7 @@ impl ControlClient {
     }
 
     /// Extends a lease.
-    pub fn heartbeat(&self, worker_id: &str, lease_id: u64) -> Result<HeartbeatReply, ClientError> {
+    pub fn heartbeat(&self, worker_id: &str, lease_id: LeaseId) -> Result<HeartbeatReply, ClientError> {
         self.call("heartbeat", HeartbeatRequest { worker_id: worker_id.into(), lease_id })
     }
 

@@ -4,26 +4,32 @@
 //! watches the workers' liveliness tokens `hugs/<run>/workers/<worker id>`; the workers' side is
 //! `hugs_control::ControlClient`.
 //!
-//! Every message is a JSON [`Envelope`] with the schema version. A malformed message or one of
-//! another version gets a `refused` reply with the reason; nothing a peer sends stops the server.
-//! A commit is answered only after the ledger recorded it, and only for a shard that lies inside
-//! the run's output directory, exists, has the sha256 the message names, reads as a grasp file and
-//! holds the rows it claims.
+//! Every message is a JSON [`Envelope`] with the schema version, at most
+//! [`hugs_schemas::MAX_MESSAGE_BYTES`] long, whose fields are checked against their bounds. A
+//! malformed message gets a `refused` reply (or, for `status` and `info`, an error reply) with
+//! the reason; a query on a wildcard key gets none; nothing a peer sends stops the server.
+//! Every request about a job must quote the lease and the worker that holds it, as the ledger
+//! records them. A commit is answered only after the ledger recorded it, and only for a shard
+//! that [`ShardCheck::verify`] accepted; the statistics recorded are computed from it.
+//!
+//! Who may reach these keys at all is Zenoh's business: with the configuration
+//! `hugs secrets init` writes, only peers with a certificate of the run's CA connect, and its
+//! access-control rules let the worker certificate only query these keys and hold a token.
 
-use std::path::{Component, Path, PathBuf};
-use std::sync::mpsc;
+use std::sync::{Arc, mpsc};
 use std::time::Duration;
 
 use hugs_control::{ZenohError, encode, key, now_ms, workers_prefix};
 use hugs_schemas::{
     ClaimReply, ClaimRequest, CommitReply, CommitRequest, HeartbeatReply, HeartbeatRequest, ReleaseReply,
-    ReleaseRequest, RunInfo, StatusReply, decode_envelope,
+    ReleaseRequest, RunInfo, StatusReply, check_id, decode_request,
 };
 use zenoh::Wait;
 use zenoh::query::Query;
 use zenoh::sample::SampleKind;
 
 use crate::ledger::{Claim, CommitRecord, Committed, Ledger, LedgerError};
+pub use crate::verify::{ShardCheck, ShardRefusal};
 
 /// What stops the coordinator's server.
 #[derive(Debug, thiserror::Error)]
@@ -45,8 +51,8 @@ fn zerr(e: impl std::fmt::Display) -> ServerError {
 pub struct ServerConfig {
     /// Run id.
     pub run_id: String,
-    /// The run's output directory; commits must name shards inside it.
-    pub out_dir: PathBuf,
+    /// What commits are checked against: the run directory and the run's jobs.
+    pub check: Arc<ShardCheck>,
     /// Lease duration, ms (heartbeats extend it).
     pub lease_ms: u64,
     /// What the `info` key answers: the run's settings and paths.
@@ -55,8 +61,9 @@ pub struct ServerConfig {
 
 enum Event {
     Claim(Query),
-    /// A commit whose message decoded and whose shard checked out (see `Server::start`).
-    Commit(Query, CommitRequest),
+    /// A commit whose message decoded and whose shard checked out (see `Server::start`), with
+    /// what the ledger is to record.
+    Commit(Query, CommitRequest, CommitRecord),
     Heartbeat(Query),
     Release(Query),
     Status(Query),
@@ -74,21 +81,21 @@ pub struct Server {
 }
 
 impl Server {
-    /// Opens a Zenoh session listening on `listen` and serves the prepared run on it, leases
-    /// lasting `lease_ms`.
+    /// Opens a Zenoh session with `config` and serves the prepared run on it, leases lasting
+    /// `lease_ms`.
     pub fn listen(
-        listen: &[String],
+        config: zenoh::Config,
         prepared: crate::setup::PreparedRun,
         settings: &crate::setup::RunSettings,
         lease_ms: u64,
     ) -> Result<(zenoh::Session, Server), ServerError> {
-        let session = zenoh::open(hugs_control::zenoh_config(listen, &[])?).wait().map_err(zerr)?;
+        let session = zenoh::open(config).wait().map_err(zerr)?;
         let server = Server::start(
             &session,
             prepared.ledger,
             ServerConfig {
                 run_id: settings.run_id.clone(),
-                out_dir: settings.out.clone(),
+                check: prepared.check,
                 lease_ms,
                 info: prepared.info,
             },
@@ -104,20 +111,24 @@ impl Server {
     ) -> Result<Server, ServerError> {
         let (tx, rx) = mpsc::channel::<Event>();
         let mut queryables = Vec::new();
-        // Commits are decoded and their shards checked (sha256, Parquet, rows) in Zenoh's
-        // callback threads, in parallel; only checked commits reach the ledger thread.
+        // Commits are decoded and their shards checked (sha256, every row, the statistics) in
+        // Zenoh's callback threads, in parallel; only checked commits reach the ledger thread.
         let tx_commit = tx.clone();
-        let out_dir = config.out_dir.clone();
+        let check = config.check.clone();
+        let commit_key = key(&config.run_id, "commit");
         queryables.push(
             session
-                .declare_queryable(key(&config.run_id, "commit"))
+                .declare_queryable(commit_key.clone())
                 .callback(move |query| {
-                    let checked = decode_envelope::<CommitRequest>(&payload(&query), "commit")
+                    if !addressed(&query, &commit_key) {
+                        return;
+                    }
+                    let checked = decode_request::<CommitRequest>(&payload(&query), "commit")
                         .map_err(|e| e.to_string())
-                        .and_then(|req| check_shard(&out_dir, &req).map(|()| req).map_err(|e| e.to_string()));
+                        .and_then(|req| check.verify(&req).map(|rec| (req, rec)).map_err(|e| e.to_string()));
                     match checked {
-                        Ok(req) => {
-                            let _ = tx_commit.send(Event::Commit(query, req));
+                        Ok((req, record)) => {
+                            let _ = tx_commit.send(Event::Commit(query, req, record));
                         }
                         Err(reason) => reply(&query, encode(CommitReply::Refused { reason })),
                     }
@@ -126,10 +137,18 @@ impl Server {
                 .map_err(zerr)?,
         );
         let info = encode(config.info.clone());
+        let info_key = key(&config.run_id, "info");
         queryables.push(
             session
-                .declare_queryable(key(&config.run_id, "info"))
-                .callback(move |query| reply(&query, info.clone()))
+                .declare_queryable(info_key.clone())
+                .callback(move |query| {
+                    if addressed(&query, &info_key) {
+                        match decode_request::<()>(&payload(&query), "info") {
+                            Ok(()) => reply(&query, info.clone()),
+                            Err(e) => reply_err(&query, &e.to_string()),
+                        }
+                    }
+                })
                 .wait()
                 .map_err(zerr)?,
         );
@@ -140,10 +159,13 @@ impl Server {
             ("status", Event::Status as fn(Query) -> Event),
         ] {
             let tx = tx.clone();
+            let own = key(&config.run_id, kind);
             let q = session
-                .declare_queryable(key(&config.run_id, kind))
+                .declare_queryable(own.clone())
                 .callback(move |query| {
-                    let _ = tx.send(make(query));
+                    if addressed(&query, &own) {
+                        let _ = tx.send(make(query));
+                    }
                 })
                 .wait()
                 .map_err(zerr)?;
@@ -156,8 +178,10 @@ impl Server {
             .declare_subscriber(format!("{prefix}*"))
             .callback(move |sample| {
                 if sample.kind() == SampleKind::Delete {
-                    let worker = sample.key_expr().as_str().trim_start_matches(&prefix).to_string();
-                    let _ = tx_live.send(Event::WorkerGone(worker));
+                    let worker = sample.key_expr().as_str().trim_start_matches(&prefix);
+                    if check_id("worker_id", worker).is_ok() {
+                        let _ = tx_live.send(Event::WorkerGone(worker.to_string()));
+                    }
                 }
             })
             .wait()
@@ -203,6 +227,17 @@ fn reply(query: &Query, bytes: Vec<u8>) {
     if let Err(e) = query.reply(query.key_expr().clone(), bytes).wait() {
         tracing::warn!(key = %query.key_expr(), "reply failed: {e}");
     }
+}
+
+fn reply_err(query: &Query, reason: &str) {
+    if let Err(e) = query.reply_err(reason.to_string()).wait() {
+        tracing::warn!(key = %query.key_expr(), "error reply failed: {e}");
+    }
+}
+
+/// Whether a query names `key` itself: one on a wildcard (`hugs/*/info`) is not answered.
+fn addressed(query: &Query, key: &str) -> bool {
+    query.key_expr().as_str() == key
 }
 
 fn payload(query: &Query) -> Vec<u8> {
@@ -258,7 +293,7 @@ fn serve(
         let mut stop = false;
         for event in events {
             match event {
-                Event::Commit(q, req) => commits.push((q, req)),
+                Event::Commit(q, req, record) => commits.push((q, req, record)),
                 Event::Claim(q) => claims.push(q),
                 Event::Stop => stop = true,
                 other => handle(&mut ledger, config, &progress, other)?,
@@ -275,7 +310,7 @@ fn serve(
 fn answer_claims(ledger: &mut Ledger, config: &ServerConfig, claims: Vec<Query>) -> Result<(), ServerError> {
     let mut valid = Vec::with_capacity(claims.len());
     for q in claims {
-        match decode_envelope::<ClaimRequest>(&payload(&q), "claim") {
+        match decode_request::<ClaimRequest>(&payload(&q), "claim") {
             Err(e) => reply(&q, encode(ClaimReply::Refused { reason: e.to_string() })),
             Ok(req) => valid.push((q, req)),
         }
@@ -301,36 +336,27 @@ fn answer_claims(ledger: &mut Ledger, config: &ServerConfig, claims: Vec<Query>)
 fn answer_commits(
     ledger: &mut Ledger,
     progress: &mut Progress,
-    commits: Vec<(Query, CommitRequest)>,
+    commits: Vec<(Query, CommitRequest, CommitRecord)>,
 ) -> Result<(), ServerError> {
     if commits.is_empty() {
         return Ok(());
     }
-    let records: Vec<CommitRecord> = commits
+    let batch: Vec<_> = commits
         .iter()
-        .map(|(_, r)| CommitRecord {
-            shard_path: r.shard_path.clone(),
-            shard_sha256: r.shard_sha256.clone(),
-            rows: r.rows,
-            stats: r.stats.clone(),
-        })
+        .map(|(_, r, rec)| (r.worker_id.as_str(), r.job_id.as_str(), &r.lease_id, rec))
         .collect();
-    let batch: Vec<(&str, u64, &CommitRecord)> =
-        commits.iter().zip(&records).map(|((_, r), rec)| (r.job_id.as_str(), r.lease_id, rec)).collect();
     let answers = ledger.commit_many(&batch)?;
-    for ((q, req), answer) in commits.iter().zip(answers) {
+    for ((q, req, record), answer) in commits.iter().zip(answers) {
         let body = match answer {
             Ok(Committed::AlreadyRecorded) => CommitReply::Committed,
             Ok(Committed::Recorded) => {
-                progress.add(&req.stats);
+                progress.add(&record.stats);
                 CommitReply::Committed
             }
-            Ok(Committed::RecordedLate) => {
-                tracing::info!(job = req.job_id, "late commit of a re-leased job recorded");
-                progress.add(&req.stats);
-                CommitReply::Committed
+            Err(refused) => {
+                tracing::warn!(worker = req.worker_id, job = req.job_id, "commit refused: {refused}");
+                CommitReply::Refused { reason: refused.to_string() }
             }
-            Err(refused) => CommitReply::Refused { reason: refused.to_string() },
         };
         reply(q, encode(body));
     }
@@ -359,11 +385,11 @@ fn handle(
             }
         }
         Event::Heartbeat(q) => {
-            let answer = match decode_envelope::<HeartbeatRequest>(&payload(&q), "heartbeat") {
+            let answer = match decode_request::<HeartbeatRequest>(&payload(&q), "heartbeat") {
                 Err(e) => HeartbeatReply::Refused { reason: e.to_string() },
                 Ok(req) => {
                     let now = now_ms();
-                    if ledger.heartbeat(&req.worker_id, req.lease_id, now, config.lease_ms)? {
+                    if ledger.heartbeat(&req.worker_id, &req.lease_id, now, config.lease_ms)? {
                         HeartbeatReply::Held { deadline_unix_ms: now + config.lease_ms }
                     } else {
                         HeartbeatReply::Lost
@@ -373,10 +399,10 @@ fn handle(
             reply(&q, encode(answer));
         }
         Event::Release(q) => {
-            let answer = match decode_envelope::<ReleaseRequest>(&payload(&q), "release") {
+            let answer = match decode_request::<ReleaseRequest>(&payload(&q), "release") {
                 Err(e) => ReleaseReply::Refused { reason: e.to_string() },
                 Ok(req) => {
-                    if ledger.release(&req.worker_id, &req.job_id, req.lease_id, req.charged)? {
+                    if ledger.release(&req.worker_id, &req.job_id, &req.lease_id, req.charged)? {
                         tracing::warn!(
                             worker = req.worker_id,
                             job = req.job_id,
@@ -393,6 +419,10 @@ fn handle(
             reply(&q, encode(answer));
         }
         Event::Status(q) => {
+            if let Err(e) = decode_request::<()>(&payload(&q), "status") {
+                reply_err(&q, &e.to_string());
+                return Ok(());
+            }
             let c = ledger.counts()?;
             let stats = progress.merged.clone();
             let answer = StatusReply {
@@ -406,90 +436,6 @@ fn handle(
             };
             reply(&q, encode(answer));
         }
-    }
-    Ok(())
-}
-
-/// Why a commit's shard is refused.
-#[derive(Debug, thiserror::Error)]
-pub enum ShardRefusal {
-    /// The path is absolute or climbs out (`..`).
-    #[error("shard path `{0}` must be relative to the run directory, without `..`")]
-    Path(String),
-    /// The run directory or the shard cannot be resolved.
-    #[error("{path}: {source}")]
-    Missing {
-        /// The path.
-        path: PathBuf,
-        /// The cause.
-        source: std::io::Error,
-    },
-    /// The shard resolves (through a link) outside the run directory.
-    #[error("shard {0} lies outside the run directory")]
-    Outside(PathBuf),
-    /// The shard's bytes are not the ones the commit names.
-    #[error("shard {path} has sha256 {found}, the commit names {named}")]
-    Sha256 {
-        /// The shard.
-        path: PathBuf,
-        /// Its sha256.
-        found: String,
-        /// The commit's.
-        named: String,
-    },
-    /// The shard is not a readable grasp file of this schema.
-    #[error(transparent)]
-    Unreadable(#[from] hugs_dataset::FileError),
-    /// The shard holds another number of rows than the commit names.
-    #[error("shard {path} holds {found} rows, the commit names {named}")]
-    Rows {
-        /// The shard.
-        path: PathBuf,
-        /// Its rows.
-        found: u64,
-        /// The commit's.
-        named: u64,
-    },
-    /// A row of the shard belongs to another job.
-    #[error("shard {path} holds a row of job {other}, not {job}")]
-    OtherJob {
-        /// The shard.
-        path: PathBuf,
-        /// The other job.
-        other: String,
-        /// The commit's job.
-        job: String,
-    },
-}
-
-/// Checks a commit's shard: a relative path without `..` inside `out_dir`, an existing file with
-/// the named sha256 that reads as a grasp file with the named number of rows, all of the job.
-pub fn check_shard(out_dir: &Path, req: &CommitRequest) -> Result<(), ShardRefusal> {
-    let rel = Path::new(&req.shard_path);
-    if rel.is_absolute() || rel.components().any(|c| !matches!(c, Component::Normal(_))) {
-        return Err(ShardRefusal::Path(req.shard_path.clone()));
-    }
-    let path = out_dir.join(rel);
-    fn missing(path: &Path) -> impl FnOnce(std::io::Error) -> ShardRefusal + '_ {
-        move |source| ShardRefusal::Missing { path: path.to_owned(), source }
-    }
-    let root = std::fs::canonicalize(out_dir).map_err(missing(out_dir))?;
-    let full = std::fs::canonicalize(&path).map_err(missing(&path))?;
-    if !full.starts_with(&root) {
-        return Err(ShardRefusal::Outside(path));
-    }
-    let sha = hugs_dataset::sha256_file(&full).map_err(missing(&path))?;
-    if sha != req.shard_sha256 {
-        return Err(ShardRefusal::Sha256 { path, found: sha, named: req.shard_sha256.clone() });
-    }
-    // The footer, the schema and the `job_id` column; the worker decoded every row before it
-    // committed, and the sha256 says these are the bytes it decoded.
-    let summary = hugs_dataset::inspect_grasps(&full)?;
-    if summary.rows != req.rows {
-        return Err(ShardRefusal::Rows { path, found: summary.rows, named: req.rows });
-    }
-    if let Some(other) = summary.job_ids.iter().find(|j| **j != req.job_id) {
-        return Err(ShardRefusal::OtherJob { path, other: other.clone(), job: req.job_id.clone() });
     }
     Ok(())
 }

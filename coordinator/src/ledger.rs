@@ -1,15 +1,16 @@
 //! The coordinator's ledger: every job's state in an embedded, crash-safe store (SQLite in WAL
 //! mode, `synchronous = FULL`: a call that returns has reached the disk).
 //!
-//! A job is `pending`, `leased` (worker, lease id, deadline) or `committed` (shard path, sha256,
-//! row count, statistics). Opening the ledger of a run again resumes it: committed jobs stay,
+//! A job is `pending`, `leased` (worker, lease, deadline) or `committed` (shard path, sha256,
+//! row count, statistics). A lease is 128 random bits bound to the worker it was given to: only
+//! that worker, quoting it, may extend, release or commit it. Opening the ledger of a run again resumes it: committed jobs stay,
 //! leased ones go back to pending (their workers are gone with the coordinator that leased them),
 //! and a run whose id or configuration hash differs is refused.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use hugs_schemas::{Job, StatsRow};
+use hugs_schemas::{Job, LeaseId, StatsRow};
 use rusqlite::{Connection, OpenFlags, OptionalExtension, TransactionBehavior, params};
 
 /// A pending job still offered: leased fewer than `max_leases` (`?1`) times.
@@ -104,8 +105,8 @@ pub enum Opened {
 pub struct Lease {
     /// The job.
     pub job: Job,
-    /// Lease id (unique within the ledger, never reused).
-    pub lease_id: u64,
+    /// The lease (random: it cannot be guessed, and a resumed ledger never repeats one).
+    pub lease_id: LeaseId,
     /// Deadline, Unix milliseconds.
     pub deadline_ms: u64,
 }
@@ -141,9 +142,6 @@ pub enum Committed {
     Recorded,
     /// The same shard was recorded before (commits are idempotent).
     AlreadyRecorded,
-    /// Recorded, although the job had been leased to someone else meanwhile (the caller checked
-    /// the shard; one shard per job, so no row is doubled).
-    RecordedLate,
 }
 
 /// Why a commit was refused.
@@ -152,6 +150,17 @@ pub enum CommitRefused {
     /// No such job in this run.
     #[error("no job `{0}` in this run")]
     UnknownJob(String),
+    /// The job is not leased to this worker under this lease (the lease expired, the job went to
+    /// another worker, or the lease was never this worker's).
+    #[error("job `{job}` is not leased to worker `{worker}` under lease {lease}")]
+    NotHeld {
+        /// The job.
+        job: String,
+        /// The worker that committed.
+        worker: String,
+        /// The lease it quoted.
+        lease: LeaseId,
+    },
     /// The job is committed with another shard.
     #[error(
         "job `{job}` is already committed with shard {shard} (sha256 {sha256}); this commit names {other}"
@@ -214,8 +223,8 @@ fn sqlite_err(path: PathBuf) -> impl Fn(rusqlite::Error) -> LedgerError {
     move |source| LedgerError::Sqlite { path: path.clone(), source }
 }
 
-/// (state, lease id, shard, sha256) of a job row.
-type StateRow = (String, Option<i64>, Option<String>, Option<String>);
+/// (state, worker, lease, shard, sha256) of a job row.
+type StateRow = (String, Option<String>, Option<Vec<u8>>, Option<String>, Option<String>);
 
 /// The ledger of one run.
 pub struct Ledger {
@@ -232,7 +241,7 @@ CREATE TABLE IF NOT EXISTS jobs (
     job TEXT NOT NULL,
     state TEXT NOT NULL CHECK (state IN ('pending', 'leased', 'committed')),
     worker TEXT,
-    lease_id INTEGER,
+    lease_id BLOB,
     deadline_ms INTEGER,
     leases INTEGER NOT NULL DEFAULT 0,
     shard TEXT,
@@ -357,23 +366,12 @@ impl Ledger {
                 let committed: u64 = tx
                     .query_row("SELECT COUNT(*) FROM jobs WHERE state = 'committed'", [], |r| r.get(0))
                     .map_err(&err)?;
-                // Claims are written without an fsync (see `claim`), so the last ones before a
-                // crash may be lost; a new epoch in the high 32 bits keeps lease ids unique anyway.
-                let next: u64 = tx
-                    .query_row("SELECT CAST(value AS INTEGER) FROM meta WHERE key = 'next_lease'", [], |r| {
-                        r.get(0)
-                    })
-                    .map_err(&err)?;
-                let epoch_start = ((next >> 32) + 1) << 32 | 1;
-                tx.execute("UPDATE meta SET value = ?1 WHERE key = 'next_lease'", [epoch_start.to_string()])
-                    .map_err(&err)?;
                 Opened::Resumed { committed, requeued }
             }
             None => {
                 tx.execute("INSERT INTO meta (key, value) VALUES ('run_id', ?1)", [run_id]).map_err(&err)?;
                 tx.execute("INSERT INTO meta (key, value) VALUES ('config_hash', ?1)", [config_hash])
                     .map_err(&err)?;
-                tx.execute("INSERT INTO meta (key, value) VALUES ('next_lease', '1')", []).map_err(&err)?;
                 for (name, text) in settings {
                     tx.execute(
                         "INSERT INTO meta (key, value) VALUES (?1 || ?2, ?3)",
@@ -401,7 +399,8 @@ impl Ledger {
     ///
     /// A claim is written without waiting for the disk (`synchronous = NORMAL` for this
     /// transaction): losing the last claims in a crash is harmless, because reopening the ledger
-    /// puts every lease back in the queue and starts a new lease-id epoch. Commits do wait.
+    /// puts every lease back in the queue (and leases are random, so none comes back). Commits
+    /// do wait.
     pub fn claim(&mut self, worker: &str, now_ms: u64, lease_ms: u64) -> Result<Claim> {
         Ok(self.claim_many(&[worker], now_ms, lease_ms)?.pop().expect("one answer per claim"))
     }
@@ -419,7 +418,6 @@ impl Ledger {
         let err = sqlite_err(self.path.clone());
         let tx = self.conn.transaction_with_behavior(TransactionBehavior::Immediate).map_err(&err)?;
         let max = self.max_leases as i64;
-        let mut next_lease: Option<u64> = None;
         let mut out = Vec::with_capacity(workers.len());
         for &worker in workers {
             let next: Option<(String, String)> = tx
@@ -448,43 +446,36 @@ impl Ledger {
                 job: job_id.clone(),
                 message: format!("stored job does not decode: {e}"),
             })?;
-            // The lease-id counter is read once per transaction and written back once, below.
-            let lease_id = match next_lease {
-                Some(id) => id,
-                None => tx
-                    .prepare_cached("SELECT CAST(value AS INTEGER) FROM meta WHERE key = 'next_lease'")
-                    .and_then(|mut s| s.query_row([], |r| r.get(0)))
-                    .map_err(&err)?,
-            };
-            next_lease = Some(lease_id + 1);
+            let lease_id = LeaseId(rand::random());
             let deadline_ms = now_ms.saturating_add(lease_ms);
             tx.prepare_cached(
                 "UPDATE jobs SET state = 'leased', worker = ?2, lease_id = ?3, deadline_ms = ?4, leases = leases + 1
                  WHERE job_id = ?1",
             )
-            .and_then(|mut s| s.execute(params![job_id, worker, lease_id as i64, deadline_ms as i64]))
+            .and_then(|mut s| s.execute(params![job_id, worker, &lease_id.0[..], deadline_ms as i64]))
             .map_err(&err)?;
             out.push(Claim::Leased(Lease { job, lease_id, deadline_ms }));
-        }
-        if let Some(next) = next_lease {
-            tx.prepare_cached("UPDATE meta SET value = ?1 WHERE key = 'next_lease'")
-                .and_then(|mut s| s.execute([next.to_string()]))
-                .map_err(&err)?;
         }
         tx.commit().map_err(&err)?;
         Ok(out)
     }
 
-    /// Extends `worker`'s lease `lease_id` to `now_ms + lease_ms`. False when the lease is no
-    /// longer held (expired and re-leased, or the job committed).
-    pub fn heartbeat(&mut self, worker: &str, lease_id: u64, now_ms: u64, lease_ms: u64) -> Result<bool> {
+    /// Extends `worker`'s lease `lease_id` to `now_ms + lease_ms`. False when `worker` does not
+    /// hold it (expired and re-leased, the job committed, or never its lease).
+    pub fn heartbeat(
+        &mut self,
+        worker: &str,
+        lease_id: &LeaseId,
+        now_ms: u64,
+        lease_ms: u64,
+    ) -> Result<bool> {
         let n = self
             .conn
             .prepare_cached(
                 "UPDATE jobs SET deadline_ms = ?2 WHERE state = 'leased' AND lease_id = ?1 AND worker = ?3",
             )
             .and_then(|mut s| {
-                s.execute(params![lease_id as i64, now_ms.saturating_add(lease_ms) as i64, worker])
+                s.execute(params![&lease_id.0[..], now_ms.saturating_add(lease_ms) as i64, worker])
             })
             .map_err(self.err())?;
         Ok(n == 1)
@@ -492,8 +483,9 @@ impl Ledger {
 
     /// Puts the job `worker` holds under `lease_id` back in the queue at once. `charged`: the lease
     /// counts toward the job's lease limit (the job crashed the worker's stages); otherwise it
-    /// is taken back, as if the job had not been leased. False when the lease is not held.
-    pub fn release(&mut self, worker: &str, job_id: &str, lease_id: u64, charged: bool) -> Result<bool> {
+    /// is taken back, as if the job had not been leased. False when `worker` does not hold that
+    /// lease of that job.
+    pub fn release(&mut self, worker: &str, job_id: &str, lease_id: &LeaseId, charged: bool) -> Result<bool> {
         let n = self
             .conn
             .execute(
@@ -501,7 +493,7 @@ impl Ledger {
                     ", leases = CASE WHEN ?4 THEN leases ELSE MAX(leases - 1, 0) END
                      WHERE state = 'leased' AND lease_id = ?1 AND worker = ?2 AND job_id = ?3"
                 ),
-                params![lease_id as i64, worker, job_id, charged],
+                params![&lease_id.0[..], worker, job_id, charged],
             )
             .map_err(self.err())?;
         Ok(n == 1)
@@ -526,15 +518,17 @@ impl Ledger {
         Ok(n as u64)
     }
 
-    /// Records the commit of `job_id` under `lease_id` (the caller has checked the shard).
-    /// Idempotent for the same shard; a different shard for a committed job is refused.
+    /// Records the commit of `job_id` by `worker` under `lease_id` (the caller has checked the
+    /// shard against the job). Only the lease's holder may commit; idempotent for the same shard
+    /// (a retry after a lost reply); a different shard for a committed job is refused.
     pub fn commit(
         &mut self,
+        worker: &str,
         job_id: &str,
-        lease_id: u64,
+        lease_id: &LeaseId,
         record: &CommitRecord,
     ) -> Result<std::result::Result<Committed, CommitRefused>> {
-        let mut out = self.commit_many(&[(job_id, lease_id, record)])?;
+        let mut out = self.commit_many(&[(worker, job_id, lease_id, record)])?;
         Ok(out.pop().expect("one answer per commit"))
     }
 
@@ -542,18 +536,20 @@ impl Ledger {
     /// one answer per commit, in order; as [`Ledger::commit`] for each.
     pub fn commit_many(
         &mut self,
-        commits: &[(&str, u64, &CommitRecord)],
+        commits: &[(&str, &str, &LeaseId, &CommitRecord)],
     ) -> Result<Vec<std::result::Result<Committed, CommitRefused>>> {
         let err = sqlite_err(self.path.clone());
         let tx = self.conn.transaction_with_behavior(TransactionBehavior::Immediate).map_err(&err)?;
         let mut answers = Vec::with_capacity(commits.len());
-        for &(job_id, lease_id, record) in commits {
+        for &(worker, job_id, lease_id, record) in commits {
             let row: Option<StateRow> = tx
-                .prepare_cached("SELECT state, lease_id, shard, sha256 FROM jobs WHERE job_id = ?1")
-                .and_then(|mut s| s.query_row([job_id], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?))))
+                .prepare_cached("SELECT state, worker, lease_id, shard, sha256 FROM jobs WHERE job_id = ?1")
+                .and_then(|mut s| {
+                    s.query_row([job_id], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?, r.get(4)?)))
+                })
                 .optional()
                 .map_err(&err)?;
-            let Some((state, held, shard, sha)) = row else {
+            let Some((state, holder, held, shard, sha)) = row else {
                 answers.push(Err(CommitRefused::UnknownJob(job_id.into())));
                 continue;
             };
@@ -571,6 +567,17 @@ impl Ledger {
                 });
                 continue;
             }
+            let holds = state == "leased"
+                && holder.as_deref() == Some(worker)
+                && held.as_deref() == Some(&lease_id.0[..]);
+            if !holds {
+                answers.push(Err(CommitRefused::NotHeld {
+                    job: job_id.into(),
+                    worker: worker.into(),
+                    lease: *lease_id,
+                }));
+                continue;
+            }
             let stats = serde_json::to_string(&record.stats).expect("stats serialize");
             tx.prepare_cached(
                 "UPDATE jobs SET state = 'committed', worker = NULL, lease_id = NULL, deadline_ms = NULL,
@@ -580,8 +587,7 @@ impl Ledger {
                 s.execute(params![job_id, record.shard_path, record.shard_sha256, record.rows as i64, stats])
             })
             .map_err(&err)?;
-            let current = state == "leased" && held == Some(lease_id as i64);
-            answers.push(Ok(if current { Committed::Recorded } else { Committed::RecordedLate }));
+            answers.push(Ok(Committed::Recorded));
         }
         tx.commit().map_err(&err)?;
         Ok(answers)

@@ -59,6 +59,9 @@ pub struct PreparedRun {
     pub info: RunInfo,
     /// Jobs of the run.
     pub jobs: Vec<Job>,
+    /// What the control plane checks commits against (the run directory, the jobs, the scenes'
+    /// scales and the optimizer's thresholds).
+    pub check: std::sync::Arc<crate::verify::ShardCheck>,
     /// Committed jobs whose shard was missing or changed and that go back in the queue.
     pub redone: Vec<String>,
     /// What the user should know about the settings (a resumed run that keeps settings other
@@ -74,6 +77,7 @@ pub fn absolute(p: &Path) -> anyhow::Result<PathBuf> {
 /// Reads the catalog, cuts it into jobs, opens (or resumes) the ledger in `<out>/ledger.sqlite`
 /// and requeues committed jobs whose shard is missing or no longer what was committed.
 pub fn prepare(s: &RunSettings) -> anyhow::Result<PreparedRun> {
+    hugs_control::check_run_id(&s.run_id).map_err(anyhow::Error::msg)?;
     anyhow::ensure!(s.job_size > 0, "--job-size must be at least 1");
     anyhow::ensure!(
         s.job_size <= hugs_schemas::MAX_SCENES_PER_JOB,
@@ -233,7 +237,13 @@ pub fn prepare(s: &RunSettings) -> anyhow::Result<PreparedRun> {
         prior_model: prior_model.as_ref().map(|(p, _)| p.display().to_string()),
         prior_model_sha256: prior_model.map(|(_, sha)| sha),
     };
-    Ok(PreparedRun { ledger, opened, info, jobs, redone, notes })
+    let optim: hugs_optim::OptimConfig = toml::from_str(info.optim_config.as_deref().unwrap_or_default())
+        .context("parsing the run's optimizer settings")?;
+    let scale = scenes.iter().map(|sc| (sc.scene_id.clone(), sc.half_diagonal)).collect();
+    let check = crate::verify::ShardCheck::new(&s.out, &jobs, scale, optim.thresholds)
+        .with_context(|| format!("resolving the run directory {}", s.out.display()))?;
+    let check = std::sync::Arc::new(check);
+    Ok(PreparedRun { ledger, opened, info, jobs, check, redone, notes })
 }
 
 /// The identity of a run's configuration, as its ledger records it: a hash of its jobs, its

@@ -6,7 +6,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 
 use hugs_coordinator::ledger::{Claim, CommitRecord, CommitRefused, Committed, Ledger, LedgerError, Opened};
-use hugs_schemas::{ContactMode, Job};
+use hugs_schemas::{ContactMode, Job, LeaseId};
 
 fn jobs(n: usize) -> Vec<Job> {
     (0..n)
@@ -31,7 +31,7 @@ fn record(job: &str) -> CommitRecord {
     }
 }
 
-fn lease(l: &mut Ledger, worker: &str, now: u64) -> (String, u64) {
+fn lease(l: &mut Ledger, worker: &str, now: u64) -> (String, LeaseId) {
     match l.claim(worker, now, 1_000).expect("claim") {
         Claim::Leased(lease) => (lease.job.job_id, lease.lease_id),
         other => panic!("expected a lease, got {other:?}"),
@@ -48,10 +48,10 @@ fn jobs_are_leased_in_order_and_the_run_finishes() {
     let (b, lb) = lease(&mut l, "w2", 0);
     let (c, lc) = lease(&mut l, "w1", 0);
     assert_eq!([a.as_str(), b.as_str(), c.as_str()], ["job-000000", "job-000001", "job-000002"]);
-    assert!(la < lb && lb < lc, "lease ids grow");
+    assert!(la != lb && lb != lc && la != lc, "lease ids differ");
     assert_eq!(l.claim("w3", 0, 1_000).expect("claim"), Claim::NoneYet);
-    for (job, lease_id) in [(&a, la), (&b, lb), (&c, lc)] {
-        assert_eq!(l.commit(job, lease_id, &record(job)).expect("commit"), Ok(Committed::Recorded));
+    for (job, worker, lease_id) in [(&a, "w1", la), (&b, "w2", lb), (&c, "w1", lc)] {
+        assert_eq!(l.commit(worker, job, &lease_id, &record(job)).expect("commit"), Ok(Committed::Recorded));
     }
     assert_eq!(l.claim("w3", 0, 1_000).expect("claim"), Claim::Finished);
     let counts = l.counts().expect("counts");
@@ -64,7 +64,7 @@ fn claims_in_one_transaction_lease_as_claims_one_by_one_do_and_survive_a_reopen(
     let path = dir.path().join("l.sqlite");
     let (mut l, _) = Ledger::open(&path, "run", "h", &jobs(3)).expect("open");
     let claims = l.claim_many(&["w1", "w2", "w1", "w3"], 0, 1_000).expect("claims");
-    let leased: Vec<(String, String, u64)> = claims[..3]
+    let leased: Vec<(String, String, LeaseId)> = claims[..3]
         .iter()
         .zip(["w1", "w2", "w1"])
         .map(|(c, w)| match c {
@@ -74,16 +74,16 @@ fn claims_in_one_transaction_lease_as_claims_one_by_one_do_and_survive_a_reopen(
         .collect();
     let ids: Vec<&str> = leased.iter().map(|l| l.0.as_str()).collect();
     assert_eq!(ids, ["job-000000", "job-000001", "job-000002"]);
-    assert!(leased[0].2 < leased[1].2 && leased[1].2 < leased[2].2, "lease ids grow");
+    assert!(leased[0].2 != leased[1].2 && leased[1].2 != leased[2].2, "lease ids differ");
     assert_eq!(claims[3], Claim::NoneYet, "the fourth claim finds every job leased");
     assert!(l.claim_many(&[], 0, 1_000).expect("no claims").is_empty());
     // Each lease is its worker's: the heartbeat of the holder extends it, another's does not.
     for (job, worker, lease_id) in &leased {
-        assert!(!l.heartbeat("w9", *lease_id, 10, 1_000).expect("heartbeat"), "{job}");
-        assert!(l.heartbeat(worker, *lease_id, 10, 1_000).expect("heartbeat"), "{job}");
+        assert!(!l.heartbeat("w9", lease_id, 10, 1_000).expect("heartbeat"), "{job}");
+        assert!(l.heartbeat(worker, lease_id, 10, 1_000).expect("heartbeat"), "{job}");
     }
-    for (job, _, lease_id) in &leased[..2] {
-        assert_eq!(l.commit(job, *lease_id, &record(job)).expect("commit"), Ok(Committed::Recorded));
+    for (job, worker, lease_id) in &leased[..2] {
+        assert_eq!(l.commit(worker, job, lease_id, &record(job)).expect("commit"), Ok(Committed::Recorded));
     }
     drop(l);
     // Reopened: the commits are there, the open lease went back, and new lease ids are new.
@@ -105,13 +105,16 @@ fn commits_are_idempotent_and_conflicts_and_unknown_jobs_are_refused() {
     let dir = tempfile::tempdir().expect("tempdir");
     let (mut l, _) = Ledger::open(&dir.path().join("l.sqlite"), "run", "h", &jobs(2)).expect("open");
     let (a, la) = lease(&mut l, "w1", 0);
-    assert_eq!(l.commit(&a, la, &record(&a)).expect("commit"), Ok(Committed::Recorded));
-    assert_eq!(l.commit(&a, la, &record(&a)).expect("again"), Ok(Committed::AlreadyRecorded));
+    assert_eq!(l.commit("w1", &a, &la, &record(&a)).expect("commit"), Ok(Committed::Recorded));
+    assert_eq!(l.commit("w1", &a, &la, &record(&a)).expect("again"), Ok(Committed::AlreadyRecorded));
     let mut other = record(&a);
     other.shard_sha256 = "different".into();
-    assert!(matches!(l.commit(&a, la, &other).expect("conflict"), Err(CommitRefused::Conflict { .. })));
+    assert!(matches!(
+        l.commit("w1", &a, &la, &other).expect("conflict"),
+        Err(CommitRefused::Conflict { .. })
+    ));
     assert_eq!(
-        l.commit("job-999999", 1, &record("job-999999")).expect("unknown"),
+        l.commit("w1", "job-999999", &la, &record("job-999999")).expect("unknown"),
         Err(CommitRefused::UnknownJob("job-999999".into()))
     );
     assert_eq!(l.counts().expect("counts").committed, 1);
@@ -119,21 +122,32 @@ fn commits_are_idempotent_and_conflicts_and_unknown_jobs_are_refused() {
 }
 
 #[test]
-fn expired_and_released_leases_go_back_and_late_commits_never_double() {
+fn expired_leases_go_back_and_only_the_holder_of_a_lease_commits() {
     let dir = tempfile::tempdir().expect("tempdir");
     let (mut l, _) = Ledger::open(&dir.path().join("l.sqlite"), "run", "h", &jobs(2)).expect("open");
     let (a, la) = lease(&mut l, "slow", 0);
-    assert!(l.heartbeat("slow", la, 500, 1_000).expect("heartbeat"), "a held lease extends");
-    assert!(!l.heartbeat("other", la, 500, 1_000).expect("heartbeat"), "only by its holder");
+    assert!(l.heartbeat("slow", &la, 500, 1_000).expect("heartbeat"), "a held lease extends");
+    assert!(!l.heartbeat("other", &la, 500, 1_000).expect("heartbeat"), "only by its holder");
     assert_eq!(l.expire(1_400).expect("expire"), 0, "the heartbeat moved the deadline to 1,500");
     assert_eq!(l.expire(1_600).expect("expire"), 1);
-    assert!(!l.heartbeat("slow", la, 1_600, 1_000).expect("heartbeat"), "an expired lease is gone");
+    assert!(!l.heartbeat("slow", &la, 1_600, 1_000).expect("heartbeat"), "an expired lease is gone");
     let (a2, la2) = lease(&mut l, "fast", 1_600);
     assert_eq!(a2, a, "the expired job is leased again first");
     assert_ne!(la2, la);
-    // The slow worker finishes after all: its (valid) shard is recorded once.
-    assert_eq!(l.commit(&a, la, &record(&a)).expect("late"), Ok(Committed::RecordedLate));
-    assert_eq!(l.commit(&a, la2, &record(&a)).expect("second"), Ok(Committed::AlreadyRecorded));
+    // The slow worker's lease is gone: its commit is refused. So is any commit that names the
+    // lease with another worker, or the worker with another lease.
+    for (worker, lease_id) in [("slow", la), ("slow", la2), ("fast", la), ("other", la2)] {
+        assert!(
+            matches!(
+                l.commit(worker, &a, &lease_id, &record(&a)).expect("commit"),
+                Err(CommitRefused::NotHeld { .. })
+            ),
+            "{worker} with {lease_id}"
+        );
+    }
+    assert_eq!(l.counts().expect("counts").committed, 0);
+    assert_eq!(l.commit("fast", &a, &la2, &record(&a)).expect("holder"), Ok(Committed::Recorded));
+    assert_eq!(l.commit("fast", &a, &la2, &record(&a)).expect("retry"), Ok(Committed::AlreadyRecorded));
     assert_eq!(l.counts().expect("counts").committed, 1);
     // A worker that vanishes gives its jobs back.
     let (b, _) = lease(&mut l, "gone", 2_000);
@@ -162,7 +176,7 @@ fn a_job_that_loses_every_lease_is_given_up_and_a_higher_limit_offers_it_again()
     let (b, lb) = lease(&mut l, "healthy", now);
     assert_eq!(b, "job-000001");
     assert_eq!(l.claim("other", now, 1_000).expect("claim"), Claim::NoneYet, "job-000001 is still leased");
-    l.commit(&b, lb, &record(&b)).expect("commit").expect("recorded");
+    l.commit("healthy", &b, &lb, &record(&b)).expect("commit").expect("recorded");
     assert_eq!(l.claim("other", now, 1_000).expect("claim"), Claim::Finished);
     let counts = l.counts().expect("counts");
     assert_eq!((counts.pending, counts.leased, counts.committed, counts.given_up), (0, 0, 1, 1));
@@ -188,17 +202,17 @@ fn a_released_lease_requeues_the_job_at_once_and_counts_only_when_charged() {
     for round in 0..4 {
         let (job, lease_id) = lease(&mut l, "w", 0);
         assert_eq!(job, "job-000000", "round {round}");
-        assert!(!l.release("other", &job, lease_id, false).expect("release"), "only by its holder");
-        assert!(!l.release("w", "job-000001", lease_id, false).expect("release"), "only that job");
-        assert!(l.release("w", &job, lease_id, false).expect("release"));
-        assert!(!l.release("w", &job, lease_id, false).expect("release"), "once");
+        assert!(!l.release("other", &job, &lease_id, false).expect("release"), "only by its holder");
+        assert!(!l.release("w", "job-000001", &lease_id, false).expect("release"), "only that job");
+        assert!(l.release("w", &job, &lease_id, false).expect("release"));
+        assert!(!l.release("w", &job, &lease_id, false).expect("release"), "once");
         assert_eq!(l.counts().expect("counts").pending, 2, "back in the queue before any deadline");
     }
     // A charged release counts: two of them (the limit) give the job up, no deadline needed.
     for _ in 0..2 {
         let (job, lease_id) = lease(&mut l, "w", 0);
         assert_eq!(job, "job-000000");
-        assert!(l.release("w", &job, lease_id, true).expect("release"));
+        assert!(l.release("w", &job, &lease_id, true).expect("release"));
     }
     assert_eq!(l.given_up().expect("given up"), vec![("job-000000".to_string(), 2)]);
     assert_eq!(lease(&mut l, "w", 0).0, "job-000001");
@@ -211,15 +225,14 @@ fn reopening_resumes_the_run_and_refuses_another_one() {
     {
         let (mut l, _) = Ledger::open(&path, "run", "h", &jobs(3)).expect("open");
         let (a, la) = lease(&mut l, "w", 0);
-        l.commit(&a, la, &record(&a)).expect("commit").expect("recorded");
+        l.commit("w", &a, &la, &record(&a)).expect("commit").expect("recorded");
         let _ = lease(&mut l, "w", 0);
     }
     let (mut l, opened) = Ledger::open(&path, "run", "h", &jobs(3)).expect("reopen");
     assert_eq!(opened, Opened::Resumed { committed: 1, requeued: 1 });
     assert_eq!(l.counts().expect("counts").pending, 2);
-    let (next, lease_id) = lease(&mut l, "w", 0);
+    let (next, _) = lease(&mut l, "w", 0);
     assert_eq!(next, "job-000001");
-    assert!(lease_id > 1 << 32, "a resumed ledger leases in a new epoch: {lease_id}");
     drop(l);
     for (run, hash) in [("other", "h"), ("run", "other-config")] {
         match Ledger::open(&path, run, hash, &jobs(3)) {
@@ -247,7 +260,7 @@ fn crash_child() {
             let _ = l.claim("child", now, 60_000).expect("claim");
         }
         let id = lease.job.job_id.clone();
-        l.commit(&id, lease.lease_id, &record(&id)).expect("commit").expect("recorded");
+        l.commit("child", &id, &lease.lease_id, &record(&id)).expect("commit").expect("recorded");
         println!("committed {id}");
     }
 }

@@ -13,8 +13,12 @@ use std::fs::File;
 use std::path::Path;
 use std::sync::Arc;
 
-use hugs_schemas::{GraspRow, GraspSchemaError, SceneRow, grasp_schema};
+use arrow::array::{
+    Array, BooleanArray, FixedSizeListArray, Float64Array, ListArray, StringArray, UInt32Array,
+};
+use hugs_schemas::{ContactMode, GraspRow, GraspSchemaError, Real, SceneRow, grasp_schema};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use parquet::file::reader::ChunkReader;
 
 use crate::{FileError, ROW_GROUP};
 
@@ -54,8 +58,16 @@ fn parquet_err(path: &Path) -> impl Fn(parquet::errors::ParquetError) -> FileErr
 /// schema version when it names one.
 fn open_grasp_file(path: &Path) -> Result<ParquetRecordBatchReaderBuilder<File>, FileError> {
     let file = File::open(path).map_err(|source| FileError::Io { path: path.to_owned(), source })?;
+    open_grasps(file, path)
+}
+
+/// [`open_grasp_file`] of a grasp file's contents, read from `reader` (`path` names it in errors).
+fn open_grasps<R: ChunkReader + 'static>(
+    reader: R,
+    path: &Path,
+) -> Result<ParquetRecordBatchReaderBuilder<R>, FileError> {
     let schema_err = |message: String| FileError::Schema { path: path.to_owned(), message };
-    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(parquet_err(path))?;
+    let builder = ParquetRecordBatchReaderBuilder::try_new(reader).map_err(parquet_err(path))?;
     let md = builder.schema().metadata();
     if md.get("hugs.table").map(String::as_str) != Some("grasps") {
         return Err(schema_err("not a grasp file (the metadata key `hugs.table` is not `grasps`)".into()));
@@ -80,16 +92,7 @@ pub fn inspect_grasps(path: &Path) -> Result<ShardSummary, FileError> {
     let parquet = parquet_err(path);
     let schema_err = |message: String| FileError::Schema { path: path.to_owned(), message };
     let builder = open_grasp_file(path)?;
-    if !builder.schema().metadata().contains_key("hugs.schema_version") {
-        return Err(schema_err(format!("not written with grasp schema v{}", hugs_schemas::SCHEMA_VERSION)));
-    }
-    let expected = grasp_schema();
-    for field in expected.fields() {
-        match builder.schema().field_with_name(field.name()) {
-            Ok(f) if f.data_type() == field.data_type() => {}
-            _ => return Err(schema_err(format!("column `{}` is missing or has another type", field.name()))),
-        }
-    }
+    check_columns(&builder, path)?;
     let rows = builder.metadata().file_metadata().num_rows() as u64;
     let index = builder.schema().index_of("job_id").map_err(|e| schema_err(e.to_string()))?;
     let mask = parquet::arrow::ProjectionMask::roots(builder.parquet_schema(), [index]);
@@ -117,11 +120,203 @@ pub fn inspect_grasps(path: &Path) -> Result<ShardSummary, FileError> {
     Ok(ShardSummary { rows, job_ids })
 }
 
-/// Reads a grasp file: every row and the metadata.
-pub fn read_grasps(path: &Path) -> Result<(Vec<GraspRow>, GraspFileMeta), FileError> {
+/// A grasp row as the coordinator checks and counts it: the attempt's keys, its outcome and the
+/// pose the diversity measure uses. [`read_attempts`] decodes only these columns, a third of a
+/// row's.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Attempt {
+    /// Run id.
+    pub run_id: String,
+    /// Job id.
+    pub job_id: String,
+    /// Worker that ran the attempt.
+    pub worker_id: String,
+    /// Scene id.
+    pub scene_id: String,
+    /// Attempt index within the scene.
+    pub attempt_index: u32,
+    /// Hand family.
+    pub hand: String,
+    /// Contact mode.
+    pub mode: ContactMode,
+    /// Lift-test outcome (None: not simulated).
+    pub success: Option<bool>,
+    /// Force-closure residual of the optimized grasp.
+    pub fc_residual: Real,
+    /// Largest penetration, metres.
+    pub max_penetration_m: Real,
+    /// Largest contact distance, metres.
+    pub max_contact_distance_m: Real,
+    /// Per hand used (right, then left), the grasp wrist pose and the grasp joints.
+    pub pose: Vec<Real>,
+}
+
+impl From<&GraspRow> for Attempt {
+    fn from(r: &GraspRow) -> Self {
+        let mut pose = Vec::new();
+        for hand in [&r.right, &r.left].into_iter().flatten() {
+            pose.extend_from_slice(&hand.grasp_wrist);
+            pose.extend_from_slice(&hand.grasp_qpos);
+        }
+        Attempt {
+            run_id: r.run_id.clone(),
+            job_id: r.job_id.clone(),
+            worker_id: r.worker_id.clone(),
+            scene_id: r.scene_id.clone(),
+            attempt_index: r.attempt_index,
+            hand: r.hand.clone(),
+            mode: r.mode,
+            success: r.success,
+            fc_residual: r.fc_residual,
+            max_penetration_m: r.max_penetration_m,
+            max_contact_distance_m: r.max_contact_distance_m,
+            pose,
+        }
+    }
+}
+
+/// The columns [`Attempt`] holds.
+const ATTEMPT_COLUMNS: [&str; 15] = [
+    "run_id",
+    "job_id",
+    "worker_id",
+    "scene_id",
+    "attempt_index",
+    "hand",
+    "mode",
+    "success",
+    "fc_residual",
+    "max_penetration_m",
+    "max_contact_distance_m",
+    "right_grasp_wrist",
+    "right_grasp_qpos",
+    "left_grasp_wrist",
+    "left_grasp_qpos",
+];
+
+/// The [`Attempt`] of every row of a grasp file's bytes, in memory (`path` names the file in
+/// errors): the file is checked as [`inspect_grasps`] checks it (every column of the grasp
+/// schema, with its type), and only the attempts' columns are decoded.
+pub fn read_attempts(bytes: Vec<u8>, path: &Path) -> Result<Vec<Attempt>, FileError> {
     let parquet = parquet_err(path);
     let schema_err = |message: String| FileError::Schema { path: path.to_owned(), message };
-    let builder = open_grasp_file(path)?;
+    let builder = open_grasps(bytes::Bytes::from(bytes), path)?;
+    check_columns(&builder, path)?;
+    let indices: Vec<usize> = ATTEMPT_COLUMNS
+        .iter()
+        .map(|c| builder.schema().index_of(c).map_err(|e| schema_err(e.to_string())))
+        .collect::<Result<_, _>>()?;
+    let mask = parquet::arrow::ProjectionMask::roots(builder.parquet_schema(), indices);
+    let rows = builder.metadata().file_metadata().num_rows().clamp(1, 8192) as usize;
+    let reader = builder.with_projection(mask).with_batch_size(rows).build().map_err(&parquet)?;
+    let mut out = Vec::new();
+    for batch in reader {
+        let batch =
+            batch.map_err(|e| FileError::Parquet { path: path.to_owned(), message: e.to_string() })?;
+        let offset = out.len();
+        let col = |name: &str| {
+            batch.column_by_name(name).ok_or_else(|| schema_err(format!("column `{name}` is missing")))
+        };
+        fn typed<'a, T: 'static>(a: &'a arrow::array::ArrayRef, name: &str) -> Result<&'a T, String> {
+            a.as_any().downcast_ref::<T>().ok_or_else(|| format!("column `{name}` has another type"))
+        }
+        let text = |name: &str| -> Result<&StringArray, FileError> {
+            let a: &StringArray = typed(col(name)?, name).map_err(schema_err)?;
+            match (0..a.len()).find(|&i| a.is_null(i)) {
+                Some(i) => Err(schema_err(format!("column `{name}`, row {}: null", offset + i))),
+                None => Ok(a),
+            }
+        };
+        let float =
+            |name: &str| -> Result<&Float64Array, FileError> { typed(col(name)?, name).map_err(schema_err) };
+        let (run_id, job_id, worker_id, scene_id, hand, mode) = (
+            text("run_id")?,
+            text("job_id")?,
+            text("worker_id")?,
+            text("scene_id")?,
+            text("hand")?,
+            text("mode")?,
+        );
+        let attempt: &UInt32Array = typed(col("attempt_index")?, "attempt_index").map_err(schema_err)?;
+        let success: &BooleanArray = typed(col("success")?, "success").map_err(schema_err)?;
+        let (fc, pen, dist) =
+            (float("fc_residual")?, float("max_penetration_m")?, float("max_contact_distance_m")?);
+        let mut hands = Vec::new();
+        for side in ["right", "left"] {
+            let wrist: &FixedSizeListArray =
+                typed(col(&format!("{side}_grasp_wrist"))?, "grasp_wrist").map_err(schema_err)?;
+            let qpos: &ListArray =
+                typed(col(&format!("{side}_grasp_qpos"))?, "grasp_qpos").map_err(schema_err)?;
+            hands.push((wrist, qpos));
+        }
+        for i in 0..batch.num_rows() {
+            let bad = |column: &str, message: String| {
+                schema_err(format!("column `{column}`, row {}: {message}", offset + i))
+            };
+            let mut pose = Vec::new();
+            for (wrist, qpos) in &hands {
+                if wrist.is_null(i) || qpos.is_null(i) {
+                    continue;
+                }
+                for values in [wrist.value(i), qpos.value(i)] {
+                    let v: &Float64Array = typed(&values, "grasp pose").map_err(|m| bad("grasp pose", m))?;
+                    pose.extend_from_slice(v.values());
+                }
+            }
+            if attempt.is_null(i) || fc.is_null(i) || pen.is_null(i) || dist.is_null(i) {
+                return Err(bad("attempt_index / fc_residual / max_*", "null".into()));
+            }
+            out.push(Attempt {
+                run_id: run_id.value(i).into(),
+                job_id: job_id.value(i).into(),
+                worker_id: worker_id.value(i).into(),
+                scene_id: scene_id.value(i).into(),
+                attempt_index: attempt.value(i),
+                hand: hand.value(i).into(),
+                mode: ContactMode::from_name(mode.value(i))
+                    .ok_or_else(|| bad("mode", format!("unknown contact mode `{}`", mode.value(i))))?,
+                success: (!success.is_null(i)).then(|| success.value(i)),
+                fc_residual: fc.value(i),
+                max_penetration_m: pen.value(i),
+                max_contact_distance_m: dist.value(i),
+                pose,
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// Checks that a grasp file was written with a schema version and has every column of the grasp
+/// schema, with its type.
+fn check_columns<R: ChunkReader + 'static>(
+    builder: &ParquetRecordBatchReaderBuilder<R>,
+    path: &Path,
+) -> Result<(), FileError> {
+    let schema_err = |message: String| FileError::Schema { path: path.to_owned(), message };
+    if !builder.schema().metadata().contains_key("hugs.schema_version") {
+        return Err(schema_err(format!("not written with grasp schema v{}", hugs_schemas::SCHEMA_VERSION)));
+    }
+    let expected = grasp_schema();
+    for field in expected.fields() {
+        match builder.schema().field_with_name(field.name()) {
+            Ok(f) if f.data_type() == field.data_type() => {}
+            _ => return Err(schema_err(format!("column `{}` is missing or has another type", field.name()))),
+        }
+    }
+    Ok(())
+}
+
+/// Reads a grasp file: every row and the metadata.
+pub fn read_grasps(path: &Path) -> Result<(Vec<GraspRow>, GraspFileMeta), FileError> {
+    read_from(open_grasp_file(path)?, path)
+}
+
+fn read_from<R: ChunkReader + 'static>(
+    builder: ParquetRecordBatchReaderBuilder<R>,
+    path: &Path,
+) -> Result<(Vec<GraspRow>, GraspFileMeta), FileError> {
+    let parquet = parquet_err(path);
+    let schema_err = |message: String| FileError::Schema { path: path.to_owned(), message };
     let md = builder.schema().metadata().clone();
     let mut meta = GraspFileMeta::default();
     for side in ["right", "left"] {
@@ -139,7 +334,9 @@ pub fn read_grasps(path: &Path) -> Result<(Vec<GraspRow>, GraspFileMeta), FileEr
         meta.scenes =
             serde_json::from_str(v).map_err(|e| schema_err(format!("metadata hugs.scenes: {e}")))?;
     }
-    let reader = builder.with_batch_size(8192).build().map_err(parquet)?;
+    // Batches no larger than the file: every column's buffers are allocated at the batch size.
+    let batch = builder.metadata().file_metadata().num_rows().clamp(1, 8192) as usize;
+    let reader = builder.with_batch_size(batch).build().map_err(parquet)?;
     let mut rows = Vec::new();
     for batch in reader {
         let batch =

@@ -25,7 +25,9 @@ mod grasps;
 mod stats;
 
 pub use catalog::{read_catalog, write_catalog};
-pub use grasps::{GraspFileMeta, ShardSummary, inspect_grasps, read_grasps, write_grasps};
+pub use grasps::{
+    Attempt, GraspFileMeta, ShardSummary, inspect_grasps, read_attempts, read_grasps, write_grasps,
+};
 pub use stats::{aggregate, first_component_ratio, job_stats, write_stats};
 
 /// What can go wrong with a file of a run directory; every variant names the file.
@@ -63,6 +65,20 @@ pub enum FileError {
         /// What was wrong.
         message: String,
     },
+}
+
+impl FileError {
+    /// What is wrong, without the file's path (for a peer that must not learn the host's paths).
+    pub fn cause(&self) -> String {
+        match self {
+            FileError::Io { source, .. } => source.to_string(),
+            FileError::Write { source, .. } => format!("cannot write: {source}"),
+            FileError::Parquet { message, .. } => {
+                format!("not a readable Parquet file (truncated or corrupt?): {message}")
+            }
+            FileError::Schema { message, .. } => message.clone(),
+        }
+    }
 }
 
 /// The paths of a run directory.
@@ -164,6 +180,12 @@ pub fn sha256_file(path: &Path) -> std::io::Result<String> {
     Ok(h.finalize().iter().map(|b| format!("{b:02x}")).collect())
 }
 
+/// sha256 of bytes in memory, lowercase hex (as [`sha256_file`] of a file holding them).
+pub fn sha256_bytes(bytes: &[u8]) -> String {
+    use sha2::{Digest, Sha256};
+    Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+}
+
 /// Makes a rename into `path`'s folder durable: fsyncs the folder.
 pub(crate) fn sync_parent(path: &Path) -> std::io::Result<()> {
     match path.parent().filter(|p| !p.as_os_str().is_empty()) {
@@ -196,6 +218,16 @@ mod tests {
                 )
             })
             .collect();
+        let mut rows = rows;
+        rows[1].right = Some(hugs_schemas::HandPose {
+            pregrasp_wrist: [0.0; 7],
+            grasp_wrist: [0.1, 0.2, 0.3, 1.0, 0.0, 0.0, 0.0],
+            squeeze_wrist: [0.0; 7],
+            pregrasp_qpos: vec![0.0; 2],
+            grasp_qpos: vec![0.5, 0.6],
+            squeeze_qpos: vec![0.0; 2],
+        });
+        rows[1].success = Some(true);
         let shard = run.grasps_dir().join("part-job-1.parquet");
         write_grasps(&shard, &rows, &GraspFileMeta::default()).expect("write");
         // A writer killed before its rename leaves a hidden file; readers do not see it.
@@ -206,6 +238,10 @@ mod tests {
         assert_eq!(summary.job_ids.into_iter().collect::<Vec<_>>(), vec!["job-1".to_string()]);
         let (back, _) = read_grasps(&shard).expect("read");
         assert_eq!(back, rows);
+        // The attempts' columns alone decode to what the full rows say.
+        let attempts = read_attempts(std::fs::read(&shard).expect("bytes"), &shard).expect("attempts");
+        assert_eq!(attempts, rows.iter().map(Attempt::from).collect::<Vec<_>>());
+        assert_eq!(attempts[1].pose, [0.1, 0.2, 0.3, 1.0, 0.0, 0.0, 0.0, 0.5, 0.6]);
         // A file that is not a grasp shard says so, naming the file.
         let e = read_catalog(&shard).expect_err("not a catalog");
         assert!(matches!(e, FileError::Schema { .. }) && e.to_string().contains("part-job-1.parquet"), "{e}");

@@ -6,21 +6,10 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::Arc;
 
-use hugs_schemas::{ContactMode, GraspRow, Real, StatsRow, stats_schema, stats_to_batch};
+use hugs_schemas::{ContactMode, Real, StatsRow, stats_schema, stats_to_batch};
 use nalgebra::DMatrix;
 
-use crate::FileError;
-
-/// The pose vector of a grasp for the diversity measure: per hand used, the grasp wrist pose
-/// (position and quaternion) and the grasp joints.
-fn pose_vector(row: &GraspRow) -> Vec<Real> {
-    let mut v = Vec::new();
-    for pose in [&row.right, &row.left].into_iter().flatten() {
-        v.extend_from_slice(&pose.grasp_wrist);
-        v.extend_from_slice(&pose.grasp_qpos);
-    }
-    v
-}
+use crate::{Attempt, FileError};
 
 /// Explained-variance ratio of the first principal component of `vectors` (rows), from the
 /// eigenvalues of the centred Gram matrix (the same non-zero spectrum as the covariance, and
@@ -49,16 +38,18 @@ pub fn first_component_ratio(vectors: &[Vec<Real>]) -> Option<Real> {
 
 /// Statistics of one job's rows, one per (hand, mode, scale bin); `scale_of` maps a scene id to
 /// its half-diagonal (rows of scenes it does not know are counted in bin 0), `converged` says
-/// whether a row met the optimizer's convergence thresholds.
+/// whether a row met the optimizer's convergence thresholds. The diversity measure takes each
+/// validated row's [`Attempt::pose`]: per hand used, the grasp wrist pose (position and
+/// quaternion) and the grasp joints.
 pub fn job_stats(
     run_id: &str,
     job_id: Option<&str>,
-    rows: &[GraspRow],
+    rows: &[Attempt],
     scale_of: impl Fn(&str) -> Option<Real>,
-    converged: impl Fn(&GraspRow) -> bool,
+    converged: impl Fn(&Attempt) -> bool,
 ) -> Vec<StatsRow> {
     // (hand, mode, bin in µm) → rows
-    let mut cells: BTreeMap<(String, ContactMode, i64), Vec<&GraspRow>> = BTreeMap::new();
+    let mut cells: BTreeMap<(String, ContactMode, i64), Vec<&Attempt>> = BTreeMap::new();
     for r in rows {
         let bin = scale_of(&r.scene_id).unwrap_or(0.0);
         cells.entry((r.hand.clone(), r.mode, (bin * 1e6).round() as i64)).or_default().push(r);
@@ -67,10 +58,10 @@ pub fn job_stats(
         .into_iter()
         .map(|((hand, mode, bin_um), members)| {
             let attempts = members.len() as u64;
-            let validated: Vec<&&GraspRow> = members.iter().filter(|r| r.success == Some(true)).collect();
+            let validated: Vec<&&Attempt> = members.iter().filter(|r| r.success == Some(true)).collect();
             let mut by_scene: BTreeMap<&str, Vec<Vec<Real>>> = BTreeMap::new();
             for r in &validated {
-                by_scene.entry(r.scene_id.as_str()).or_default().push(pose_vector(r));
+                by_scene.entry(r.scene_id.as_str()).or_default().push(r.pose.clone());
             }
             let ratios: Vec<Real> = by_scene.values().filter_map(|v| first_component_ratio(v)).collect();
             StatsRow {
@@ -145,9 +136,9 @@ pub fn write_stats(path: &Path, rows: &[StatsRow]) -> Result<(), FileError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use hugs_schemas::{HandPose, PriorMethod};
+    use hugs_schemas::{GraspRow, HandPose, PriorMethod};
 
-    fn row(scene: &str, attempt: u32, mode: ContactMode, ok: bool, x: Real) -> GraspRow {
+    fn row(scene: &str, attempt: u32, mode: ContactMode, ok: bool, x: Real) -> Attempt {
         let mut r = GraspRow::new("r", "j", "w", scene, attempt, 1, "shadow", mode, PriorMethod::HeurMulti);
         r.right = Some(HandPose {
             pregrasp_wrist: [0.0; 7],
@@ -160,7 +151,7 @@ mod tests {
         r.simulated = true;
         r.success = Some(ok);
         r.fc_residual = if ok { 0.1 } else { 2.0 };
-        r
+        Attempt::from(&r)
     }
 
     #[test]

@@ -2,6 +2,18 @@ use serde::{Deserialize, Serialize};
 
 use crate::{ContactMode, PriorMethod, SCHEMA_VERSION, StatsRow};
 
+/// The most bytes a control message may have; anything longer is refused before it is parsed.
+pub const MAX_MESSAGE_BYTES: usize = 16 * 1024;
+
+/// The most characters of a worker id or a job id.
+pub const MAX_ID_CHARS: usize = 128;
+
+/// The most bytes of a shard path.
+pub const MAX_PATH_BYTES: usize = 256;
+
+/// The most bytes of a release's reason.
+pub const MAX_REASON_BYTES: usize = 1024;
+
 /// Every control-plane message travels in an envelope that names its schema version.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -42,6 +54,131 @@ pub enum ControlError {
         /// This build's version.
         ours: u32,
     },
+    /// The message is longer than [`MAX_MESSAGE_BYTES`].
+    #[error("{what} message of {bytes} bytes refused: the limit is {MAX_MESSAGE_BYTES}")]
+    TooLarge {
+        /// Which message.
+        what: &'static str,
+        /// Its length.
+        bytes: usize,
+    },
+    /// A field of the message is out of bounds.
+    #[error("{what} message: {source}")]
+    Field {
+        /// Which message.
+        what: &'static str,
+        /// What is wrong with which field.
+        source: FieldError,
+    },
+}
+
+/// A field of a control message that is out of bounds (too long, characters it may not hold).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("field `{field}` {problem}")]
+pub struct FieldError {
+    /// The field.
+    pub field: &'static str,
+    /// What is wrong, without echoing the value.
+    pub problem: String,
+}
+
+/// Checks an id (worker id, job id): 1 to [`MAX_ID_CHARS`] characters of ASCII letters, digits,
+/// `-`, `_` and `.`.
+pub fn check_id(field: &'static str, id: &str) -> Result<(), FieldError> {
+    let problem = if id.is_empty() {
+        "is empty".to_string()
+    } else if id.len() > MAX_ID_CHARS {
+        format!("has {} bytes, more than {MAX_ID_CHARS}", id.len())
+    } else if let Some(c) = id.chars().find(|c| !(c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.')))
+    {
+        format!("holds {c:?}; ids are ASCII letters, digits, `-`, `_` and `.`")
+    } else {
+        return Ok(());
+    };
+    Err(FieldError { field, problem })
+}
+
+fn check_text(field: &'static str, text: &str, max: usize) -> Result<(), FieldError> {
+    let problem = if text.len() > max {
+        format!("has {} bytes, more than {max}", text.len())
+    } else if text.chars().any(char::is_control) {
+        "holds control characters".to_string()
+    } else {
+        return Ok(());
+    };
+    Err(FieldError { field, problem })
+}
+
+fn check_sha256(field: &'static str, hex: &str) -> Result<(), FieldError> {
+    if hex.len() == 64 && hex.bytes().all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b)) {
+        Ok(())
+    } else {
+        Err(FieldError { field, problem: "is not 64 lowercase hex digits".into() })
+    }
+}
+
+/// A request of the control plane: decoded by [`decode_request`], which checks its fields.
+pub trait Request: for<'de> Deserialize<'de> {
+    /// Checks every field against its bounds.
+    fn check(&self) -> Result<(), FieldError>;
+}
+
+/// `status` and `info` carry no body.
+impl Request for () {
+    fn check(&self) -> Result<(), FieldError> {
+        Ok(())
+    }
+}
+
+/// Decodes a request as [`decode_envelope`] does, after refusing one longer than
+/// [`MAX_MESSAGE_BYTES`], and checks its fields ([`Request::check`]).
+pub fn decode_request<T: Request>(bytes: &[u8], what: &'static str) -> Result<T, ControlError> {
+    if bytes.len() > MAX_MESSAGE_BYTES {
+        return Err(ControlError::TooLarge { what, bytes: bytes.len() });
+    }
+    let req: T = decode_envelope(bytes, what)?;
+    req.check().map_err(|source| ControlError::Field { what, source })?;
+    Ok(req)
+}
+
+/// A lease: 128 random bits, written as 32 lowercase hex digits. Only the coordinator makes them
+/// (they cannot be guessed); a worker quotes its lease in every request about the job.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub struct LeaseId(pub [u8; 16]);
+
+impl std::fmt::Display for LeaseId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        self.0.iter().try_for_each(|b| write!(f, "{b:02x}"))
+    }
+}
+
+impl From<LeaseId> for String {
+    fn from(id: LeaseId) -> String {
+        id.to_string()
+    }
+}
+
+impl TryFrom<String> for LeaseId {
+    type Error = FieldError;
+    fn try_from(hex: String) -> Result<Self, FieldError> {
+        hex.parse()
+    }
+}
+
+impl std::str::FromStr for LeaseId {
+    type Err = FieldError;
+    fn from_str(hex: &str) -> Result<Self, FieldError> {
+        let bad = || FieldError { field: "lease_id", problem: "is not 32 lowercase hex digits".into() };
+        if hex.len() != 32 || !hex.bytes().all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b)) {
+            return Err(bad());
+        }
+        let mut out = [0u8; 16];
+        for (i, byte) in out.iter_mut().enumerate() {
+            *byte = u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).map_err(|_| bad())?;
+        }
+        Ok(LeaseId(out))
+    }
 }
 
 /// Decodes a control message, checking the schema version before the body so that a peer of
@@ -126,8 +263,14 @@ pub struct RunInfo {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ClaimRequest {
-    /// Worker id (unique per worker process).
+    /// Worker id (unique per worker process; see [`check_id`]).
     pub worker_id: String,
+}
+
+impl Request for ClaimRequest {
+    fn check(&self) -> Result<(), FieldError> {
+        check_id("worker_id", &self.worker_id)
+    }
 }
 
 /// Coordinator → worker: the answer to a claim.
@@ -138,8 +281,8 @@ pub enum ClaimReply {
     Job {
         /// The job.
         job: Job,
-        /// Lease id to quote in the commit.
-        lease_id: u64,
+        /// Lease to quote in every request about the job.
+        lease_id: LeaseId,
         /// Lease deadline, Unix milliseconds; heartbeats extend it.
         deadline_unix_ms: u64,
     },
@@ -162,16 +305,23 @@ pub struct CommitRequest {
     pub worker_id: String,
     /// Job id.
     pub job_id: String,
-    /// Lease id from the claim.
-    pub lease_id: u64,
+    /// Lease from the claim.
+    pub lease_id: LeaseId,
     /// Shard path, relative to the run's output location.
     pub shard_path: String,
     /// sha256 of the shard file, hex.
     pub shard_sha256: String,
     /// Rows in the shard.
     pub rows: u64,
-    /// Per (mode, scale bin) statistics of the job.
-    pub stats: Vec<StatsRow>,
+}
+
+impl Request for CommitRequest {
+    fn check(&self) -> Result<(), FieldError> {
+        check_id("worker_id", &self.worker_id)?;
+        check_id("job_id", &self.job_id)?;
+        check_text("shard_path", &self.shard_path, MAX_PATH_BYTES)?;
+        check_sha256("shard_sha256", &self.shard_sha256)
+    }
 }
 
 /// Coordinator → worker: the commit's outcome (sent only after the ledger recorded it).
@@ -193,8 +343,14 @@ pub enum CommitReply {
 pub struct HeartbeatRequest {
     /// Worker id.
     pub worker_id: String,
-    /// Lease id from the claim.
-    pub lease_id: u64,
+    /// Lease from the claim.
+    pub lease_id: LeaseId,
+}
+
+impl Request for HeartbeatRequest {
+    fn check(&self) -> Result<(), FieldError> {
+        check_id("worker_id", &self.worker_id)
+    }
 }
 
 /// Worker → coordinator: I give this lease back; the job goes back in the queue now instead of
@@ -206,8 +362,8 @@ pub struct ReleaseRequest {
     pub worker_id: String,
     /// Job id.
     pub job_id: String,
-    /// Lease id from the claim.
-    pub lease_id: u64,
+    /// Lease from the claim.
+    pub lease_id: LeaseId,
     /// Whether the job itself is to blame (its stages kept crashing on it here): the lease
     /// counts toward the job's lease limit. Otherwise (the worker gives up for its own reasons)
     /// the lease is not counted.
@@ -216,13 +372,22 @@ pub struct ReleaseRequest {
     pub reason: String,
 }
 
+impl Request for ReleaseRequest {
+    fn check(&self) -> Result<(), FieldError> {
+        check_id("worker_id", &self.worker_id)?;
+        check_id("job_id", &self.job_id)?;
+        check_text("reason", &self.reason, MAX_REASON_BYTES)
+    }
+}
+
 /// Coordinator → worker: the answer to a release.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum ReleaseReply {
     /// The job is back in the queue.
     Released,
-    /// This worker did not hold that lease (expired, re-leased or committed): nothing changed.
+    /// This worker does not hold that lease of that job (expired, re-leased, committed, or never
+    /// its own): nothing changed.
     NotHeld,
     /// The request was malformed.
     Refused {
@@ -292,6 +457,41 @@ mod tests {
         let err = decode_envelope::<ClaimRequest>(bytes, "claim").expect_err("v99");
         let text = err.to_string();
         assert!(text.contains("v99") && text.contains(&format!("v{SCHEMA_VERSION}")), "{text}");
+    }
+
+    #[test]
+    fn lease_ids_round_trip_as_32_hex_digits_and_nothing_else_decodes() {
+        let id = LeaseId([0xab; 16]);
+        let text = serde_json::to_string(&id).expect("serialize");
+        assert_eq!(text, format!("\"{}\"", "ab".repeat(16)));
+        assert_eq!(serde_json::from_str::<LeaseId>(&text).expect("decode"), id);
+        for bad in
+            ["\"ab\"", "1", "\"ABABABABABABABABABABABABABABABAB\"", "\"zzabababababababababababababababab\""]
+        {
+            assert!(serde_json::from_str::<LeaseId>(bad).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn out_of_bounds_fields_and_long_messages_are_refused_by_name() {
+        let v = SCHEMA_VERSION;
+        let long = "w".repeat(MAX_ID_CHARS + 1);
+        for (id, problem) in
+            [("", "empty"), (long.as_str(), "more than"), ("w 1", "holds ' '"), ("w\n", "holds")]
+        {
+            let bytes =
+                serde_json::to_vec(&Envelope::new(ClaimRequest { worker_id: id.into() })).expect("json");
+            let err = decode_request::<ClaimRequest>(&bytes, "claim").expect_err(id).to_string();
+            assert!(err.contains("worker_id") && err.contains(problem), "{err}");
+        }
+        let huge =
+            format!(r#"{{"schema_version":{v},"body":{{"worker_id":"{}"}}}}"#, "w".repeat(MAX_MESSAGE_BYTES));
+        let err = decode_request::<ClaimRequest>(huge.as_bytes(), "claim").expect_err("huge");
+        assert!(matches!(err, ControlError::TooLarge { .. }), "{err}");
+        assert!(
+            decode_request::<()>(format!(r#"{{"schema_version":{v},"body":null}}"#).as_bytes(), "info")
+                .is_ok()
+        );
     }
 
     #[test]

@@ -13,8 +13,9 @@ mod shm;
 mod stats;
 
 pub use control::{
-    ClaimReply, ClaimRequest, CommitReply, CommitRequest, ControlError, Envelope, HeartbeatReply,
-    HeartbeatRequest, Job, ReleaseReply, ReleaseRequest, RunInfo, StatusReply, decode_envelope,
+    ClaimReply, ClaimRequest, CommitReply, CommitRequest, ControlError, Envelope, FieldError, HeartbeatReply,
+    HeartbeatRequest, Job, LeaseId, MAX_ID_CHARS, MAX_MESSAGE_BYTES, MAX_PATH_BYTES, MAX_REASON_BYTES,
+    ReleaseReply, ReleaseRequest, Request, RunInfo, StatusReply, check_id, decode_envelope, decode_request,
 };
 pub use grasp::{FailureReason, GraspRow, GraspSchemaError, HandPose, grasp_schema};
 pub use mode::{ContactMode, PriorMethod};
@@ -29,11 +30,12 @@ pub use stats::{StatsRow, stats_schema, stats_to_batch};
 
 /// Version of every file layout and wire message defined here. Bump it on any incompatible change;
 /// peers with another version are refused with both versions named.
-pub const SCHEMA_VERSION: u32 = 3;
+pub const SCHEMA_VERSION: u32 = 4;
 
 /// Versions whose files (grasps, scene catalogs) this build reads: the file layouts did not
-/// change from v2 to v3 (v3 added the learned prior to the control plane's `RunInfo`).
-pub const READABLE_FILE_VERSIONS: [u32; 2] = [2, 3];
+/// change from v2 to v4 (v3 added the learned prior to the control plane's `RunInfo`; v4 made
+/// lease ids random and left the statistics out of commits).
+pub const READABLE_FILE_VERSIONS: [u32; 3] = [2, 3, 4];
 
 /// Checks the value of the `hugs.schema_version` key of a file's Arrow metadata, if it has one,
 /// against [`READABLE_FILE_VERSIONS`]; the error says both versions.

@@ -20,9 +20,14 @@ static ALLOC: mimalloc::MiMalloc = mimalloc::MiMalloc;
 struct Cli {
     #[command(subcommand)]
     stage: Option<StageCmd>,
-    /// Zenoh endpoint of the coordinator, e.g. `tcp/10.0.0.1:7447` (repeatable).
+    /// Zenoh endpoint of the coordinator, e.g. `tcp/10.0.0.1:7447` or `tls/coord01:7447`
+    /// (repeatable; replaces the endpoints of the configuration file).
     #[arg(long)]
     connect: Vec<String>,
+    /// Zenoh configuration file, e.g. the `worker.json5` of `hugs secrets init` [default: the file
+    /// `ZENOH_CONFIG` names, else plain TCP].
+    #[arg(long, value_name = "FILE")]
+    zenoh_config: Option<PathBuf>,
     /// Run id.
     #[arg(long, default_value = "hugs")]
     run_id: String,
@@ -96,13 +101,10 @@ fn main() -> anyhow::Result<()> {
                 .with_context(|| format!("stage {} {index} of worker {worker_id}", kind.name()))
         }
         None => {
-            anyhow::ensure!(
-                !cli.connect.is_empty(),
-                "--connect <endpoint> is required, e.g. --connect tcp/10.0.0.1:7447"
-            );
             let cores = std::thread::available_parallelism().map(|n| n.get() as u32).unwrap_or(1);
             run_worker(WorkerConfig {
                 connect: cli.connect,
+                zenoh_config: cli.zenoh_config,
                 run_id: cli.run_id,
                 worker_id: cli.worker_id.unwrap_or_else(|| format!("{}-{}", host_name(), std::process::id())),
                 optimizers: cli.optimizers.unwrap_or(cores),

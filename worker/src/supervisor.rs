@@ -8,10 +8,12 @@ use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
-use hugs_control::{ClientError, ControlClient, now_ms, worker_token, zenoh_config};
+use hugs_control::{
+    ClientError, ControlClient, TlsCheck, check_worker_tls, load_config, now_ms, worker_token,
+};
 use hugs_dataset::sha256_file;
 use hugs_schemas::{
-    ClaimReply, CommitReply, CommitRequest, HeartbeatReply, Job, JobDone, JobTicket, ReleaseReply,
+    ClaimReply, CommitReply, CommitRequest, HeartbeatReply, Job, JobDone, JobTicket, LeaseId, ReleaseReply,
     ReleaseRequest, RunInfo, StageReady, TicketKind,
 };
 use iceoryx2::node::NodeView;
@@ -24,11 +26,14 @@ use crate::stages::StageKind;
 /// Settings of one worker.
 #[derive(Clone, Debug)]
 pub struct WorkerConfig {
-    /// Zenoh endpoints of the coordinator (or a router), e.g. `tcp/10.0.0.1:7447`.
+    /// Zenoh endpoints of the coordinator (or a router), e.g. `tcp/10.0.0.1:7447`; they replace
+    /// those of the configuration file.
     pub connect: Vec<String>,
+    /// Zenoh configuration file (None: `ZENOH_CONFIG`, else plain TCP to `connect`).
+    pub zenoh_config: Option<PathBuf>,
     /// Run id.
     pub run_id: String,
-    /// Worker id (unique among the run's workers; letters, digits, `-`, `_`).
+    /// Worker id (unique among the run's workers; see `hugs_schemas::check_id`).
     pub worker_id: String,
     /// Optimizer stage processes.
     pub optimizers: u32,
@@ -52,7 +57,7 @@ struct Stage {
 
 struct Held {
     job: Job,
-    lease_id: u64,
+    lease_id: LeaseId,
     deadline_ms: u64,
     lease_ms: u64,
     ticket: JobTicket,
@@ -74,7 +79,7 @@ fn release(
     client: &ControlClient,
     cfg: &WorkerConfig,
     job_id: &str,
-    lease_id: u64,
+    lease_id: LeaseId,
     charged: bool,
     reason: &str,
 ) {
@@ -125,6 +130,7 @@ fn fetch_info(client: &ControlClient, cfg: &WorkerConfig) -> anyhow::Result<RunI
             Err(ClientError::Reply { source: e, .. }) => {
                 bail!("the coordinator's run description is unreadable: {e}")
             }
+            Err(e @ ClientError::Refused { .. }) => bail!("{e}"),
             Err(e) => {
                 if cfg.give_up_after.is_some_and(|g| start.elapsed() > g) {
                     bail!("no coordinator of run {} answered: {e}", cfg.run_id);
@@ -136,18 +142,41 @@ fn fetch_info(client: &ControlClient, cfg: &WorkerConfig) -> anyhow::Result<RunI
     }
 }
 
+/// On TLS, checks the worker's credentials against the coordinator before joining (waiting, as
+/// [`fetch_info`] does, for a coordinator to listen): wrong ones fail here, saying which.
+fn wait_for_tls(config: &zenoh::Config, cfg: &WorkerConfig) -> anyhow::Result<()> {
+    let start = Instant::now();
+    loop {
+        match check_worker_tls(config)? {
+            TlsCheck::NotTls => return Ok(()),
+            TlsCheck::Accepted => {
+                tracing::info!("the coordinator accepted this worker's TLS certificate");
+                return Ok(());
+            }
+            TlsCheck::Unreachable(why) => {
+                if cfg.give_up_after.is_some_and(|g| start.elapsed() > g) {
+                    bail!("no coordinator of run {} listens: {why}", cfg.run_id);
+                }
+                tracing::info!("waiting for the coordinator of run {}: {why}", cfg.run_id);
+                std::thread::sleep(Duration::from_millis(500));
+            }
+        }
+    }
+}
+
 /// Runs a worker until the run is finished (or, in local mode, its parent is gone).
 pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
     anyhow::ensure!(cfg.optimizers >= 1, "--optimizers must be at least 1");
-    anyhow::ensure!(
-        !cfg.worker_id.is_empty()
-            && cfg.worker_id.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_'),
-        "worker id `{}` may hold only letters, digits, `-` and `_`",
-        cfg.worker_id
-    );
+    hugs_schemas::check_id("worker id", &cfg.worker_id).context("--worker-id")?;
+    hugs_control::check_run_id(&cfg.run_id).map_err(anyhow::Error::msg)?;
     let parent = std::os::unix::process::parent_id();
-    let session =
-        zenoh::open(zenoh_config(&[], &cfg.connect)?).wait().map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    let config = load_config(cfg.zenoh_config.as_deref(), &[], &cfg.connect)?;
+    anyhow::ensure!(
+        !hugs_control::endpoints(&config, "connect").is_empty(),
+        "no coordinator to connect to: give --connect <endpoint> (e.g. tcp/10.0.0.1:7447) or a --zenoh-config that names one"
+    );
+    wait_for_tls(&config, &cfg)?;
+    let session = zenoh::open(config).wait().map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
     let _token = session
         .liveliness()
         .declare_token(worker_token(&cfg.run_id, &cfg.worker_id))
@@ -477,39 +506,18 @@ fn ticket_for(ctx: &RunContext, job: &Job, seq: u64) -> anyhow::Result<JobTicket
     Ok(t)
 }
 
-/// Reads the shard back, computes its statistics and commits it.
+/// Commits the shard the sink wrote (the coordinator reads it, checks it against the job and
+/// computes its statistics).
 fn commit(client: &ControlClient, ctx: &RunContext, h: &Held, rows: u64) -> anyhow::Result<()> {
     let rel = RunContext::shard_rel_path(&h.job.job_id);
     let path = ctx.out_dir.join(&rel);
-    let (read, _) =
-        hugs_dataset::read_grasps(&path).with_context(|| format!("reading back {}", path.display()))?;
-    anyhow::ensure!(
-        read.len() as u64 == rows,
-        "{} holds {} rows, the sink wrote {rows}",
-        path.display(),
-        read.len()
-    );
-    let scale: std::collections::HashMap<&str, f64> = h
-        .job
-        .scene_ids
-        .iter()
-        .filter_map(|id| ctx.index.get(id).map(|&i| (id.as_str(), ctx.scenes[i as usize].half_diagonal)))
-        .collect();
-    let stats = hugs_dataset::job_stats(
-        &ctx.info.run_id,
-        Some(&h.job.job_id),
-        &read,
-        |s| scale.get(s).copied(),
-        |r| ctx.optim.thresholds.converged(r),
-    );
     let req = CommitRequest {
         worker_id: ctx.worker_id.clone(),
         job_id: h.job.job_id.clone(),
         lease_id: h.lease_id,
         shard_path: rel,
-        shard_sha256: sha256_file(&path)?,
+        shard_sha256: sha256_file(&path).with_context(|| format!("reading back {}", path.display()))?,
         rows,
-        stats,
     };
     for attempt in 0..3 {
         match client.commit(req.clone()) {

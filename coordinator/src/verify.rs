@@ -1,0 +1,202 @@
+//! What the coordinator checks before a commit reaches the ledger: the shard is a file inside the
+//! run directory with the bytes the commit names, and every row of it is one of the job's attempts,
+//! each exactly once. The job's statistics are computed here, from the rows just checked; a
+//! worker's word is never taken for them.
+//!
+//! Refusals name the shard by the relative path the commit gave, never by the host's path.
+
+use std::collections::{HashMap, HashSet};
+use std::io::Read as _;
+use std::os::fd::AsRawFd as _;
+use std::path::{Component, Path, PathBuf};
+
+use hugs_schemas::{CommitRequest, Job, Real};
+
+use crate::ledger::CommitRecord;
+
+/// Why a commit's shard is refused.
+#[derive(Debug, thiserror::Error)]
+pub enum ShardRefusal {
+    /// The commit names a job this run does not have.
+    #[error("no job `{0}` in this run")]
+    UnknownJob(String),
+    /// The path is absolute, or climbs out (`..`).
+    #[error("shard path `{0}` must be relative to the run directory, without `..`")]
+    Path(String),
+    /// The shard cannot be opened or read.
+    #[error("shard {shard}: {cause}")]
+    Missing {
+        /// The shard, as the commit names it.
+        shard: String,
+        /// The cause.
+        cause: String,
+    },
+    /// The shard resolves (through a link) outside the run directory.
+    #[error("shard {0} lies outside the run directory")]
+    Outside(String),
+    /// The shard's bytes are not the ones the commit names.
+    #[error("shard {shard} has sha256 {found}, the commit names {named}")]
+    Sha256 {
+        /// The shard.
+        shard: String,
+        /// Its sha256.
+        found: String,
+        /// The commit's.
+        named: String,
+    },
+    /// The shard is not a readable grasp file of this schema.
+    #[error("shard {shard}: {cause}")]
+    Unreadable {
+        /// The shard.
+        shard: String,
+        /// What is wrong with it.
+        cause: String,
+    },
+    /// The shard holds another number of rows than the commit names or the job's budget gives.
+    #[error(
+        "shard {shard} holds {found} rows; the commit names {named} and job {job} has {expected} attempts"
+    )]
+    Rows {
+        /// The shard.
+        shard: String,
+        /// Its rows.
+        found: u64,
+        /// The commit's.
+        named: u64,
+        /// The job.
+        job: String,
+        /// The job's attempts: scenes × budget per scene.
+        expected: u64,
+    },
+    /// A row of the shard is not one of the job's attempts.
+    #[error("shard {shard}, row {row}: {problem}")]
+    Row {
+        /// The shard.
+        shard: String,
+        /// The row's index in the shard.
+        row: usize,
+        /// What is wrong with it.
+        problem: String,
+    },
+}
+
+/// At most 64 characters of a value read from a shard, for a refusal.
+fn short(s: &str) -> String {
+    if s.chars().count() <= 64 {
+        s.to_string()
+    } else {
+        format!("{}…", s.chars().take(64).collect::<String>())
+    }
+}
+
+/// The run's jobs and what their statistics need, shared by the threads that check commits.
+#[derive(Debug)]
+pub struct ShardCheck {
+    out_dir: PathBuf,
+    /// `out_dir` with every link resolved: a shard must resolve inside it.
+    root: PathBuf,
+    jobs: HashMap<String, Job>,
+    /// Half-diagonal of each scene of the run (its scale bin).
+    scale: HashMap<String, Real>,
+    thresholds: hugs_optim::Thresholds,
+}
+
+impl ShardCheck {
+    /// A check of commits to the run in `out_dir` (which must exist) with these jobs, the
+    /// half-diagonals of their scenes and the optimizer thresholds that call a row converged
+    /// (those the workers run with).
+    pub fn new(
+        out_dir: &Path,
+        jobs: &[Job],
+        scale: HashMap<String, Real>,
+        thresholds: hugs_optim::Thresholds,
+    ) -> std::io::Result<Self> {
+        Ok(Self {
+            out_dir: out_dir.to_owned(),
+            root: std::fs::canonicalize(out_dir)?,
+            jobs: jobs.iter().map(|j| (j.job_id.clone(), j.clone())).collect(),
+            scale,
+            thresholds,
+        })
+    }
+
+    /// Checks a commit's shard against its job and returns what the ledger records: the shard,
+    /// its rows and the statistics computed from them. The shard must be a relative path
+    /// without `..` inside the run directory, hold the bytes of the named sha256, read as a grasp
+    /// file and hold each of the job's attempts (scene × attempt index) exactly once, all of this
+    /// run, this job and the committing worker.
+    pub fn verify(&self, req: &CommitRequest) -> Result<CommitRecord, ShardRefusal> {
+        let job = self.jobs.get(&req.job_id).ok_or_else(|| ShardRefusal::UnknownJob(req.job_id.clone()))?;
+        let shard = req.shard_path.clone();
+        let rel = Path::new(&req.shard_path);
+        if rel.is_absolute()
+            || !rel.components().any(|c| matches!(c, Component::Normal(_)))
+            || rel.components().any(|c| !matches!(c, Component::Normal(_) | Component::CurDir))
+        {
+            return Err(ShardRefusal::Path(shard));
+        }
+        let missing =
+            |e: std::io::Error| ShardRefusal::Missing { shard: shard.clone(), cause: e.to_string() };
+        // The file opened is the file checked and read: where it really lies is asked of the
+        // open descriptor, and its bytes are read once, for the sha256 and the rows alike.
+        let mut file = std::fs::File::open(self.out_dir.join(rel)).map_err(missing)?;
+        let real = std::fs::read_link(format!("/proc/self/fd/{}", file.as_raw_fd())).map_err(missing)?;
+        if !real.starts_with(&self.root) {
+            return Err(ShardRefusal::Outside(shard));
+        }
+        let mut bytes = Vec::new();
+        file.read_to_end(&mut bytes).map_err(missing)?;
+        let sha = hugs_dataset::sha256_bytes(&bytes);
+        if sha != req.shard_sha256 {
+            return Err(ShardRefusal::Sha256 { shard, found: sha, named: req.shard_sha256.clone() });
+        }
+        let rows = hugs_dataset::read_attempts(bytes, rel)
+            .map_err(|e| ShardRefusal::Unreadable { shard: shard.clone(), cause: e.cause() })?;
+        let budget = u64::from(job.budget_per_scene);
+        let expected = job.scene_ids.len() as u64 * budget;
+        if rows.len() as u64 != req.rows || req.rows != expected {
+            return Err(ShardRefusal::Rows {
+                shard,
+                found: rows.len() as u64,
+                named: req.rows,
+                job: job.job_id.clone(),
+                expected,
+            });
+        }
+        let scenes: HashSet<&str> = job.scene_ids.iter().map(String::as_str).collect();
+        let mut seen = HashSet::with_capacity(rows.len());
+        for (i, r) in rows.iter().enumerate() {
+            let problem = if r.run_id != job.run_id {
+                format!("belongs to run `{}`, not `{}`", short(&r.run_id), job.run_id)
+            } else if r.job_id != job.job_id {
+                format!("belongs to job `{}`, not `{}`", short(&r.job_id), job.job_id)
+            } else if r.worker_id != req.worker_id {
+                format!("was made by worker `{}`, not `{}`", short(&r.worker_id), req.worker_id)
+            } else if !scenes.contains(r.scene_id.as_str()) {
+                format!("is of scene `{}`, which is not in job {}", short(&r.scene_id), job.job_id)
+            } else if u64::from(r.attempt_index) >= budget {
+                format!("is attempt {} of a job with {budget} attempts per scene", r.attempt_index)
+            } else if !job.modes.contains(&r.mode) {
+                format!("is of mode {}, which run `{}` does not synthesize", r.mode.name(), job.run_id)
+            } else if !seen.insert((r.scene_id.as_str(), r.attempt_index)) {
+                format!("repeats attempt {} of scene `{}`", r.attempt_index, r.scene_id)
+            } else {
+                continue;
+            };
+            return Err(ShardRefusal::Row { shard, row: i, problem });
+        }
+        let stats = hugs_dataset::job_stats(
+            &job.run_id,
+            Some(&job.job_id),
+            &rows,
+            |s| self.scale.get(s).copied(),
+            |r| self.thresholds.met(r.fc_residual, r.max_penetration_m, r.max_contact_distance_m),
+        );
+        Ok(CommitRecord {
+            shard_path: req.shard_path.clone(),
+            shard_sha256: req.shard_sha256.clone(),
+            rows: req.rows,
+            stats,
+        })
+    }
+}
