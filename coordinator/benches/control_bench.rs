@@ -20,6 +20,11 @@ use hugs_schemas::{
 };
 use zenoh::Wait;
 
+// The allocator of the `hugs` binary, which runs the coordinator (for C libraries too: zstd's
+// per-column decompression contexts are allocated and freed on every commit check).
+#[global_allocator]
+static ALLOC: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn row(job: &str, scene: &str) -> GraspRow {
     let pose = HandPose {
         pregrasp_wrist: [0.0, 0.0, 0.1, 1.0, 0.0, 0.0, 0.0],
