@@ -265,6 +265,14 @@ fn a_worker_with_wrong_credentials_fails_at_start_up_saying_which() {
     let bundled = edited("bundled.json5", &other.join("ca.pem"), &both);
     let e = worker_error(&bundled);
     assert!(e.contains("refused this worker's certificate") && e.contains("other/worker.pem"), "{e}");
+    // Something that listens but speaks no TLS (as a coordinator without the configuration).
+    let silent = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
+    let port = silent.local_addr().expect("addr").port();
+    let text = std::fs::read_to_string(c.secrets.join("worker.json5")).expect("worker.json5");
+    let plain = c.dir.path().join("plain.json5");
+    std::fs::write(&plain, text.replace(&format!(":{}\"", c.port), &format!(":{port}\""))).expect("write");
+    let e = worker_error(&plain);
+    assert!(e.contains("TLS handshake") && e.contains(&format!("127.0.0.1:{port}")), "{e}");
 }
 
 #[test]

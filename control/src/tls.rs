@@ -114,6 +114,17 @@ pub enum TlsError {
         /// rustls's reason.
         message: String,
     },
+    /// What listens at the endpoint does not speak TLS (a coordinator without the TLS
+    /// configuration), or the handshake failed otherwise.
+    #[error(
+        "the TLS handshake with the coordinator at {endpoint} failed ({message}): is it started with the coordinator.json5 of `hugs secrets init`?"
+    )]
+    Handshake {
+        /// The endpoint.
+        endpoint: String,
+        /// rustls's reason.
+        message: String,
+    },
     /// The coordinator refused the worker's certificate.
     #[error(
         "the coordinator at {endpoint} refused this worker's certificate {cert} ({message}): it was not signed by the coordinator's CA; use the worker files of the coordinator's `hugs secrets init`"
@@ -209,6 +220,9 @@ pub fn check_worker_tls(config: &zenoh::Config) -> Result<TlsCheck, TlsError> {
             Err(Handshake::Refused(message)) => {
                 return Err(TlsError::Refused { endpoint: endpoint.clone(), cert: cert_path, message });
             }
+            Err(Handshake::Failed(message)) => {
+                return Err(TlsError::Handshake { endpoint: endpoint.clone(), message });
+            }
         }
     }
     Ok(TlsCheck::Unreachable(last))
@@ -218,6 +232,7 @@ enum Handshake {
     Unreachable(String),
     TheirCertificate(String),
     Refused(String),
+    Failed(String),
 }
 
 fn handshake(client: &Arc<rustls::ClientConfig>, endpoint: &str) -> Result<(), Handshake> {
@@ -240,11 +255,17 @@ fn handshake(client: &Arc<rustls::ClientConfig>, endpoint: &str) -> Result<(), H
     let classify = |e: std::io::Error| match rustls_reason(&e) {
         Some(rustls::Error::InvalidCertificate(c)) => Handshake::TheirCertificate(format!("{c:?}")),
         Some(rustls::Error::AlertReceived(a)) => Handshake::Refused(format!("TLS alert {a:?}")),
-        Some(other) => Handshake::Refused(other.to_string()),
+        Some(other) => Handshake::Failed(other.to_string()),
         None => Handshake::Unreachable(e.to_string()),
     };
     while conn.is_handshaking() {
-        conn.complete_io(&mut sock).map_err(classify)?;
+        conn.complete_io(&mut sock).map_err(|e| match e.kind() {
+            // Something listens there but answers no TLS.
+            std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut => {
+                Handshake::Failed("no TLS answer within 3 s".into())
+            }
+            _ => classify(e),
+        })?;
     }
     // Under TLS 1.3 the server judges the client's certificate after the client's last
     // handshake message: a refusal arrives as an alert on the first read. A coordinator that
