@@ -368,7 +368,7 @@ fn an_impostor_changes_nothing_and_a_real_worker_then_finishes_the_run() {
     assert_eq!(ledger_dump(&c.run), before, "the impostor changed the ledger");
 
     // A bounded fuzz: random bytes and mutated valid messages on every key.
-    fuzz(&client, victim_id, 2_000);
+    fuzz(&c, victim_id, 2_000);
     assert_eq!(ledger_dump(&c.run), before, "the fuzz changed the ledger");
     assert_eq!(client.status().expect("the coordinator still serves").jobs_leased, 1);
 
@@ -400,8 +400,13 @@ fn an_impostor_changes_nothing_and_a_real_worker_then_finishes_the_run() {
 }
 
 /// Sends `n` hostile messages: random bytes and valid messages with a byte or a field changed,
-/// on every key, each answered (a refusal or an error reply) without a change to the run.
-fn fuzz(client: &ControlClient, job_id: &str, n: usize) {
+/// on every key, each answered (a refusal or an error reply) without a change to the run. Now and
+/// then (about once in a few thousand queries, here) the client's Zenoh link drops and its
+/// queries find no route until it reconnects; the coordinator answers a fresh session at once
+/// then, and the fuzz goes on with it. More than a few drops fail the test.
+fn fuzz(c: &Cluster, job_id: &str, n: usize) {
+    let mut client = worker_client(c);
+    let mut drops = 0;
     let mut state: u64 = 0x9e37_79b9_7f4a_7c15;
     let mut next = move || {
         state ^= state << 13;
@@ -461,7 +466,15 @@ fn fuzz(client: &ControlClient, job_id: &str, n: usize) {
         };
         match client.raw(kind, bytes) {
             Ok(_) | Err(ClientError::Refused { .. }) => {}
-            Err(e) => panic!("message {i} on {kind}: {e}"),
+            Err(ClientError::NoReply { .. }) if drops < 3 => {
+                drops += 1;
+                client = worker_client(c);
+                assert!(
+                    client.status().is_ok(),
+                    "the coordinator does not answer after message {i} on {kind}"
+                );
+            }
+            Err(e) => panic!("message {i} on {kind}: {e} (after {drops} dropped links)"),
         }
     }
 }

@@ -16,19 +16,20 @@
 //! `hugs secrets init` writes, only peers with a certificate of the run's CA connect, and its
 //! access-control rules let the worker certificate only query these keys and hold a token.
 
-use std::sync::{Arc, mpsc};
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex, mpsc};
 use std::time::Duration;
 
 use hugs_control::{ZenohError, encode, key, now_ms, workers_prefix};
 use hugs_schemas::{
-    ClaimReply, ClaimRequest, CommitReply, CommitRequest, HeartbeatReply, HeartbeatRequest, ReleaseReply,
-    ReleaseRequest, RunInfo, StatusReply, check_id, decode_request,
+    ClaimReply, ClaimRequest, CommitReply, CommitRequest, HeartbeatReply, HeartbeatRequest, LeaseId,
+    ReleaseReply, ReleaseRequest, RunInfo, StatusReply, check_id, decode_request,
 };
 use zenoh::Wait;
 use zenoh::query::Query;
 use zenoh::sample::SampleKind;
 
-use crate::ledger::{Claim, CommitRecord, Committed, Ledger, LedgerError};
+use crate::ledger::{Claim, CommitRecord, CommitRefused, Committed, Ledger, LedgerError};
 pub use crate::verify::{ShardCheck, ShardRefusal};
 
 /// What stops the coordinator's server.
@@ -45,6 +46,11 @@ pub enum ServerError {
 fn zerr(e: impl std::fmt::Display) -> ServerError {
     ServerError::Zenoh(ZenohError::of(e))
 }
+
+/// The leases this server gave out, each with the worker it gave it to. A commit that quotes a
+/// lease it never gave that worker is refused before its shard is read (whether the lease is still
+/// held is the ledger's to say).
+type Issued = Arc<Mutex<HashMap<LeaseId, String>>>;
 
 /// Settings of the coordinator's server.
 #[derive(Clone, Debug)]
@@ -115,6 +121,8 @@ impl Server {
         // Zenoh's callback threads, in parallel; only checked commits reach the ledger thread.
         let tx_commit = tx.clone();
         let check = config.check.clone();
+        let issued: Issued = Arc::default();
+        let issued_here = issued.clone();
         let commit_key = key(&config.run_id, "commit");
         queryables.push(
             session
@@ -123,8 +131,23 @@ impl Server {
                     if !addressed(&query, &commit_key) {
                         return;
                     }
+                    let given = |req: &CommitRequest| {
+                        let given =
+                            issued_here.lock().is_ok_and(|m| m.get(&req.lease_id) == Some(&req.worker_id));
+                        if given {
+                            Ok(())
+                        } else {
+                            Err(CommitRefused::NotHeld {
+                                job: req.job_id.clone(),
+                                worker: req.worker_id.clone(),
+                                lease: req.lease_id,
+                            }
+                            .to_string())
+                        }
+                    };
                     let checked = decode_request::<CommitRequest>(&payload(&query), "commit")
                         .map_err(|e| e.to_string())
+                        .and_then(|req| given(&req).map(|()| req))
                         .and_then(|req| check.verify(&req).map(|rec| (req, rec)).map_err(|e| e.to_string()));
                     match checked {
                         Ok((req, record)) => {
@@ -188,7 +211,7 @@ impl Server {
             .map_err(zerr)?;
         let thread = std::thread::Builder::new()
             .name("hugs-coordinator".into())
-            .spawn(move || serve(ledger, &config, &rx))
+            .spawn(move || serve(ledger, &config, &rx, &issued))
             .map_err(|e| zerr(format!("cannot start the server thread: {e}")))?;
         Ok(Server { tx, thread: Some(thread), _queryables: queryables, _liveliness: liveliness })
     }
@@ -261,6 +284,7 @@ fn serve(
     mut ledger: Ledger,
     config: &ServerConfig,
     rx: &mpsc::Receiver<Event>,
+    issued: &Issued,
 ) -> Result<Ledger, ServerError> {
     let jobs = ledger.committed()?;
     let merged = hugs_dataset::aggregate(&config.run_id, jobs.iter().flat_map(|j| &j.record.stats));
@@ -299,7 +323,7 @@ fn serve(
                 other => handle(&mut ledger, config, &progress, other)?,
             }
         }
-        answer_claims(&mut ledger, config, claims)?;
+        answer_claims(&mut ledger, config, issued, claims)?;
         answer_commits(&mut ledger, &mut progress, commits)?;
         if stop {
             return Ok(ledger);
@@ -307,7 +331,12 @@ fn serve(
     }
 }
 
-fn answer_claims(ledger: &mut Ledger, config: &ServerConfig, claims: Vec<Query>) -> Result<(), ServerError> {
+fn answer_claims(
+    ledger: &mut Ledger,
+    config: &ServerConfig,
+    issued: &Issued,
+    claims: Vec<Query>,
+) -> Result<(), ServerError> {
     let mut valid = Vec::with_capacity(claims.len());
     for q in claims {
         match decode_request::<ClaimRequest>(&payload(&q), "claim") {
@@ -320,9 +349,12 @@ fn answer_claims(ledger: &mut Ledger, config: &ServerConfig, claims: Vec<Query>)
     }
     let workers: Vec<&str> = valid.iter().map(|(_, r)| r.worker_id.as_str()).collect();
     let answers = ledger.claim_many(&workers, now_ms(), config.lease_ms)?;
-    for ((q, _), claim) in valid.iter().zip(answers) {
+    for ((q, req), claim) in valid.iter().zip(answers) {
         let answer = match claim {
             Claim::Leased(l) => {
+                if let Ok(mut m) = issued.lock() {
+                    m.insert(l.lease_id, req.worker_id.clone());
+                }
                 ClaimReply::Job { job: l.job, lease_id: l.lease_id, deadline_unix_ms: l.deadline_ms }
             }
             Claim::NoneYet => ClaimReply::NoneYet,
