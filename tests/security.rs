@@ -5,9 +5,9 @@
 //!   coordinator's own certificate, which the access-control rules do not let query) no key
 //!   answers.
 //! - With the worker certificate but as an impostor, every forged request is refused with its
-//!   reason and leaves the ledger as it was, row for row; a bounded fuzz of random and mutated
-//!   messages does too, and the coordinator keeps serving; a real worker then finishes the run
-//!   with the dataset of an undisturbed run.
+//!   reason and leaves the ledger as it was, row for row; a real worker then finishes the run
+//!   with the dataset of an undisturbed run. A bounded fuzz of random and mutated messages (on
+//!   plain TCP) does not change the ledger either, and the coordinator keeps serving.
 //! - A worker with wrong credentials fails at start-up and says which file is wrong.
 
 use std::path::{Path, PathBuf};
@@ -300,6 +300,9 @@ fn an_impostor_changes_nothing_and_a_real_worker_then_finishes_the_run() {
     let guess = LeaseId([7; 16]);
     let catalog = hugs_dataset::read_catalog(&c.scenes).expect("catalog");
     let (victim_id, victim_scene) = (victim_job.job_id.as_str(), victim_job.scene_ids[0].as_str());
+    std::fs::create_dir_all(c.run.join("forged")).expect("forged/");
+    let made = Command::new("mkfifo").arg(c.run.join("forged/fifo")).status().expect("mkfifo runs");
+    assert!(made.success(), "mkfifo failed");
     let cases: Vec<(&str, CommitRequest, &str)> = vec![
         (
             "a job never leased",
@@ -320,6 +323,14 @@ fn an_impostor_changes_nothing_and_a_real_worker_then_finishes_the_run() {
             "twice the job's rows",
             forged(&c.run, victim_id, victim_scene, "victim", RUN, 2, victim_lease),
             "has 4 attempts",
+        ),
+        (
+            "a FIFO, which would block whoever opens it",
+            CommitRequest {
+                shard_path: "forged/fifo".into(),
+                ..forged(&c.run, victim_id, victim_scene, "victim", RUN, 1, victim_lease)
+            },
+            "not a regular file",
         ),
         (
             "a shard outside the run directory",
@@ -367,9 +378,6 @@ fn an_impostor_changes_nothing_and_a_real_worker_then_finishes_the_run() {
     }
     assert_eq!(ledger_dump(&c.run), before, "the impostor changed the ledger");
 
-    // A bounded fuzz: random bytes and mutated valid messages on every key.
-    fuzz(&c, victim_id, 2_000);
-    assert_eq!(ledger_dump(&c.run), before, "the fuzz changed the ledger");
     assert_eq!(client.status().expect("the coordinator still serves").jobs_leased, 1);
 
     // The victim gives its job back; a real worker finishes the run, over the forged shards.
@@ -399,14 +407,47 @@ fn an_impostor_changes_nothing_and_a_real_worker_then_finishes_the_run() {
     drop(c.dir);
 }
 
+/// A bounded fuzz, on plain TCP: zenoh-link-tls drives one rustls stream from its read and its
+/// write task at once (eclipse-zenoh/zenoh#2557), which under thousands of back-to-back queries
+/// now and then drops or crashes the client's link; what is fuzzed here is the coordinator's
+/// handling of messages, the same on every transport.
+#[test]
+fn a_bounded_fuzz_leaves_the_coordinator_serving_and_the_ledger_as_it_was() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let scenes = dir.path().join("scenes.parquet");
+    hugs(&[&["scenes", "build"], OBJECTS, &["--out"]].concat(), &[&scenes]);
+    let run = dir.path().join("run");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let child = Command::new(bin("hugs"))
+        .args(["coordinator", "--listen", &endpoint, "--scenes"])
+        .arg(&scenes)
+        .arg("--out")
+        .arg(&run)
+        .args(RUN_SETTINGS)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("coordinator starts");
+    let _coordinator = Proc(Some(child));
+    let client = session(zenoh_config(&[], std::slice::from_ref(&endpoint)).expect("config"));
+    let t0 = Instant::now();
+    while client.status().is_err() {
+        assert!(t0.elapsed() < Duration::from_secs(60), "the coordinator never answered");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let job_id = match client.claim("victim").expect("claim") {
+        ClaimReply::Job { job, .. } => job.job_id,
+        other => panic!("{other:?}"),
+    };
+    let before = ledger_dump(&run);
+    fuzz(&client, &job_id, 2_000);
+    assert_eq!(ledger_dump(&run), before, "the fuzz changed the ledger");
+    assert_eq!(client.status().expect("the coordinator still serves").jobs_leased, 1);
+}
+
 /// Sends `n` hostile messages: random bytes and valid messages with a byte or a field changed,
-/// on every key, each answered (a refusal or an error reply) without a change to the run. Now and
-/// then (about once in a few thousand queries, here) the client's Zenoh link drops and its
-/// queries find no route until it reconnects; the coordinator answers a fresh session at once
-/// then, and the fuzz goes on with it. More than a few drops fail the test.
-fn fuzz(c: &Cluster, job_id: &str, n: usize) {
-    let mut client = worker_client(c);
-    let mut drops = 0;
+/// on every key, each answered (a refusal or an error reply) without a change to the run.
+fn fuzz(client: &ControlClient, job_id: &str, n: usize) {
     let mut state: u64 = 0x9e37_79b9_7f4a_7c15;
     let mut next = move || {
         state ^= state << 13;
@@ -466,15 +507,7 @@ fn fuzz(c: &Cluster, job_id: &str, n: usize) {
         };
         match client.raw(kind, bytes) {
             Ok(_) | Err(ClientError::Refused { .. }) => {}
-            Err(ClientError::NoReply { .. }) if drops < 3 => {
-                drops += 1;
-                client = worker_client(c);
-                assert!(
-                    client.status().is_ok(),
-                    "the coordinator does not answer after message {i} on {kind}"
-                );
-            }
-            Err(e) => panic!("message {i} on {kind}: {e} (after {drops} dropped links)"),
+            Err(e) => panic!("message {i} on {kind}: {e}"),
         }
     }
 }

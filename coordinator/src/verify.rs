@@ -8,11 +8,18 @@
 use std::collections::{HashMap, HashSet};
 use std::io::Read as _;
 use std::os::fd::AsRawFd as _;
+use std::os::unix::fs::OpenOptionsExt as _;
 use std::path::{Component, Path, PathBuf};
 
 use hugs_schemas::{CommitRequest, Job, Real};
 
 use crate::ledger::CommitRecord;
+
+/// `O_NONBLOCK` of Linux (x86-64 and AArch64 alike).
+const O_NONBLOCK: i32 = 0o4000;
+
+/// The largest shard the check reads (a job's rows are a few KiB each).
+pub const MAX_SHARD_BYTES: u64 = 512 << 20;
 
 /// Why a commit's shard is refused.
 #[derive(Debug, thiserror::Error)]
@@ -139,10 +146,22 @@ impl ShardCheck {
             |e: std::io::Error| ShardRefusal::Missing { shard: shard.clone(), cause: e.to_string() };
         // The file opened is the file checked and read: where it really lies is asked of the
         // open descriptor, and its bytes are read once, for the sha256 and the rows alike.
-        let mut file = std::fs::File::open(self.out_dir.join(rel)).map_err(missing)?;
+        // Non-blocking: opening a FIFO someone put there must not stall the check.
+        let mut file = std::fs::OpenOptions::new()
+            .read(true)
+            .custom_flags(O_NONBLOCK)
+            .open(self.out_dir.join(rel))
+            .map_err(missing)?;
         let real = std::fs::read_link(format!("/proc/self/fd/{}", file.as_raw_fd())).map_err(missing)?;
         if !real.starts_with(&self.root) {
             return Err(ShardRefusal::Outside(shard));
+        }
+        let meta = file.metadata().map_err(missing)?;
+        if !meta.is_file() || meta.len() > MAX_SHARD_BYTES {
+            return Err(ShardRefusal::Missing {
+                shard,
+                cause: format!("not a regular file of at most {MAX_SHARD_BYTES} bytes"),
+            });
         }
         let mut bytes = Vec::new();
         file.read_to_end(&mut bytes).map_err(missing)?;
