@@ -87,20 +87,37 @@ fn start_cluster(dir: tempfile::TempDir, scenes: Option<PathBuf>) -> Cluster {
     let secrets_dir = dir.path().join("secrets");
     secrets(&secrets_dir, port);
     let run = dir.path().join("run");
+    let config = secrets_dir.join("coordinator.json5");
+    let coordinator = coordinator(&scenes, &run, &["--zenoh-config".as_ref(), config.as_os_str()]);
+    Cluster { dir, scenes, secrets: secrets_dir, run, port, coordinator }
+}
+
+/// `hugs coordinator` of the run's settings on `scenes` into `run`, with `transport` (its Zenoh
+/// configuration or endpoint flags).
+fn coordinator(scenes: &Path, run: &Path, transport: &[&std::ffi::OsStr]) -> Proc {
     let child = Command::new(bin("hugs"))
         .arg("coordinator")
-        .arg("--zenoh-config")
-        .arg(secrets_dir.join("coordinator.json5"))
+        .args(transport)
         .arg("--scenes")
-        .arg(&scenes)
+        .arg(scenes)
         .arg("--out")
-        .arg(&run)
+        .arg(run)
         .args(RUN_SETTINGS)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
         .expect("coordinator starts");
-    Cluster { dir, scenes, secrets: secrets_dir, run, port, coordinator: Proc(Some(child)) }
+    Proc(Some(child))
+}
+
+/// `client`, once the coordinator answers it.
+fn answered(client: ControlClient) -> ControlClient {
+    let t0 = Instant::now();
+    while client.status().is_err() {
+        assert!(t0.elapsed() < Duration::from_secs(60), "the coordinator never answered");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    client
 }
 
 fn session(config: zenoh::Config) -> ControlClient {
@@ -110,13 +127,7 @@ fn session(config: zenoh::Config) -> ControlClient {
 
 /// A client with the run's worker certificate, once the coordinator answers.
 fn worker_client(c: &Cluster) -> ControlClient {
-    let client = session(load_config(Some(&c.secrets.join("worker.json5")), &[], &[]).expect("config"));
-    let t0 = Instant::now();
-    while client.status().is_err() {
-        assert!(t0.elapsed() < Duration::from_secs(60), "the coordinator never answered a worker");
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    client
+    answered(session(load_config(Some(&c.secrets.join("worker.json5")), &[], &[]).expect("config")))
 }
 
 /// The ledger, row for row: every job's every column and the run's metadata.
@@ -418,23 +429,8 @@ fn a_bounded_fuzz_leaves_the_coordinator_serving_and_the_ledger_as_it_was() {
     hugs(&[&["scenes", "build"], OBJECTS, &["--out"]].concat(), &[&scenes]);
     let run = dir.path().join("run");
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let child = Command::new(bin("hugs"))
-        .args(["coordinator", "--listen", &endpoint, "--scenes"])
-        .arg(&scenes)
-        .arg("--out")
-        .arg(&run)
-        .args(RUN_SETTINGS)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("coordinator starts");
-    let _coordinator = Proc(Some(child));
-    let client = session(zenoh_config(&[], std::slice::from_ref(&endpoint)).expect("config"));
-    let t0 = Instant::now();
-    while client.status().is_err() {
-        assert!(t0.elapsed() < Duration::from_secs(60), "the coordinator never answered");
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    let _coordinator = coordinator(&scenes, &run, &["--listen".as_ref(), endpoint.as_ref()]);
+    let client = answered(session(zenoh_config(&[], std::slice::from_ref(&endpoint)).expect("config")));
     let job_id = match client.claim("victim").expect("claim") {
         ClaimReply::Job { job, .. } => job.job_id,
         other => panic!("{other:?}"),
