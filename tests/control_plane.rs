@@ -8,7 +8,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use hugs_control::{ControlClient, zenoh_config};
-use hugs_dataset::{GraspFileMeta, sha256_file, write_grasps};
+use hugs_dataset::{GraspFileMeta, RunDir, sha256_file, write_grasps};
 use hugs_e2e::bin;
 use hugs_schemas::{
     ClaimReply, CommitReply, CommitRequest, ContactMode, GraspRow, HandPose, HeartbeatReply, Job, LeaseId,
@@ -61,7 +61,7 @@ fn client(endpoint: &str) -> ControlClient {
     c
 }
 
-fn row(job: &Job, scene: &str, attempt: u32) -> GraspRow {
+fn row(job: &Job, scene: &str, attempt: u32, worker: &str) -> GraspRow {
     let pose = HandPose {
         pregrasp_wrist: [0.0, 0.0, 0.1, 1.0, 0.0, 0.0, 0.0],
         grasp_wrist: [0.0, 0.0, 0.09, 1.0, 0.0, 0.0, 0.0],
@@ -75,7 +75,7 @@ fn row(job: &Job, scene: &str, attempt: u32) -> GraspRow {
         ..GraspRow::new(
             &job.run_id,
             &job.job_id,
-            "w1",
+            worker,
             scene,
             attempt,
             1,
@@ -86,18 +86,24 @@ fn row(job: &Job, scene: &str, attempt: u32) -> GraspRow {
     }
 }
 
-/// Writes the job's shard (one row per budgeted attempt) and returns its commit.
+/// Writes the job's shard (one row per budgeted attempt) where worker `w1` stages it under
+/// `lease_id` and returns its commit.
 fn shard(run: &Path, job: &Job, lease_id: LeaseId) -> CommitRequest {
+    shard_by(run, job, lease_id, "w1")
+}
+
+/// As [`shard`], by `worker`.
+fn shard_by(run: &Path, job: &Job, lease_id: LeaseId, worker: &str) -> CommitRequest {
     let rows: Vec<GraspRow> = job
         .scene_ids
         .iter()
         .flat_map(|s| (0..job.budget_per_scene).map(move |a| (s, a)))
-        .map(|(s, a)| row(job, s, a))
+        .map(|(s, a)| row(job, s, a, worker))
         .collect();
-    let rel = format!("grasps/part-{}.parquet", job.job_id);
+    let rel = RunDir::staging_rel(&job.job_id, &lease_id);
     write_grasps(&run.join(&rel), &rows, &GraspFileMeta::default()).expect("shard written");
     CommitRequest {
-        worker_id: "w1".into(),
+        worker_id: worker.into(),
         job_id: job.job_id.clone(),
         lease_id,
         shard_path: rel.clone(),
@@ -173,6 +179,9 @@ fn the_coordinator_serves_checks_commits_refuses_garbage_and_resumes() {
     assert!(matches!(c.heartbeat("w1", l0).expect("heartbeat"), HeartbeatReply::Held { .. }));
     let commit = shard(&run, &j0, l0);
     assert_eq!(c.commit(commit.clone()).expect("commit"), CommitReply::Committed);
+    // The coordinator put the staged shard in place.
+    let placed = sha256_file(&run.join(RunDir::shard_rel(&j0.job_id))).expect("the shard is in place");
+    assert_eq!(placed, commit.shard_sha256);
     assert_eq!(c.commit(commit.clone()).expect("again"), CommitReply::Committed);
     assert_eq!(c.heartbeat("w1", l0).expect("heartbeat"), HeartbeatReply::Lost);
     // A committed job cannot be released.
@@ -248,11 +257,13 @@ fn the_coordinator_serves_checks_commits_refuses_garbage_and_resumes() {
     // SIGKILL the coordinator; the rerun resumes: job-000000 stays committed, leases come back.
     drop(coordinator);
     // Meanwhile job-000000's shard is damaged: the resumed coordinator must redo that job.
-    let damaged = run.join(&commit.shard_path);
+    let damaged = run.join(RunDir::shard_rel(&commit.job_id));
     let bytes = std::fs::read(&damaged).expect("read");
     std::fs::write(&damaged, &bytes[..bytes.len() / 2]).expect("truncate");
     let _coordinator = start(&scenes, &run, &endpoint);
     let c = client(&endpoint);
+    // A worker's token: the coordinator, once the run is finished, waits for it to leave.
+    let _token = c.session().liveliness().declare_token("hugs/e2e/workers/w1").wait().expect("token");
     let s = c.status().expect("status");
     assert_eq!((s.jobs_committed, s.jobs_leased, s.jobs_pending), (0, 0, 3), "{s:?}");
     // Finish the run.
@@ -266,4 +277,80 @@ fn the_coordinator_serves_checks_commits_refuses_garbage_and_resumes() {
     }
     assert_eq!(c.claim("w1").expect("claim"), ClaimReply::Finished);
     assert_eq!(c.status().expect("status").jobs_committed, 3);
+}
+
+#[test]
+fn a_late_commit_after_a_lost_lease_never_replaces_the_committed_shard_and_status_shows_it() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let scenes = catalog(dir.path());
+    let run: PathBuf = dir.path().join("run");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let _coordinator = start(&scenes, &run, &endpoint);
+    let w1 = client(&endpoint);
+    let _t1 = w1.session().liveliness().declare_token("hugs/e2e/workers/w1").wait().expect("token");
+    // w2 holds job-000000 and stages its shard; then its link goes (its session closes).
+    let (job, l2, late) = {
+        let w2 = client(&endpoint);
+        let _t2 = w2.session().liveliness().declare_token("hugs/e2e/workers/w2").wait().expect("token");
+        let (job, l2) = claim(&w2, "w2");
+        let late = shard_by(&run, &job, l2, "w2");
+        w2.session().close().wait().expect("close");
+        (job, l2, late)
+    };
+    let t0 = Instant::now();
+    while w1.status().expect("status").jobs_leased > 0 {
+        assert!(t0.elapsed() < Duration::from_secs(20), "w2's lease was never taken back");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    // Its link is back: the late commit is refused, nothing is put in place.
+    let back = client(&endpoint);
+    let refusal = |c: &ControlClient, req: CommitRequest| match c.commit(req).expect("reply") {
+        CommitReply::Refused { reason } => reason,
+        CommitReply::Committed => panic!("a commit under a lost lease was recorded"),
+    };
+    let reason = refusal(&back, late.clone());
+    assert!(reason.contains("not leased to worker `w2`"), "{reason}");
+    let placed = run.join(RunDir::shard_rel(&job.job_id));
+    assert!(!placed.exists(), "a refused commit's shard was put in place");
+    // w1 takes the job and commits it; w2's late commit again, and the shard stays w1's.
+    let (again, l1) = claim(&w1, "w1");
+    assert_eq!(again.job_id, job.job_id);
+    let good = shard(&run, &again, l1);
+    assert_eq!(w1.commit(good.clone()).expect("commit"), CommitReply::Committed);
+    let reason = refusal(&back, late.clone());
+    assert!(reason.contains("already committed") || reason.contains("not leased"), "{reason}");
+    assert_eq!(sha256_file(&placed).expect("in place"), good.shard_sha256);
+    assert_ne!(late.shard_sha256, good.shard_sha256, "the two workers' shards differ (worker_id)");
+    assert_ne!(l2, l1, "a new lease for the new holder");
+    // The status tells the workers apart and knows the run's size and rate.
+    let st = w1.status().expect("status");
+    assert_eq!((st.jobs_committed, st.jobs_total, st.attempts_budgeted), (1, 3, 18), "{st:?}");
+    let seen =
+        |id: &str| st.workers.iter().find(|w| w.worker_id == id).unwrap_or_else(|| panic!("{id}: {st:?}"));
+    assert!(seen("w1").alive && seen("w1").last_seen_unix_ms > 0, "{st:?}");
+    assert!(!seen("w2").alive && seen("w2").jobs_held == 0, "{st:?}");
+    assert!(st.eta_s().is_some() || st.rate_window_s < 1.0, "{st:?}");
+    // `hugs status` says the same, as text and as JSON.
+    let status = |extra: &[&str]| {
+        let out = Command::new(bin("hugs"))
+            .args(["status", "--connect", &endpoint, "--run-id", "e2e"])
+            .args(extra)
+            .output()
+            .expect("hugs status runs");
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    };
+    let text = status(&[]);
+    assert!(text.contains("3 total: 1 committed"), "{text}");
+    assert!(text.lines().any(|l| l.contains("w1") && l.contains("alive")), "{text}");
+    assert!(text.lines().any(|l| l.contains("w2") && l.contains("gone")), "{text}");
+    let json: hugs_schemas::StatusReply = serde_json::from_str(status(&["--json"]).trim()).expect("json");
+    assert_eq!(json.jobs_committed, 1);
+    // A run id nobody serves: a clear error, not a hang.
+    let out = Command::new(bin("hugs"))
+        .args(["status", "--connect", &endpoint, "--run-id", "nobody", "--timeout-s", "2"])
+        .output()
+        .expect("hugs status runs");
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no status from the coordinator of run nobody"));
 }

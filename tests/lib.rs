@@ -3,6 +3,7 @@
 //! Helpers shared by the tests: where the built binaries and the set-up's Python live.
 
 use std::path::PathBuf;
+use std::process::Child;
 
 /// A binary of this workspace, built by `cargo build --workspace --bins` (scripts/test.sh does).
 pub fn bin(name: &str) -> PathBuf {
@@ -54,4 +55,17 @@ else:
 pub fn assert_same_dataset(a: &std::path::Path, b: &std::path::Path, rows: usize) {
     let verdict = python_check(SAME_DATASET, &[a, b]);
     assert_eq!(verdict, format!("same {rows}"), "{} vs {}", a.display(), b.display());
+}
+
+/// A process a test started; killed (by its PID) and reaped when dropped, so a failing test leaves
+/// no server behind.
+pub struct Proc(pub Option<Child>);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.0.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
 }

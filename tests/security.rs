@@ -11,12 +11,12 @@
 //! - A worker with wrong credentials fails at start-up and says which file is wrong.
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use hugs_control::{ClientError, ControlClient, load_config, zenoh_config};
-use hugs_dataset::{GraspFileMeta, sha256_file, write_grasps};
-use hugs_e2e::bin;
+use hugs_dataset::{GraspFileMeta, RunDir, sha256_file, write_grasps};
+use hugs_e2e::{Proc, bin};
 use hugs_schemas::{
     ClaimReply, CommitReply, CommitRequest, ContactMode, Envelope, GraspRow, HeartbeatReply, LeaseId,
     PriorMethod, ReleaseReply, ReleaseRequest,
@@ -32,18 +32,6 @@ const BUDGET: u32 = 4;
 /// 4 attempts per scene (one per mode).
 const RUN_SETTINGS: &[&str] =
     &["--run-id", RUN, "--max-scenes", "3", "--budget", "4", "--job-size", "1", "--lease-s", "60"];
-
-/// A process of this test; killed by PID when dropped.
-struct Proc(Option<Child>);
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        if let Some(mut c) = self.0.take() {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-}
 
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").expect("bind").local_addr().expect("addr").port()
@@ -149,8 +137,8 @@ fn ledger_dump(run: &Path) -> String {
 }
 
 /// Writes a forged shard for job `job_id` of scene `scene` (`copies` rows per budgeted attempt,
-/// made by `worker` in run `run_id`) under `forged/` in the run directory (beside the dataset, so
-/// that the real worker's shards do not mix with it) and returns a commit of it.
+/// made by `worker` in run `run_id`) where the holder of `lease_id` stages it, and returns a
+/// commit of it.
 fn forged(
     run: &Path,
     job_id: &str,
@@ -175,8 +163,8 @@ fn forged(
             )
         })
         .collect();
-    let rel = format!("forged/{run_id}-{job_id}-{worker}-{copies}.parquet");
-    std::fs::create_dir_all(run.join("forged")).expect("forged/");
+    let rel = RunDir::staging_rel(job_id, &lease_id);
+    let _ = std::fs::remove_file(run.join(&rel));
     write_grasps(&run.join(&rel), &rows, &GraspFileMeta::default()).expect("shard written");
     CommitRequest {
         worker_id: worker.into(),
@@ -251,11 +239,13 @@ fn a_worker_with_wrong_credentials_fails_at_start_up_saying_which() {
     // Another run's credentials, for the same address.
     let other = c.dir.path().join("other");
     secrets(&other, c.port);
-    let edited = |name: &str, from: &Path, to: &Path| {
+    // The other run's worker.json5 trusting the CA file `ca` instead of its own (written beside
+    // it: the file names it holds are relative to its folder).
+    let edited = |name: &str, ca: &Path| {
         let text = std::fs::read_to_string(other.join("worker.json5")).expect("worker.json5");
-        let path = c.dir.path().join(name);
-        std::fs::write(&path, text.replace(&from.display().to_string(), &to.display().to_string()))
-            .expect("write");
+        let path = other.join(name);
+        let quoted = serde_json::to_string(&ca.display().to_string()).expect("json");
+        std::fs::write(&path, text.replace("\"ca.pem\"", &quoted)).expect("write");
         path
     };
     // The other run's CA does not know the coordinator.
@@ -265,7 +255,7 @@ fn a_worker_with_wrong_credentials_fails_at_start_up_saying_which() {
         "{e}"
     );
     // The run's CA, but the other run's certificate: the worker sees it before it connects.
-    let mixed = edited("mixed.json5", &other.join("ca.pem"), &c.secrets.join("ca.pem"));
+    let mixed = edited("mixed.json5", &c.secrets.join("ca.pem"));
     let e = worker_error(&mixed);
     assert!(e.contains("this worker's certificate") && e.contains("other/worker.pem"), "{e}");
     // Both CAs trusted, the other run's certificate: the coordinator refuses it.
@@ -273,14 +263,14 @@ fn a_worker_with_wrong_credentials_fails_at_start_up_saying_which() {
     let cas =
         [c.secrets.join("ca.pem"), other.join("ca.pem")].map(|p| std::fs::read_to_string(p).expect("ca"));
     std::fs::write(&both, cas.concat()).expect("bundle");
-    let bundled = edited("bundled.json5", &other.join("ca.pem"), &both);
+    let bundled = edited("bundled.json5", &both);
     let e = worker_error(&bundled);
     assert!(e.contains("refused this worker's certificate") && e.contains("other/worker.pem"), "{e}");
     // Something that listens but speaks no TLS (as a coordinator without the configuration).
     let silent = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
     let port = silent.local_addr().expect("addr").port();
     let text = std::fs::read_to_string(c.secrets.join("worker.json5")).expect("worker.json5");
-    let plain = c.dir.path().join("plain.json5");
+    let plain = c.secrets.join("plain.json5");
     std::fs::write(&plain, text.replace(&format!(":{}\"", c.port), &format!(":{port}\""))).expect("write");
     let e = worker_error(&plain);
     assert!(e.contains("TLS handshake") && e.contains(&format!("127.0.0.1:{port}")), "{e}");
@@ -311,49 +301,58 @@ fn an_impostor_changes_nothing_and_a_real_worker_then_finishes_the_run() {
     let guess = LeaseId([7; 16]);
     let catalog = hugs_dataset::read_catalog(&c.scenes).expect("catalog");
     let (victim_id, victim_scene) = (victim_job.job_id.as_str(), victim_job.scene_ids[0].as_str());
-    std::fs::create_dir_all(c.run.join("forged")).expect("forged/");
-    let made = Command::new("mkfifo").arg(c.run.join("forged/fifo")).status().expect("mkfifo runs");
-    assert!(made.success(), "mkfifo failed");
-    let cases: Vec<(&str, CommitRequest, &str)> = vec![
+    // Each forged shard is written just before its commit: those of the victim's lease share
+    // the one name that lease stages under.
+    let staged = c.run.join(RunDir::staging_rel(victim_id, &victim_lease));
+    let fifo = || {
+        let req = forged(&c.run, victim_id, victim_scene, "victim", RUN, 1, victim_lease);
+        std::fs::remove_file(&staged).expect("remove the staged shard");
+        let made = Command::new("mkfifo").arg(&staged).status().expect("mkfifo runs");
+        assert!(made.success(), "mkfifo failed");
+        req
+    };
+    type Forge<'a> = Box<dyn Fn() -> CommitRequest + 'a>;
+    let cases: Vec<(&str, Forge, &str)> = vec![
         (
             "a job never leased",
-            forged(&c.run, "job-000001", &catalog[1].scene_id, "mallory", RUN, 1, guess),
+            Box::new(|| forged(&c.run, "job-000001", &catalog[1].scene_id, "mallory", RUN, 1, guess)),
             "not leased to worker `mallory`",
         ),
         (
             "another worker's lease",
-            forged(&c.run, victim_id, victim_scene, "mallory", RUN, 1, victim_lease),
+            Box::new(|| forged(&c.run, victim_id, victim_scene, "mallory", RUN, 1, victim_lease)),
             "not leased to worker `mallory`",
         ),
         (
             "a shard of another run",
-            forged(&c.run, victim_id, victim_scene, "victim", "other-run", 1, victim_lease),
+            Box::new(|| forged(&c.run, victim_id, victim_scene, "victim", "other-run", 1, victim_lease)),
             "belongs to run `other-run`",
         ),
         (
             "twice the job's rows",
-            forged(&c.run, victim_id, victim_scene, "victim", RUN, 2, victim_lease),
+            Box::new(|| forged(&c.run, victim_id, victim_scene, "victim", RUN, 2, victim_lease)),
             "has 4 attempts",
         ),
-        (
-            "a FIFO, which would block whoever opens it",
-            CommitRequest {
-                shard_path: "forged/fifo".into(),
-                ..forged(&c.run, victim_id, victim_scene, "victim", RUN, 1, victim_lease)
-            },
-            "not a regular file",
-        ),
+        ("a FIFO, which would block whoever opens it", Box::new(fifo), "not a regular file"),
         (
             "a shard outside the run directory",
-            CommitRequest {
+            Box::new(|| CommitRequest {
                 shard_path: "../baseline/grasps/part-job-000000.parquet".into(),
                 ..forged(&c.run, victim_id, victim_scene, "victim", RUN, 1, victim_lease)
-            },
+            }),
             "without `..`",
         ),
+        (
+            "a file elsewhere in the run directory (the place of the committed shards)",
+            Box::new(|| CommitRequest {
+                shard_path: RunDir::shard_rel(victim_id),
+                ..forged(&c.run, victim_id, victim_scene, "victim", RUN, 1, victim_lease)
+            }),
+            "a commit under this lease names staging/",
+        ),
     ];
-    for (what, req, needle) in cases {
-        let reason = refused_commit(&client, req);
+    for (what, forge, needle) in cases {
+        let reason = refused_commit(&client, forge());
         assert!(reason.contains(needle), "{what}: {reason}");
         assert!(
             !reason.contains(&c.run.display().to_string()),
@@ -410,10 +409,25 @@ fn an_impostor_changes_nothing_and_a_real_worker_then_finishes_the_run() {
         .expect("worker starts");
     let out = worker.wait_with_output().expect("worker ends");
     assert!(out.status.success(), "the worker failed: {}", String::from_utf8_lossy(&out.stderr));
-    let status = client.status().expect("status");
-    assert_eq!((status.jobs_committed, status.jobs_total), (3, 3));
-    assert_eq!(status.stats.iter().map(|s| s.attempts).sum::<u64>(), 12, "statistics recount the rows");
-    drop(c.coordinator);
+    // The coordinator finishes the run on its own: statistics, report, staging cleared.
+    let mut coordinator = c.coordinator;
+    let t0 = Instant::now();
+    let status = loop {
+        if let Some(status) = coordinator.0.as_mut().and_then(|p| p.try_wait().expect("wait")) {
+            break status;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(90), "the coordinator did not finish the run");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert!(status.success(), "the coordinator failed: {status}");
+    let attempts = hugs_e2e::python_check(
+        "import sys, pyarrow.parquet as pq\n\
+         t = pq.read_table(sys.argv[1] + '/stats/summary.parquet')\n\
+         print(sum(t.column('attempts').to_pylist()))",
+        &[&c.run],
+    );
+    assert_eq!(attempts, "12", "the statistics recount the rows");
+    assert!(c.run.join("report.md").is_file() && !c.run.join("staging").exists());
     hugs_e2e::assert_same_dataset(&baseline, &c.run, 12);
     drop(c.dir);
 }
@@ -459,7 +473,7 @@ fn fuzz(client: &ControlClient, job_id: &str, n: usize) {
                 worker_id: "fuzz".into(),
                 job_id: job_id.into(),
                 lease_id: guess,
-                shard_path: format!("grasps/part-{job_id}.parquet"),
+                shard_path: RunDir::staging_rel(job_id, &guess),
                 shard_sha256: "0".repeat(64),
                 rows: 4,
             }),

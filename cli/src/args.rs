@@ -109,6 +109,7 @@ impl RunArgs {
             prior_model: self.prior_model.as_deref().map(absolute).transpose()?,
             optim_config,
             sim_config,
+            ledger: None,
         })
     }
 }

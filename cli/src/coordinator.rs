@@ -1,14 +1,17 @@
 //! `hugs coordinator`: shards a scene catalog into jobs, keeps them in the run's ledger and serves
-//! the control plane over Zenoh until stopped.
+//! the control plane over Zenoh until every job is committed or given up; then, once its workers
+//! have seen that the run is finished, writes the run's statistics and report and exits.
 
 use std::path::PathBuf;
+use std::time::{Duration, Instant};
 
 use clap::Args;
 use hugs_coordinator::control::Server;
 use hugs_coordinator::setup::prepare;
+use hugs_schemas::StatsRow;
 
 use crate::args::RunArgs;
-use crate::report::report_opened;
+use crate::report::{finish, report_given_up, report_opened};
 
 /// Arguments of `hugs coordinator`.
 #[derive(Args, Debug)]
@@ -27,11 +30,23 @@ pub struct CoordinatorArgs {
     /// file `ZENOH_CONFIG` names, else plain TCP on --listen].
     #[arg(long, value_name = "FILE")]
     pub zenoh_config: Option<PathBuf>,
+    /// The ledger [default: <out>/ledger.sqlite]: e.g. on a disk of the coordinator's own when the
+    /// run directory is on a network file system (SQLite's locking is not for those). The run
+    /// directory records where it is; a resume must give the same path.
+    #[arg(long, value_name = "FILE")]
+    pub ledger: Option<PathBuf>,
+    /// Once the run is finished, serve "finished" for at most this long while workers are still
+    /// connected, so that they exit on their own.
+    #[arg(long, default_value_t = 60)]
+    pub linger_s: u64,
+    /// Print a progress line this often (seconds; 0: never).
+    #[arg(long, default_value_t = 30)]
+    pub progress_s: u64,
     #[command(flatten)]
     pub run: RunArgs,
 }
 
-/// Runs `hugs coordinator` until the process is stopped.
+/// Runs `hugs coordinator` until the run is finished.
 pub fn run(args: CoordinatorArgs) -> anyhow::Result<()> {
     let config = hugs_control::load_config(args.zenoh_config.as_deref(), &args.listen, &[])?;
     let listen = hugs_control::endpoints(&config, "listen");
@@ -39,10 +54,18 @@ pub fn run(args: CoordinatorArgs) -> anyhow::Result<()> {
         !listen.is_empty(),
         "nothing to listen on: give --listen <endpoint> (e.g. tls/0.0.0.0:7447) or a --zenoh-config that names one"
     );
-    let settings = args.run.settings(&args.scenes, &args.out)?;
+    let mut settings = args.run.settings(&args.scenes, &args.out)?;
+    settings.ledger = args.ledger.clone();
     let mut prepared = prepare(&settings)?;
     prepared.ledger.set_max_leases(args.run.max_leases);
     report_opened(&prepared, &settings.run_id, settings.job_size);
+    if prepared.ledger.counts()?.done() {
+        eprintln!("run {} is already finished; nothing to do", settings.run_id);
+        let jobs: Vec<StatsRow> =
+            prepared.ledger.committed()?.into_iter().flat_map(|j| j.record.stats).collect();
+        return finish(&args.out, &settings.run_id, &jobs);
+    }
+    hugs_dataset::RunDir::new(&args.out).set_finished(false)?;
     let secured = hugs_control::all_tls(&config);
     let (_session, server) = Server::listen(config, prepared, &settings, args.run.lease_s * 1000)?;
     eprintln!("coordinator of run {} listening on {}", settings.run_id, listen.join(", "));
@@ -52,6 +75,38 @@ pub fn run(args: CoordinatorArgs) -> anyhow::Result<()> {
             listen.join(", ")
         );
     }
-    server.join()?;
-    Ok(())
+    let started = Instant::now();
+    let mut last_line = Instant::now();
+    loop {
+        std::thread::sleep(Duration::from_millis(500));
+        if !server.is_running() {
+            // The server ended on its own: a ledger error, which join() names.
+            server.join()?;
+            anyhow::bail!("the coordinator's server stopped");
+        }
+        let st = server.status()?;
+        if st.finished() {
+            break;
+        }
+        if args.progress_s > 0 && last_line.elapsed() >= Duration::from_secs(args.progress_s) {
+            last_line = Instant::now();
+            eprintln!("run {}: {}", settings.run_id, crate::status::summary(&st));
+        }
+    }
+    // Workers learn that the run is finished from their next claim, and leave.
+    let linger = Instant::now() + Duration::from_secs(args.linger_s);
+    while Instant::now() < linger && server.status()?.workers.iter().any(|w| w.alive) {
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let ledger = server.stop()?;
+    report_given_up(&ledger);
+    let jobs: Vec<StatsRow> = ledger.committed()?.into_iter().flat_map(|j| j.record.stats).collect();
+    let attempts: u64 = jobs.iter().map(|s| s.attempts).sum();
+    eprintln!(
+        "run {} finished: {} jobs, {attempts} attempts in {:.1} s",
+        settings.run_id,
+        ledger.counts()?.total(),
+        started.elapsed().as_secs_f64()
+    );
+    finish(&args.out, &settings.run_id, &jobs)
 }

@@ -18,6 +18,7 @@ mod run;
 mod scenes;
 mod secrets;
 mod sim;
+mod status;
 
 // The learned prior's tensors are large and short-lived: glibc returns them to the system on
 // every free, and the page faults and TLB shootdowns cost more than the arithmetic (prior_bench:
@@ -48,8 +49,12 @@ enum Command {
     /// Run the factory on this machine: the coordinator and N workers (local mode). Running it
     /// again on the same --out resumes.
     Run(run::LocalRunArgs),
-    /// Serve a run's jobs to workers over Zenoh (the factory's coordinator).
+    /// Serve a run's jobs to workers over Zenoh (the factory's coordinator) until the run is
+    /// finished, then write its statistics and report.
     Coordinator(coordinator::CoordinatorArgs),
+    /// A run's progress, asked of its coordinator: jobs, attempts and validated grasps per mode,
+    /// rate, ETA and workers.
+    Status(status::StatusArgs),
     /// Priors: fit scale rules, train the learned prior, sample a prior for a scene, evaluate
     /// mode prediction on held-out objects.
     #[command(subcommand)]
@@ -85,6 +90,8 @@ fn main() -> ExitCode {
             tracing_subscriber::EnvFilter::new("info,zenoh=error,iceoryx2_bb_loggers=error")
         }))
         .with_writer(std::io::stderr)
+        // Colours only on a terminal: a Slurm or systemd log is a file.
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     // Before any thread touches MuJoCo: its messages go to the log, not to stdout.
     hugs_mujoco::route_log_to_tracing();
@@ -99,6 +106,7 @@ fn main() -> ExitCode {
         Command::Filter(args) => filter::run(args),
         Command::Coordinator(args) => coordinator::run(args),
         Command::Run(args) => run::run(args),
+        Command::Status(args) => status::run(args),
         Command::Prior(cmd) => prior::run(cmd),
         Command::Sim(SimCommand::Export(args)) => sim::export(args),
         Command::Secrets(cmd) => secrets::run(cmd),

@@ -1,7 +1,12 @@
-//! What `hugs coordinator` and `hugs run` say about a run they open.
+//! What `hugs coordinator` and `hugs run` say about a run they open and write when it is finished.
+
+use std::fmt::Write as _;
+use std::path::Path;
 
 use hugs_coordinator::ledger::{Ledger, Opened};
 use hugs_coordinator::setup::PreparedRun;
+use hugs_dataset::{RunDir, aggregate, write_stats};
+use hugs_schemas::{ContactMode, StatsRow};
 
 /// Reports how a run was opened.
 pub fn report_opened(run: &PreparedRun, run_id: &str, job_size: usize) {
@@ -41,4 +46,89 @@ pub fn report_given_up(ledger: &Ledger) {
         names.join(", "),
         if given_up.len() > 10 { ", …" } else { "" }
     );
+}
+
+/// Writes `stats/jobs.parquet`, `stats/summary.parquet` and `report.md`, and prints the table.
+/// Staged shards left by workers that lost their leases are removed.
+pub fn finish(out: &Path, run_id: &str, jobs: &[StatsRow]) -> anyhow::Result<()> {
+    RunDir::new(out).clear_staging()?;
+    let summary = aggregate(run_id, jobs);
+    write_stats(&out.join("stats/jobs.parquet"), jobs)?;
+    write_stats(&out.join("stats/summary.parquet"), &summary)?;
+    let table = table(&summary);
+    std::fs::write(
+        out.join("report.md"),
+        format!(
+            "# Run {run_id}\n\nLift-test success per contact mode and half-diagonal (from `stats/summary.parquet`).\n\n```\n{table}```\n"
+        ),
+    )?;
+    RunDir::new(out).set_finished(true)?;
+    print!("{table}");
+    println!(
+        "grasps: {}/grasps/part-*.parquet, statistics: {0}/stats/, settings: {0}/run.toml",
+        out.display()
+    );
+    Ok(())
+}
+
+/// The per-mode table: budget, attempts, converged, validated, success rate, and the success
+/// rate per scale bin.
+pub fn table(summary: &[StatsRow]) -> String {
+    let mut bins: Vec<i64> = summary.iter().map(|s| (s.scale_bin_m * 1000.0).round() as i64).collect();
+    bins.sort_unstable();
+    bins.dedup();
+    let mut s = String::new();
+    let _ = write!(
+        s,
+        "{:<14}{:>8}{:>10}{:>11}{:>11}{:>9}  success by half-diagonal (cm):",
+        "mode", "budget", "attempts", "converged", "validated", "success"
+    );
+    for b in &bins {
+        let _ = write!(s, "{:>6}", format!("{:.0}", *b as f64 / 10.0));
+    }
+    s.push('\n');
+    for mode in ContactMode::ALL {
+        let rows: Vec<&StatsRow> = summary.iter().filter(|r| r.mode == mode).collect();
+        if rows.is_empty() {
+            continue;
+        }
+        let sum = |f: fn(&StatsRow) -> u64| rows.iter().map(|r| f(r)).sum::<u64>();
+        let (att, val) = (sum(|r| r.attempts), sum(|r| r.validated));
+        let _ = write!(
+            s,
+            "{:<14}{:>8}{:>10}{:>11}{:>11}{:>8.1}%{:32}",
+            mode.name(),
+            sum(|r| r.budget),
+            att,
+            sum(|r| r.converged),
+            val,
+            100.0 * val as f64 / att.max(1) as f64,
+            ""
+        );
+        for b in &bins {
+            let cell: Vec<&&StatsRow> =
+                rows.iter().filter(|r| (r.scale_bin_m * 1000.0).round() as i64 == *b).collect();
+            let a: u64 = cell.iter().map(|r| r.attempts).sum();
+            let v: u64 = cell.iter().map(|r| r.validated).sum();
+            if a == 0 {
+                let _ = write!(s, "{:>6}", "-");
+            } else {
+                let _ = write!(s, "{:>5.0}%", 100.0 * v as f64 / a as f64);
+            }
+        }
+        s.push('\n');
+    }
+    let (att, val): (u64, u64) =
+        (summary.iter().map(|r| r.attempts).sum(), summary.iter().map(|r| r.validated).sum());
+    let _ = writeln!(
+        s,
+        "{:<14}{:>8}{:>10}{:>11}{:>11}{:>8.1}%",
+        "all",
+        summary.iter().map(|r| r.budget).sum::<u64>(),
+        att,
+        summary.iter().map(|r| r.converged).sum::<u64>(),
+        val,
+        100.0 * val as f64 / att.max(1) as f64
+    );
+    s
 }

@@ -3,25 +3,22 @@
 //! per-mode table, `<out>/stats/*.parquet` and `<out>/report.md`. Running it again on the same
 //! directory resumes; on a finished run it says so.
 
-use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use clap::Args;
-use hugs_control::ControlClient;
 use hugs_coordinator::setup::{RunSettings, prepare};
-use hugs_dataset::{aggregate, write_stats};
 use hugs_scene::{CatalogOptions, ObjectSource};
-use hugs_schemas::{ContactMode, StatsRow};
+use hugs_schemas::StatsRow;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
 use hugs_coordinator::control::Server;
 
 use crate::args::RunArgs;
-use crate::report::{report_given_up, report_opened};
+use crate::report::{finish, report_given_up, report_opened};
 
 /// Arguments of `hugs run`.
 #[derive(Args, Debug)]
@@ -176,12 +173,12 @@ pub fn run(args: LocalRunArgs) -> anyhow::Result<()> {
         return finish(&args.out, &settings.run_id, &jobs);
     }
 
+    hugs_dataset::RunDir::new(&args.out).set_finished(false)?;
     let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let scenes: usize = prepared.jobs.iter().map(|j| j.scene_ids.len()).sum();
     let config = hugs_control::zenoh_config(std::slice::from_ref(&endpoint), &[])?;
-    let (session, server) = Server::listen(config, prepared, &settings, args.run.lease_s * 1000)?;
-    let client = ControlClient::new(session.clone(), &settings.run_id, Duration::from_secs(5));
+    let (_session, server) = Server::listen(config, prepared, &settings, args.run.lease_s * 1000)?;
     let exe = worker_exe()?;
     let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
     let optimizers = args.optimizers.unwrap_or((cores / args.workers).max(1) as u32);
@@ -209,19 +206,19 @@ pub fn run(args: LocalRunArgs) -> anyhow::Result<()> {
     let mut restarts = 0;
     let st = loop {
         std::thread::sleep(Duration::from_millis(300));
-        if let Ok(st) = client.status() {
-            let attempts: u64 = st.stats.iter().map(|s| s.attempts).sum();
-            let validated: u64 = st.stats.iter().map(|s| s.validated).sum();
-            bar.set_position(attempts);
-            bar.set_message(format!(
-                "{validated} validated ({:.0} %), jobs {}/{}",
-                100.0 * validated as f64 / attempts.max(1) as f64,
-                st.jobs_committed,
-                st.jobs_total
-            ));
-            if st.jobs_committed + st.jobs_given_up == st.jobs_total {
-                break st;
-            }
+        let st = server.status()?;
+        let attempts: u64 = st.stats.iter().map(|s| s.attempts).sum();
+        let validated: u64 = st.stats.iter().map(|s| s.validated).sum();
+        bar.set_position(attempts);
+        bar.set_message(format!(
+            "{validated} validated ({:.0} %), jobs {}/{}, {} workers",
+            100.0 * validated as f64 / attempts.max(1) as f64,
+            st.jobs_committed,
+            st.jobs_total,
+            st.workers.iter().filter(|w| w.alive).count()
+        ));
+        if st.finished() {
+            break st;
         }
         // A worker that died is replaced; its jobs come back to the queue when its liveliness
         // token disappears.
@@ -262,86 +259,4 @@ pub fn run(args: LocalRunArgs) -> anyhow::Result<()> {
     );
     let jobs: Vec<StatsRow> = ledger.committed()?.into_iter().flat_map(|j| j.record.stats).collect();
     finish(&args.out, &settings.run_id, &jobs)
-}
-
-/// Writes `stats/jobs.parquet`, `stats/summary.parquet` and `report.md`, and prints the table.
-fn finish(out: &Path, run_id: &str, jobs: &[StatsRow]) -> anyhow::Result<()> {
-    let summary = aggregate(run_id, jobs);
-    write_stats(&out.join("stats/jobs.parquet"), jobs)?;
-    write_stats(&out.join("stats/summary.parquet"), &summary)?;
-    let table = table(&summary);
-    std::fs::write(
-        out.join("report.md"),
-        format!(
-            "# Run {run_id}\n\nLift-test success per contact mode and half-diagonal (from `stats/summary.parquet`).\n\n```\n{table}```\n"
-        ),
-    )?;
-    print!("{table}");
-    println!(
-        "grasps: {}/grasps/part-*.parquet, statistics: {0}/stats/, settings: {0}/run.toml",
-        out.display()
-    );
-    Ok(())
-}
-
-/// The per-mode table: budget, attempts, converged, validated, success rate, and the success
-/// rate per scale bin.
-pub fn table(summary: &[StatsRow]) -> String {
-    let mut bins: Vec<i64> = summary.iter().map(|s| (s.scale_bin_m * 1000.0).round() as i64).collect();
-    bins.sort_unstable();
-    bins.dedup();
-    let mut s = String::new();
-    let _ = write!(
-        s,
-        "{:<14}{:>8}{:>10}{:>11}{:>11}{:>9}  success by half-diagonal (cm):",
-        "mode", "budget", "attempts", "converged", "validated", "success"
-    );
-    for b in &bins {
-        let _ = write!(s, "{:>6}", format!("{:.0}", *b as f64 / 10.0));
-    }
-    s.push('\n');
-    for mode in ContactMode::ALL {
-        let rows: Vec<&StatsRow> = summary.iter().filter(|r| r.mode == mode).collect();
-        if rows.is_empty() {
-            continue;
-        }
-        let sum = |f: fn(&StatsRow) -> u64| rows.iter().map(|r| f(r)).sum::<u64>();
-        let (att, val) = (sum(|r| r.attempts), sum(|r| r.validated));
-        let _ = write!(
-            s,
-            "{:<14}{:>8}{:>10}{:>11}{:>11}{:>8.1}%{:32}",
-            mode.name(),
-            sum(|r| r.budget),
-            att,
-            sum(|r| r.converged),
-            val,
-            100.0 * val as f64 / att.max(1) as f64,
-            ""
-        );
-        for b in &bins {
-            let cell: Vec<&&StatsRow> =
-                rows.iter().filter(|r| (r.scale_bin_m * 1000.0).round() as i64 == *b).collect();
-            let a: u64 = cell.iter().map(|r| r.attempts).sum();
-            let v: u64 = cell.iter().map(|r| r.validated).sum();
-            if a == 0 {
-                let _ = write!(s, "{:>6}", "-");
-            } else {
-                let _ = write!(s, "{:>5.0}%", 100.0 * v as f64 / a as f64);
-            }
-        }
-        s.push('\n');
-    }
-    let (att, val): (u64, u64) =
-        (summary.iter().map(|r| r.attempts).sum(), summary.iter().map(|r| r.validated).sum());
-    let _ = writeln!(
-        s,
-        "{:<14}{:>8}{:>10}{:>11}{:>11}{:>8.1}%",
-        "all",
-        summary.iter().map(|r| r.budget).sum::<u64>(),
-        att,
-        summary.iter().map(|r| r.converged).sum::<u64>(),
-        val,
-        100.0 * val as f64 / att.max(1) as f64
-    );
-    s
 }

@@ -151,6 +151,7 @@ fn coordinator_config(dir: &Path, spec: &SecretsSpec) -> String {
         r#"// The coordinator of run `{run}`: mutual TLS with the run's CA, and access control that
 // lets the worker certificate (CN {WORKER_CN}) do only what a worker does. Written by
 // `hugs secrets init`; use it with `hugs coordinator --zenoh-config {coord}`.
+// hugs reads the file names below relative to this file's folder: mount the folder anywhere.
 {{
   mode: "peer",
   listen: {{ endpoints: ["tls/0.0.0.0:{port}"] }},
@@ -191,9 +192,9 @@ fn coordinator_config(dir: &Path, spec: &SecretsSpec) -> String {
 "#,
         coord = dir.join("coordinator.json5").display(),
         port = spec.port,
-        ca = quoted(&dir.join("ca.pem")),
-        cert = quoted(&dir.join("coordinator.pem")),
-        key = quoted(&dir.join("coordinator.key")),
+        ca = quoted(Path::new("ca.pem")),
+        cert = quoted(Path::new("coordinator.pem")),
+        key = quoted(Path::new("coordinator.key")),
     )
 }
 
@@ -204,6 +205,7 @@ fn worker_config(dir: &Path, spec: &SecretsSpec) -> String {
         r#"// A worker of run `{run}`: reaches the coordinator over mutual TLS with the run's CA.
 // Written by `hugs secrets init`; use it with `hugs-worker --zenoh-config {worker} --run-id {run}`
 // (and `--connect tls/<host>:{port}` to reach the coordinator by another of its names).
+// hugs reads the file names below relative to this file's folder: mount the folder anywhere.
 {{
   mode: "peer",
   connect: {{ endpoints: [{first}] }},
@@ -227,9 +229,9 @@ fn worker_config(dir: &Path, spec: &SecretsSpec) -> String {
         worker = dir.join("worker.json5").display(),
         port = spec.port,
         first = connect[0],
-        ca = quoted(&dir.join("ca.pem")),
-        cert = quoted(&dir.join("worker.pem")),
-        key = quoted(&dir.join("worker.key")),
+        ca = quoted(Path::new("ca.pem")),
+        cert = quoted(Path::new("worker.pem")),
+        key = quoted(Path::new("worker.key")),
     )
 }
 

@@ -32,6 +32,7 @@ pub fn load_config(
     };
     let mut c = zenoh::Config::from_file(&path)
         .map_err(|e| ZenohError { message: format!("configuration {}: {e}", path.display()) })?;
+    resolve_tls_files(&mut c, &path)?;
     let json = |v: &[String]| serde_json::to_string(v).expect("strings serialize");
     if !listen.is_empty() {
         c.insert_json5("listen/endpoints", &json(listen)).map_err(ZenohError::of)?;
@@ -40,6 +41,34 @@ pub fn load_config(
         c.insert_json5("connect/endpoints", &json(connect)).map_err(ZenohError::of)?;
     }
     Ok(c)
+}
+
+/// The TLS files a Zenoh configuration names.
+const TLS_FILE_KEYS: [&str; 5] = [
+    "root_ca_certificate",
+    "listen_certificate",
+    "listen_private_key",
+    "connect_certificate",
+    "connect_private_key",
+];
+
+/// Makes the TLS file names of the configuration read from `path` that are relative (as
+/// `hugs secrets init` writes them) relative to that file's folder, so that the folder of
+/// credentials works wherever it is mounted.
+fn resolve_tls_files(c: &mut zenoh::Config, path: &Path) -> Result<(), ZenohError> {
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let dir = std::path::absolute(dir).unwrap_or_else(|_| dir.to_owned());
+    for name in TLS_FILE_KEYS {
+        let key = format!("transport/link/tls/{name}");
+        let Ok(text) = c.get_json(&key) else { continue };
+        let Ok(Some(file)) = serde_json::from_str::<Option<String>>(&text) else { continue };
+        if Path::new(&file).is_relative() {
+            let joined = dir.join(&file).display().to_string();
+            c.insert_json5(&key, &serde_json::to_string(&joined).expect("a string serializes"))
+                .map_err(ZenohError::of)?;
+        }
+    }
+    Ok(())
 }
 
 /// The endpoints a configuration listens on (`listen`) or connects to (`connect`).
@@ -277,5 +306,35 @@ fn handshake(client: &Arc<rustls::ClientConfig>, endpoint: &str) -> Result<(), H
         Ok(_) => Ok(()),
         Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => Ok(()),
         Err(e) => Err(classify(e)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_folder_of_credentials_works_wherever_it_is_mounted() {
+        let root = tempfile::tempdir().expect("tempdir");
+        let first = root.path().join("made-here");
+        let spec =
+            crate::secrets::SecretsSpec { run_id: "r1".into(), hosts: vec!["127.0.0.1".into()], port: 7447 };
+        crate::secrets::init(&first, &spec).expect("init");
+        let mounted = root.path().join("mounted/elsewhere");
+        std::fs::create_dir_all(mounted.parent().expect("parent")).expect("mkdir");
+        std::fs::rename(&first, &mounted).expect("move");
+        for (file, keys) in [
+            ("worker.json5", ["root_ca_certificate", "connect_certificate", "connect_private_key"]),
+            ("coordinator.json5", ["root_ca_certificate", "listen_certificate", "listen_private_key"]),
+        ] {
+            let c = load_config(Some(&mounted.join(file)), &[], &[]).expect("loads");
+            for key in keys {
+                let v: String =
+                    serde_json::from_str(&c.get_json(&format!("transport/link/tls/{key}")).expect("set"))
+                        .expect("a string");
+                assert!(Path::new(&v).starts_with(&mounted), "{file} {key}: {v}");
+                assert!(Path::new(&v).is_file(), "{file} {key}: {v} missing");
+            }
+        }
     }
 }

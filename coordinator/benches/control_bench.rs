@@ -14,7 +14,7 @@ use hugs_control::secrets::{SecretsSpec, init};
 use hugs_control::{ControlClient, load_config, zenoh_config};
 use hugs_coordinator::control::{Server, ServerConfig, ShardCheck};
 use hugs_coordinator::ledger::Ledger;
-use hugs_dataset::{GraspFileMeta, sha256_file, write_grasps};
+use hugs_dataset::{GraspFileMeta, RunDir, sha256_file, write_grasps};
 use hugs_schemas::{
     ClaimReply, CommitReply, CommitRequest, ContactMode, GraspRow, HandPose, Job, PriorMethod, RunInfo,
 };
@@ -73,7 +73,7 @@ fn prepare(n_jobs: usize) -> Bench {
         .collect();
     let mut commits = std::collections::HashMap::new();
     for j in &jobs {
-        let rel = format!("grasps/part-{}.parquet", j.job_id);
+        let rel = format!("written/part-{}.parquet", j.job_id);
         write_grasps(&run.join(&rel), &[row(&j.job_id, &j.scene_ids[0])], &GraspFileMeta::default())
             .expect("shard");
         let sha = sha256_file(&run.join(&rel)).expect("sha");
@@ -107,13 +107,19 @@ fn info(b: &Bench) -> RunInfo {
     }
 }
 
+/// The commit of `job` under `lease_id`, its shard staged where that lease's holder writes it (a
+/// hard link to the shard written once per job: a worker's sink renames its file there).
 fn commit_of(b: &Bench, job: &Job, lease_id: hugs_schemas::LeaseId) -> CommitRequest {
     let (rel, sha) = &b.commits[&job.job_id];
+    let run = b.dir.path().join("run");
+    let staged = RunDir::staging_rel(&job.job_id, &lease_id);
+    std::fs::create_dir_all(run.join("staging")).expect("staging/");
+    std::fs::hard_link(run.join(rel), run.join(&staged)).expect("staged");
     CommitRequest {
         worker_id: "w".into(),
         job_id: job.job_id.clone(),
         lease_id,
-        shard_path: rel.clone(),
+        shard_path: staged,
         shard_sha256: sha.clone(),
         rows: 1,
     }

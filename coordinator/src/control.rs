@@ -23,7 +23,7 @@ use std::time::Duration;
 use hugs_control::{ZenohError, encode, key, now_ms, workers_prefix};
 use hugs_schemas::{
     ClaimReply, ClaimRequest, CommitReply, CommitRequest, HeartbeatReply, HeartbeatRequest, LeaseId,
-    ReleaseReply, ReleaseRequest, RunInfo, StatusReply, check_id, decode_request,
+    ReleaseReply, ReleaseRequest, RunInfo, StatusReply, WorkerStatus, check_id, decode_request,
 };
 use zenoh::Wait;
 use zenoh::query::Query;
@@ -73,6 +73,9 @@ enum Event {
     Heartbeat(Query),
     Release(Query),
     Status(Query),
+    /// The status reply, for this process (`Server::status`).
+    Snapshot(mpsc::Sender<StatusReply>),
+    WorkerJoined(String),
     WorkerGone(String),
     Stop,
 }
@@ -199,12 +202,15 @@ impl Server {
         let liveliness = session
             .liveliness()
             .declare_subscriber(format!("{prefix}*"))
+            .history(true)
             .callback(move |sample| {
-                if sample.kind() == SampleKind::Delete {
-                    let worker = sample.key_expr().as_str().trim_start_matches(&prefix);
-                    if check_id("worker_id", worker).is_ok() {
-                        let _ = tx_live.send(Event::WorkerGone(worker.to_string()));
-                    }
+                let worker = sample.key_expr().as_str().trim_start_matches(&prefix);
+                if check_id("worker_id", worker).is_ok() {
+                    let event = match sample.kind() {
+                        SampleKind::Delete => Event::WorkerGone(worker.to_string()),
+                        SampleKind::Put => Event::WorkerJoined(worker.to_string()),
+                    };
+                    let _ = tx_live.send(event);
                 }
             })
             .wait()
@@ -220,6 +226,19 @@ impl Server {
     /// what ended it.
     pub fn join(mut self) -> Result<(), ServerError> {
         self.wait().map(|_| ())
+    }
+
+    /// The run's progress, as the `status` key answers it.
+    pub fn status(&self) -> Result<StatusReply, ServerError> {
+        let (tx, rx) = mpsc::channel();
+        self.tx.send(Event::Snapshot(tx)).map_err(|_| zerr("the server thread has ended"))?;
+        rx.recv_timeout(Duration::from_secs(30)).map_err(|_| zerr("the server thread did not answer"))
+    }
+
+    /// Whether the server thread still runs (it ends on its own only on a ledger error; then
+    /// [`Server::join`] says what ended it).
+    pub fn is_running(&self) -> bool {
+        self.thread.as_ref().is_some_and(|t| !t.is_finished())
     }
 
     /// Stops the server and hands the ledger back (with every commit recorded so far).
@@ -280,6 +299,98 @@ impl Progress {
     }
 }
 
+impl Progress {
+    fn attempts(&self) -> u64 {
+        self.merged.iter().map(|s| s.attempts).sum()
+    }
+}
+
+/// The window over which the status reply's rate of attempts is measured.
+const RATE_WINDOW_MS: u64 = 5 * 60 * 1000;
+
+/// Workers remembered for the status reply; one gone, holding nothing and silent for this long
+/// is forgotten.
+const FORGET_WORKER_MS: u64 = 10 * 60 * 1000;
+
+/// At most this many workers are remembered (the oldest silent ones are forgotten first).
+const MAX_WORKERS_SEEN: usize = 4096;
+
+/// What the status reply tells beyond the ledger's counts: the workers this coordinator sees and
+/// when it last heard from each, and the recent rate of committed attempts.
+struct Watch {
+    since_ms: u64,
+    budgeted: u64,
+    workers: HashMap<String, Seen>,
+    /// (time, attempts committed by then): the first at or before the window's start.
+    samples: std::collections::VecDeque<(u64, u64)>,
+}
+
+#[derive(Default)]
+struct Seen {
+    alive: bool,
+    last_ms: u64,
+}
+
+impl Watch {
+    fn new(budgeted: u64, attempts: u64) -> Self {
+        let now = now_ms();
+        Watch { since_ms: now, budgeted, workers: HashMap::new(), samples: [(now, attempts)].into() }
+    }
+
+    fn worker(&mut self, id: &str) -> &mut Seen {
+        if !self.workers.contains_key(id) && self.workers.len() >= MAX_WORKERS_SEEN {
+            let oldest = self.workers.iter().filter(|(_, w)| !w.alive).min_by_key(|(_, w)| w.last_ms);
+            if let Some(k) = oldest.map(|(k, _)| k.clone()) {
+                self.workers.remove(&k);
+            }
+        }
+        self.workers.entry(id.to_string()).or_default()
+    }
+
+    fn heard(&mut self, id: &str) {
+        self.worker(id).last_ms = now_ms();
+    }
+
+    fn committed(&mut self, attempts: u64) {
+        let now = now_ms();
+        self.samples.push_back((now, attempts));
+        while self.samples.len() > 2 && self.samples[1].0 <= now.saturating_sub(RATE_WINDOW_MS) {
+            self.samples.pop_front();
+        }
+    }
+
+    /// Attempts per second since the oldest sample, and that window in seconds.
+    fn rate(&self, attempts: u64) -> (f64, f64) {
+        let now = now_ms();
+        let (t0, a0) = self.samples.front().copied().unwrap_or((now, attempts));
+        let window = now.saturating_sub(t0.max(now.saturating_sub(RATE_WINDOW_MS))) as f64 / 1000.0;
+        if window < 1.0 { (0.0, window) } else { (attempts.saturating_sub(a0) as f64 / window, window) }
+    }
+
+    fn workers(&mut self, holders: Vec<(String, u64)>) -> Vec<WorkerStatus> {
+        let now = now_ms();
+        let held: HashMap<String, u64> = holders.into_iter().collect();
+        for id in held.keys() {
+            self.worker(id);
+        }
+        self.workers.retain(|id, w| {
+            w.alive || held.contains_key(id) || now.saturating_sub(w.last_ms) < FORGET_WORKER_MS
+        });
+        let mut out: Vec<WorkerStatus> = self
+            .workers
+            .iter()
+            .map(|(id, w)| WorkerStatus {
+                worker_id: id.clone(),
+                alive: w.alive,
+                jobs_held: held.get(id).copied().unwrap_or(0),
+                last_seen_unix_ms: w.last_ms,
+            })
+            .collect();
+        out.sort_by(|a, b| a.worker_id.cmp(&b.worker_id));
+        out
+    }
+}
+
 fn serve(
     mut ledger: Ledger,
     config: &ServerConfig,
@@ -289,6 +400,7 @@ fn serve(
     let jobs = ledger.committed()?;
     let merged = hugs_dataset::aggregate(&config.run_id, jobs.iter().flat_map(|j| &j.record.stats));
     let mut progress = Progress { run_id: config.run_id.clone(), merged };
+    let mut watch = Watch::new(config.check.attempts_budgeted(), progress.attempts());
     let mut last_expiry = std::time::Instant::now();
     loop {
         // Expired leases go back at least every 250 ms, busy or not.
@@ -320,11 +432,14 @@ fn serve(
                 Event::Commit(q, req, record) => commits.push((q, req, record)),
                 Event::Claim(q) => claims.push(q),
                 Event::Stop => stop = true,
-                other => handle(&mut ledger, config, &progress, other)?,
+                other => handle(&mut ledger, config, &progress, &mut watch, other)?,
             }
         }
-        answer_claims(&mut ledger, config, issued, claims)?;
-        answer_commits(&mut ledger, &mut progress, commits)?;
+        answer_claims(&mut ledger, config, issued, &mut watch, claims)?;
+        if !commits.is_empty() {
+            answer_commits(&mut ledger, &config.check, &mut progress, &mut watch, commits)?;
+            watch.committed(progress.attempts());
+        }
         if stop {
             return Ok(ledger);
         }
@@ -335,13 +450,17 @@ fn answer_claims(
     ledger: &mut Ledger,
     config: &ServerConfig,
     issued: &Issued,
+    watch: &mut Watch,
     claims: Vec<Query>,
 ) -> Result<(), ServerError> {
     let mut valid = Vec::with_capacity(claims.len());
     for q in claims {
         match decode_request::<ClaimRequest>(&payload(&q), "claim") {
             Err(e) => reply(&q, encode(ClaimReply::Refused { reason: e.to_string() })),
-            Ok(req) => valid.push((q, req)),
+            Ok(req) => {
+                watch.heard(&req.worker_id);
+                valid.push((q, req));
+            }
         }
     }
     if valid.is_empty() {
@@ -367,11 +486,13 @@ fn answer_claims(
 
 fn answer_commits(
     ledger: &mut Ledger,
+    check: &ShardCheck,
     progress: &mut Progress,
+    watch: &mut Watch,
     commits: Vec<(Query, CommitRequest, CommitRecord)>,
 ) -> Result<(), ServerError> {
-    if commits.is_empty() {
-        return Ok(());
+    for (_, req, _) in &commits {
+        watch.heard(&req.worker_id);
     }
     let batch: Vec<_> = commits
         .iter()
@@ -381,10 +502,23 @@ fn answer_commits(
     for ((q, req, record), answer) in commits.iter().zip(answers) {
         let body = match answer {
             Ok(Committed::AlreadyRecorded) => CommitReply::Committed,
-            Ok(Committed::Recorded) => {
-                progress.add(&record.stats);
-                CommitReply::Committed
-            }
+            Ok(Committed::Recorded) => match check.promote(req, record) {
+                Ok(()) => {
+                    progress.add(&record.stats);
+                    CommitReply::Committed
+                }
+                Err(e) => {
+                    // Not in place, so not committed: the job goes back in the queue.
+                    tracing::error!(
+                        job = req.job_id,
+                        "cannot put the shard in place: {e}; the job is redone"
+                    );
+                    ledger.reopen(&req.job_id)?;
+                    CommitReply::Refused {
+                        reason: format!("the coordinator could not put the shard in place: {e}"),
+                    }
+                }
+            },
             Err(refused) => {
                 tracing::warn!(worker = req.worker_id, job = req.job_id, "commit refused: {refused}");
                 CommitReply::Refused { reason: refused.to_string() }
@@ -400,11 +534,17 @@ fn handle(
     ledger: &mut Ledger,
     config: &ServerConfig,
     progress: &Progress,
+    watch: &mut Watch,
     event: Event,
 ) -> Result<(), ServerError> {
     match event {
         Event::Stop | Event::Commit(..) | Event::Claim(..) => {}
+        Event::WorkerJoined(worker) => {
+            watch.worker(&worker).alive = true;
+            tracing::debug!(worker, "worker joined");
+        }
         Event::WorkerGone(worker) => {
+            watch.worker(&worker).alive = false;
             let n = ledger.release_worker(&worker)?;
             if n > 0 {
                 tracing::info!(
@@ -420,6 +560,7 @@ fn handle(
             let answer = match decode_request::<HeartbeatRequest>(&payload(&q), "heartbeat") {
                 Err(e) => HeartbeatReply::Refused { reason: e.to_string() },
                 Ok(req) => {
+                    watch.heard(&req.worker_id);
                     let now = now_ms();
                     if ledger.heartbeat(&req.worker_id, &req.lease_id, now, config.lease_ms)? {
                         HeartbeatReply::Held { deadline_unix_ms: now + config.lease_ms }
@@ -434,6 +575,7 @@ fn handle(
             let answer = match decode_request::<ReleaseRequest>(&payload(&q), "release") {
                 Err(e) => ReleaseReply::Refused { reason: e.to_string() },
                 Ok(req) => {
+                    watch.heard(&req.worker_id);
                     if ledger.release(&req.worker_id, &req.job_id, &req.lease_id, req.charged)? {
                         tracing::warn!(
                             worker = req.worker_id,
@@ -455,19 +597,37 @@ fn handle(
                 reply_err(&q, &e.to_string());
                 return Ok(());
             }
-            let c = ledger.counts()?;
-            let stats = progress.merged.clone();
-            let answer = StatusReply {
-                run_id: config.run_id.clone(),
-                jobs_total: c.total(),
-                jobs_pending: c.pending,
-                jobs_leased: c.leased,
-                jobs_committed: c.committed,
-                jobs_given_up: c.given_up,
-                stats,
-            };
-            reply(&q, encode(answer));
+            reply(&q, encode(status(ledger, config, progress, watch)?));
+        }
+        Event::Snapshot(tx) => {
+            let _ = tx.send(status(ledger, config, progress, watch)?);
         }
     }
     Ok(())
+}
+
+/// The run's progress: the ledger's counts, the committed statistics, the recent rate and the
+/// workers.
+fn status(
+    ledger: &Ledger,
+    config: &ServerConfig,
+    progress: &Progress,
+    watch: &mut Watch,
+) -> Result<StatusReply, ServerError> {
+    let c = ledger.counts()?;
+    let (attempts_per_s, rate_window_s) = watch.rate(progress.attempts());
+    Ok(StatusReply {
+        run_id: config.run_id.clone(),
+        jobs_total: c.total(),
+        jobs_pending: c.pending,
+        jobs_leased: c.leased,
+        jobs_committed: c.committed,
+        jobs_given_up: c.given_up,
+        stats: progress.merged.clone(),
+        attempts_budgeted: watch.budgeted,
+        attempts_per_s,
+        rate_window_s,
+        serving_since_unix_ms: watch.since_ms,
+        workers: watch.workers(ledger.holders()?),
+    })
 }

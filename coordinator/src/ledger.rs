@@ -606,6 +606,18 @@ impl Ledger {
         Ok(n == 1)
     }
 
+    /// The workers that hold leases, with how many jobs each holds.
+    pub fn holders(&self) -> Result<Vec<(String, u64)>> {
+        let mut q = self
+            .conn
+            .prepare_cached(
+                "SELECT worker, COUNT(*) FROM jobs WHERE state = 'leased' AND worker IS NOT NULL GROUP BY worker",
+            )
+            .map_err(self.err())?;
+        let rows = q.query_map([], |r| Ok((r.get(0)?, r.get(1)?))).map_err(self.err())?;
+        rows.collect::<rusqlite::Result<_>>().map_err(self.err())
+    }
+
     /// Job counts by state and the rows committed.
     pub fn counts(&self) -> Result<Counts> {
         let mut c = Counts::default();

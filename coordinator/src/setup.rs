@@ -47,6 +47,65 @@ pub struct RunSettings {
     pub optim_config: Option<String>,
     /// Lift-test settings (TOML text).
     pub sim_config: Option<String>,
+    /// The ledger, when not `<out>/ledger.sqlite` (e.g. on a disk of the coordinator's own while
+    /// the run directory is on a network file system).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ledger: Option<PathBuf>,
+}
+
+/// The file in a run directory that names its ledger when the ledger lives elsewhere.
+pub const LEDGER_LOCATION: &str = "ledger.location";
+
+/// The run's ledger: `s.ledger`, or `<out>/ledger.sqlite`. A run directory whose ledger lives
+/// elsewhere says where (`ledger.location`), so that a resume without the same `--ledger` is
+/// refused instead of starting the run again in a new ledger.
+fn ledger_path(s: &RunSettings) -> anyhow::Result<PathBuf> {
+    let default = s.out.join("ledger.sqlite");
+    let marker = s.out.join(LEDGER_LOCATION);
+    let recorded = match std::fs::read_to_string(&marker) {
+        Ok(text) => Some(PathBuf::from(text.trim())),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+        Err(e) => return Err(e).with_context(|| format!("reading {}", marker.display())),
+    };
+    match (&s.ledger, recorded) {
+        (None, None) => Ok(default),
+        (None, Some(at)) => bail!(
+            "the ledger of the run in {} is {} ({} says so): give --ledger {}",
+            s.out.display(),
+            at.display(),
+            marker.display(),
+            at.display()
+        ),
+        (Some(given), recorded) => {
+            let given =
+                std::path::absolute(given).with_context(|| format!("--ledger {}", given.display()))?;
+            if let Some(at) = recorded {
+                if at != given {
+                    bail!(
+                        "the ledger of the run in {} is {}, not {}: give --ledger {}",
+                        s.out.display(),
+                        at.display(),
+                        given.display(),
+                        at.display()
+                    );
+                }
+            } else if default.exists() {
+                bail!(
+                    "{} already holds this run's ledger: leave out --ledger, or move that file to {} first",
+                    s.out.display(),
+                    given.display()
+                );
+            } else {
+                std::fs::create_dir_all(&s.out).with_context(|| format!("creating {}", s.out.display()))?;
+                std::fs::write(&marker, format!("{}\n", given.display()))
+                    .with_context(|| format!("writing {}", marker.display()))?;
+            }
+            if let Some(dir) = given.parent() {
+                std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+            }
+            Ok(given)
+        }
+    }
 }
 
 /// A run ready to serve.
@@ -131,7 +190,7 @@ pub fn prepare(s: &RunSettings) -> anyhow::Result<PreparedRun> {
             run_seed: s.seed,
         })
         .collect();
-    let ledger_path = s.out.join("ledger.sqlite");
+    let ledger_path = ledger_path(s)?;
     let recorded = Ledger::recorded_settings(&ledger_path)?;
     let mut notes = Vec::new();
     let (optim_config, optim_for_workers) = resolve::<hugs_optim::OptimConfig>(

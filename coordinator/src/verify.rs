@@ -11,6 +11,7 @@ use std::os::fd::AsRawFd as _;
 use std::os::unix::fs::OpenOptionsExt as _;
 use std::path::{Component, Path, PathBuf};
 
+use hugs_dataset::RunDir;
 use hugs_schemas::{CommitRequest, Job, Real};
 
 use crate::ledger::CommitRecord;
@@ -30,6 +31,14 @@ pub enum ShardRefusal {
     /// The path is absolute, or climbs out (`..`).
     #[error("shard path `{0}` must be relative to the run directory, without `..`")]
     Path(String),
+    /// The shard is not where the lease's holder writes it.
+    #[error("shard {shard}: a commit under this lease names {staged}")]
+    NotStaged {
+        /// The shard, as the commit names it.
+        shard: String,
+        /// Where the lease's shard is written.
+        staged: String,
+    },
     /// The shard cannot be opened or read.
     #[error("shard {shard}: {cause}")]
     Missing {
@@ -127,9 +136,19 @@ impl ShardCheck {
         })
     }
 
-    /// Checks a commit's shard against its job and returns what the ledger records: the shard,
-    /// its rows and the statistics computed from them. The shard must be a relative path
-    /// without `..` inside the run directory, hold the bytes of the named sha256, read as a grasp
+    /// Attempts the run budgets: every job's scenes × its budget per scene.
+    pub fn attempts_budgeted(&self) -> u64 {
+        self.jobs.values().map(|j| j.scene_ids.len() as u64 * u64::from(j.budget_per_scene)).sum()
+    }
+
+    /// Puts a recorded commit's staged shard in place (see [`RunDir::promote`]).
+    pub fn promote(&self, req: &CommitRequest, record: &CommitRecord) -> std::io::Result<()> {
+        RunDir::new(&self.out_dir).promote(&req.shard_path, &record.shard_path)
+    }
+
+    /// Checks a commit's shard against its job and returns what the ledger records: the shard's
+    /// place under `grasps/`, its rows and the statistics computed from them. The shard must be
+    /// the lease's staged file (`staging/part-<job>.<lease>.parquet`) inside the run directory, hold the bytes of the named sha256, read as a grasp
     /// file and hold each of the job's attempts (scene × attempt index) exactly once, all of this
     /// run, this job and the committing worker.
     pub fn verify(&self, req: &CommitRequest) -> Result<CommitRecord, ShardRefusal> {
@@ -141,6 +160,11 @@ impl ShardCheck {
             || rel.components().any(|c| !matches!(c, Component::Normal(_) | Component::CurDir))
         {
             return Err(ShardRefusal::Path(shard));
+        }
+        let staged = RunDir::staging_rel(&job.job_id, &req.lease_id);
+        let named: PathBuf = rel.components().filter(|c| !matches!(c, Component::CurDir)).collect();
+        if named != Path::new(&staged) {
+            return Err(ShardRefusal::NotStaged { shard, staged });
         }
         let missing =
             |e: std::io::Error| ShardRefusal::Missing { shard: shard.clone(), cause: e.to_string() };
@@ -212,7 +236,7 @@ impl ShardCheck {
             |r| self.thresholds.met(r.fc_residual, r.max_penetration_m, r.max_contact_distance_m),
         );
         Ok(CommitRecord {
-            shard_path: req.shard_path.clone(),
+            shard_path: RunDir::shard_rel(&job.job_id),
             shard_sha256: req.shard_sha256.clone(),
             rows: req.rows,
             stats,

@@ -38,6 +38,7 @@ fn settings(dir: &Path, optim: Option<&str>, sim: Option<&str>) -> RunSettings {
         prior_model: None,
         optim_config: optim.map(str::to_string),
         sim_config: sim.map(str::to_string),
+        ledger: None,
     }
 }
 
@@ -247,4 +248,31 @@ fn an_out_of_range_back_off_of_given_wrists_is_refused_with_its_range() {
     let ok =
         prepare(&settings(dir.path(), Some("[init]\ngiven_backoff = 0.0"), None)).expect("0 turns it off");
     assert!(ok.info.optim_config.as_deref().is_some_and(|t| t.contains("given_backoff = 0.0")));
+}
+
+#[test]
+fn a_ledger_kept_elsewhere_is_named_by_the_run_directory_and_a_resume_without_it_is_refused() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let own = dir.path().join("coordinator-disk/r1.sqlite");
+    let s = RunSettings { ledger: Some(own.clone()), ..settings(dir.path(), None, None) };
+    let run = prepare(&s).expect("a fresh run with its ledger elsewhere");
+    drop(run);
+    assert!(own.is_file(), "the ledger is where --ledger says");
+    assert!(!s.out.join("ledger.sqlite").exists(), "no second ledger in the run directory");
+    // Without --ledger, or with another one, the run directory says where its ledger is.
+    let e = error(prepare(&RunSettings { ledger: None, ..s.clone() }));
+    assert!(e.contains("give --ledger") && e.contains("r1.sqlite"), "{e}");
+    let other = dir.path().join("other.sqlite");
+    let e = error(prepare(&RunSettings { ledger: Some(other.clone()), ..s.clone() }));
+    assert!(e.contains("not") && e.contains("other.sqlite"), "{e}");
+    assert!(!other.exists(), "a refused --ledger made a file");
+    // With the same one, the run resumes.
+    let again = prepare(&s).expect("resume");
+    assert!(matches!(again.opened, hugs_coordinator::ledger::Opened::Resumed { .. }), "{:?}", again.opened);
+    // A run directory that holds its own ledger refuses to have it moved by a flag.
+    let dir2 = tempfile::tempdir().expect("tempdir");
+    let plain = settings(dir2.path(), None, None);
+    drop(prepare(&plain).expect("fresh"));
+    let e = error(prepare(&RunSettings { ledger: Some(dir2.path().join("moved.sqlite")), ..plain }));
+    assert!(e.contains("already holds this run's ledger"), "{e}");
 }

@@ -1,7 +1,9 @@
 //! Scene catalogs (`scenes.parquet`): one row per (object, stable pose, half-diagonal), zstd,
-//! written under a temporary name and renamed into place.
+//! written under a temporary name and renamed into place. A mesh inside the catalog's folder is
+//! named relative to that folder, so a run directory can be mounted anywhere (or moved) and its
+//! catalog still finds its meshes; readers get absolute paths back.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use hugs_schemas::{SceneRow, scene_schema, scenes_from_batch, scenes_to_batch};
@@ -11,11 +13,28 @@ use crate::{FileError, ROW_GROUP};
 
 /// Writes a catalog's scenes as Parquet (zstd), atomically.
 pub fn write_catalog(scenes: &[SceneRow], path: &Path) -> Result<(), FileError> {
+    let dir = folder(path);
+    let _ = std::fs::create_dir_all(&dir);
+    let dir = std::fs::canonicalize(&dir).unwrap_or(dir);
+    let relative: Vec<SceneRow> =
+        scenes.iter().map(|s| SceneRow { mesh_path: relative_to(&dir, &s.mesh_path), ..s.clone() }).collect();
     crate::write_parquet(
         path,
         Arc::new(scene_schema()),
-        scenes.chunks(ROW_GROUP).map(|c| Ok(scenes_to_batch(c))),
+        relative.chunks(ROW_GROUP).map(|c| Ok(scenes_to_batch(c))),
     )
+}
+
+/// The folder of `path` as an absolute path.
+fn folder(path: &Path) -> PathBuf {
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    std::path::absolute(dir).unwrap_or_else(|_| dir.to_owned())
+}
+
+/// `mesh` relative to `dir` when the file lies inside it, else as it is.
+fn relative_to(dir: &Path, mesh: &str) -> String {
+    let Ok(abs) = std::fs::canonicalize(mesh) else { return mesh.to_string() };
+    abs.strip_prefix(dir).map(|rel| rel.display().to_string()).unwrap_or_else(|_| mesh.to_string())
 }
 
 /// Reads a catalog written by [`write_catalog`]: a readable Parquet file marked as a scene
@@ -33,10 +52,16 @@ pub fn read_catalog(path: &Path) -> Result<Vec<SceneRow>, FileError> {
     }
     hugs_schemas::check_file_version(md.get("hugs.schema_version")).map_err(|e| schema(e.to_string()))?;
     let reader = builder.build().map_err(|e| parquet(e.to_string()))?;
+    let dir = folder(path);
     let mut out = Vec::new();
     for batch in reader {
         let batch = batch.map_err(|e| parquet(e.to_string()))?;
-        out.extend(scenes_from_batch(&batch).map_err(|e| schema(e.to_string()))?);
+        out.extend(scenes_from_batch(&batch).map_err(|e| schema(e.to_string()))?.into_iter().map(|mut s| {
+            if Path::new(&s.mesh_path).is_relative() {
+                s.mesh_path = dir.join(&s.mesh_path).display().to_string();
+            }
+            s
+        }));
     }
     Ok(out)
 }

@@ -2,7 +2,8 @@
 //!
 //! A run directory holds `scenes.parquet` (the catalog, [`write_catalog`] / [`read_catalog`]),
 //! `grasps/part-<job>.parquet` (one shard per job, [`write_grasps`] / [`read_grasps`], checked
-//! cheaply with [`inspect_grasps`]) and `stats/{jobs,summary}.parquet` ([`write_stats`], from
+//! cheaply with [`inspect_grasps`]; a worker writes it under `staging/`, named by its lease, and
+//! the coordinator puts it in place once the commit is recorded: [`RunDir::promote`]) and `stats/{jobs,summary}.parquet` ([`write_stats`], from
 //! [`job_stats`] and [`aggregate`]). Every file is written under a hidden temporary name, fsynced
 //! and renamed into place, so a reader never sees half a file. [`RunDir`] names the paths of a
 //! run directory and lists its shards.
@@ -111,6 +112,75 @@ impl RunDir {
     /// `stats/`, the statistics' folder.
     pub fn stats_dir(&self) -> PathBuf {
         self.root.join("stats")
+    }
+
+    /// A job's shard, relative to the run directory: `grasps/part-<job>.parquet`.
+    pub fn shard_rel(job_id: &str) -> String {
+        format!("grasps/part-{job_id}.parquet")
+    }
+
+    /// `staging/`, where workers write shards before they commit them.
+    pub fn staging_dir(&self) -> PathBuf {
+        self.root.join("staging")
+    }
+
+    /// Where the holder of `lease` writes the job's shard, relative to the run directory:
+    /// `staging/part-<job>.<lease>.parquet`. Only the coordinator puts a shard under `grasps/`
+    /// ([`RunDir::promote`]), and only one whose commit the ledger recorded, so a worker that
+    /// lost its lease (its link cut, then back) can never replace a committed shard.
+    pub fn staging_rel(job_id: &str, lease: &hugs_schemas::LeaseId) -> String {
+        format!("staging/part-{job_id}.{lease}.parquet")
+    }
+
+    /// Puts the staged shard `staging_rel` in place as `shard_rel` (both relative to the run
+    /// directory), replacing what is there, atomically and durably: a hard link (a copy where the
+    /// file system has none) under a hidden temporary name, renamed into place, the folder
+    /// fsynced. The staged name stays until [`RunDir::clear_staging`], so a retried commit of the
+    /// same lease finds its file again.
+    pub fn promote(&self, staging_rel: &str, shard_rel: &str) -> std::io::Result<()> {
+        let (from, to) = (self.root.join(staging_rel), self.root.join(shard_rel));
+        if let Some(parent) = to.parent() {
+            std::fs::create_dir_all(parent)?;
+        }
+        let tmp = hugs_schemas::temporary_path(&to);
+        if std::fs::hard_link(&from, &tmp).is_err() {
+            std::fs::copy(&from, &tmp)?;
+            std::fs::File::open(&tmp)?.sync_all()?;
+        }
+        if let Err(e) = std::fs::rename(&tmp, &to) {
+            let _ = std::fs::remove_file(&tmp);
+            return Err(e);
+        }
+        sync_parent(&to)
+    }
+
+    /// `finished`: written when the run is finished (every job committed or given up, the
+    /// statistics written); a worker that cannot reach the coordinator any more reads it and
+    /// leaves.
+    pub fn finished_marker(&self) -> PathBuf {
+        self.root.join("finished")
+    }
+
+    /// Writes or removes [`RunDir::finished_marker`].
+    pub fn set_finished(&self, finished: bool) -> std::io::Result<()> {
+        let path = self.finished_marker();
+        if finished {
+            std::fs::write(&path, b"finished\n")
+        } else {
+            match std::fs::remove_file(&path) {
+                Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(e),
+                _ => Ok(()),
+            }
+        }
+    }
+
+    /// Removes `staging/` (at the end of a run: every commit is recorded, every late shard
+    /// refused).
+    pub fn clear_staging(&self) -> std::io::Result<()> {
+        match std::fs::remove_dir_all(self.staging_dir()) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(e),
+            _ => Ok(()),
+        }
     }
 
     /// The finished grasp shards (`grasps/*.parquet`; hidden temporaries are not listed),

@@ -57,3 +57,40 @@ fn a_catalog_of_another_schema_version_or_another_table_is_refused_by_name() {
     let ok = write_with("current.parquet", "hugs.schema_version", &hugs_schemas::SCHEMA_VERSION.to_string());
     assert_eq!(read_catalog(&ok).expect("current version"), cat.scenes);
 }
+
+#[test]
+fn a_catalog_names_its_meshes_relative_to_its_folder_and_moves_with_it() {
+    let root = tempfile::tempdir().expect("tempdir");
+    let run = root.path().join("run");
+    let cat =
+        build_catalog(&ObjectSource::Builtin(2), &CatalogOptions::new(run.join("objects"))).expect("catalog");
+    let path = run.join("scenes.parquet");
+    write_catalog(&cat.scenes, &path).expect("write");
+    // On disk: relative names.
+    let file = std::fs::File::open(&path).expect("open");
+    let batch = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
+        .expect("parquet")
+        .build()
+        .expect("reader")
+        .next()
+        .expect("a batch")
+        .expect("readable");
+    let stored = hugs_schemas::scenes_from_batch(&batch).expect("rows");
+    assert!(stored.iter().all(|s| s.mesh_path.starts_with("objects/")), "{:?}", stored[0].mesh_path);
+    // The folder moves (another mount path): the meshes are found where it is now.
+    let moved = root.path().join("elsewhere");
+    std::fs::rename(&run, &moved).expect("move");
+    let read = read_catalog(&moved.join("scenes.parquet")).expect("read");
+    assert_eq!(read.len(), cat.scenes.len());
+    for s in &read {
+        assert!(s.mesh_path.starts_with(&moved.display().to_string()), "{}", s.mesh_path);
+        assert!(std::path::Path::new(&s.mesh_path).is_file(), "{} missing", s.mesh_path);
+    }
+    // A mesh outside the folder keeps its absolute path.
+    let outside = hugs_schemas::SceneRow { mesh_path: "/nonexistent/box.obj".into(), ..read[0].clone() };
+    write_catalog(std::slice::from_ref(&outside), &moved.join("other.parquet")).expect("write");
+    assert_eq!(
+        read_catalog(&moved.join("other.parquet")).expect("read")[0].mesh_path,
+        "/nonexistent/box.obj"
+    );
+}

@@ -434,6 +434,46 @@ pub struct StatusReply {
     pub jobs_given_up: u64,
     /// Aggregated statistics per (hand, mode, scale bin).
     pub stats: Vec<StatsRow>,
+    /// Attempts the whole run budgets (every job's scenes × budget per scene).
+    pub attempts_budgeted: u64,
+    /// Attempts committed per second over the last [`StatusReply::rate_window_s`] seconds (0
+    /// before the second commit this coordinator saw).
+    pub attempts_per_s: f64,
+    /// The window of `attempts_per_s`, seconds (shorter while the coordinator is young).
+    pub rate_window_s: f64,
+    /// When this coordinator process started serving, Unix milliseconds.
+    pub serving_since_unix_ms: u64,
+    /// The workers whose liveliness token the coordinator sees, and any that hold a lease.
+    pub workers: Vec<WorkerStatus>,
+}
+
+impl StatusReply {
+    /// Whether every job is committed or given up.
+    pub fn finished(&self) -> bool {
+        self.jobs_committed + self.jobs_given_up >= self.jobs_total
+    }
+
+    /// Seconds until the budgeted attempts are done at the recent rate (None without a rate).
+    pub fn eta_s(&self) -> Option<f64> {
+        let done: u64 = self.stats.iter().map(|s| s.attempts).sum();
+        let left = self.attempts_budgeted.saturating_sub(done);
+        (self.attempts_per_s > 0.0).then(|| left as f64 / self.attempts_per_s)
+    }
+}
+
+/// One worker as the coordinator sees it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WorkerStatus {
+    /// Worker id.
+    pub worker_id: String,
+    /// Whether its liveliness token is present (its Zenoh session is up).
+    pub alive: bool,
+    /// Jobs it holds a lease on.
+    pub jobs_held: u64,
+    /// Its last claim, heartbeat or commit this coordinator answered, Unix milliseconds (0: none
+    /// since this coordinator started).
+    pub last_seen_unix_ms: u64,
 }
 
 #[cfg(test)]

@@ -15,7 +15,8 @@ mod stats;
 pub use control::{
     ClaimReply, ClaimRequest, CommitReply, CommitRequest, ControlError, Envelope, FieldError, HeartbeatReply,
     HeartbeatRequest, Job, LeaseId, MAX_ID_CHARS, MAX_MESSAGE_BYTES, MAX_PATH_BYTES, MAX_REASON_BYTES,
-    ReleaseReply, ReleaseRequest, Request, RunInfo, StatusReply, check_id, decode_envelope, decode_request,
+    ReleaseReply, ReleaseRequest, Request, RunInfo, StatusReply, WorkerStatus, check_id, decode_envelope,
+    decode_request,
 };
 pub use grasp::{FailureReason, GraspRow, GraspSchemaError, HandPose, grasp_schema};
 pub use mode::{ContactMode, PriorMethod};
@@ -30,12 +31,13 @@ pub use stats::{StatsRow, stats_schema, stats_to_batch};
 
 /// Version of every file layout and wire message defined here. Bump it on any incompatible change;
 /// peers with another version are refused with both versions named.
-pub const SCHEMA_VERSION: u32 = 4;
+pub const SCHEMA_VERSION: u32 = 5;
 
 /// Versions whose files (grasps, scene catalogs) this build reads: the file layouts did not
-/// change from v2 to v4 (v3 added the learned prior to the control plane's `RunInfo`; v4 made
-/// lease ids random and left the statistics out of commits).
-pub const READABLE_FILE_VERSIONS: [u32; 3] = [2, 3, 4];
+/// change from v2 to v5 (v3 added the learned prior to the control plane's `RunInfo`; v4 made
+/// lease ids random and left the statistics out of commits; v5 added the run's progress to the
+/// status reply and lets a catalog name its meshes relative to its own folder).
+pub const READABLE_FILE_VERSIONS: [u32; 4] = [2, 3, 4, 5];
 
 /// Checks the value of the `hugs.schema_version` key of a file's Arrow metadata, if it has one,
 /// against [`READABLE_FILE_VERSIONS`]; the error says both versions.

@@ -129,6 +129,8 @@ pub struct JobTicket {
     pub job_id_len: u32,
     /// Padding, zero.
     pub _pad: u32,
+    /// The lease the worker holds the job under (it names the shard the sink writes).
+    pub lease: [u8; 16],
     /// The coordinator's job id, UTF-8.
     pub job_id: [u8; MAX_JOB_ID],
     /// Catalog indices of the job's scenes.
@@ -148,6 +150,7 @@ impl JobTicket {
             prior_id: 0,
             job_id_len: 0,
             _pad: 0,
+            lease: [0; 16],
             job_id: [0; MAX_JOB_ID],
             scene_index: [0; MAX_SCENES_PER_JOB],
         }

@@ -96,6 +96,11 @@ impl RunContext {
         })
     }
 
+    /// The run directory as this host sees it.
+    pub fn run_dir(&self) -> hugs_dataset::RunDir {
+        hugs_dataset::RunDir::new(&self.out_dir)
+    }
+
     /// The learned prior's directory as this host sees it.
     pub fn prior_dir(&self) -> anyhow::Result<PathBuf> {
         let p = self.info.prior_model.as_deref().with_context(|| {
@@ -113,11 +118,6 @@ impl RunContext {
     /// The hands of a mode.
     pub fn hands(&self, mode: ContactMode) -> anyhow::Result<Hands<'_>> {
         self.hands.for_mode(mode).with_context(|| format!("mode {mode} needs a left hand"))
-    }
-
-    /// Where a job's shard goes, relative to the run directory.
-    pub fn shard_rel_path(job_id: &str) -> String {
-        format!("grasps/part-{job_id}.parquet")
     }
 
     /// The metadata of a shard holding `scenes`.

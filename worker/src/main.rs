@@ -91,6 +91,8 @@ fn main() -> anyhow::Result<()> {
             tracing_subscriber::EnvFilter::new("info,zenoh=error,iceoryx2_bb_loggers=error")
         }))
         .with_writer(std::io::stderr)
+        // Colours only on a terminal: a Slurm or systemd log is a file.
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     let cli = Cli::parse();
     match cli.stage {

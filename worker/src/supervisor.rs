@@ -69,6 +69,33 @@ struct Held {
     suspect: bool,
 }
 
+/// The worker's Zenoh session, its liveliness token and its client of the control plane.
+struct Link {
+    client: ControlClient,
+    _token: zenoh::liveliness::LivelinessToken,
+    opened: Instant,
+}
+
+impl Link {
+    fn open(config: &zenoh::Config, cfg: &WorkerConfig) -> anyhow::Result<Link> {
+        let session = zenoh::open(config.clone()).wait().map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+        let token = session
+            .liveliness()
+            .declare_token(worker_token(&cfg.run_id, &cfg.worker_id))
+            .wait()
+            .map_err(|e| anyhow::anyhow!("zenoh liveliness: {e}"))?;
+        let client = ControlClient::new(session, &cfg.run_id, Duration::from_secs(10));
+        Ok(Link { client, _token: token, opened: Instant::now() })
+    }
+}
+
+/// Silence from the coordinator after which the worker opens a new Zenoh session: three of its
+/// Zenoh leases (`transport/link/tx/lease`, 10 s by default).
+fn reopen_after(config: &zenoh::Config) -> Duration {
+    let lease_ms = config.get_json("transport/link/tx/lease").ok().and_then(|t| t.parse::<u64>().ok());
+    Duration::from_millis(3 * lease_ms.unwrap_or(10_000).max(1000))
+}
+
 /// A job in the stages alone while a stage crashed this many times is poison: the worker gives it
 /// back to the coordinator (charged to the job's lease limit) and goes on with other jobs.
 const MAX_SOLO_CRASHES: u32 = 3;
@@ -176,14 +203,9 @@ pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
         "no coordinator to connect to: give --connect <endpoint> (e.g. tcp/10.0.0.1:7447) or a --zenoh-config that names one"
     );
     wait_for_tls(&config, &cfg)?;
-    let session = zenoh::open(config).wait().map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
-    let _token = session
-        .liveliness()
-        .declare_token(worker_token(&cfg.run_id, &cfg.worker_id))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("zenoh liveliness: {e}"))?;
-    let client = ControlClient::new(session.clone(), &cfg.run_id, Duration::from_secs(10));
-    let info = fetch_info(&client, &cfg)?;
+    let mut link = Link::open(&config, &cfg)?;
+    let reopen_after = reopen_after(&config);
+    let info = fetch_info(&link.client, &cfg)?;
     // Check here what every stage will load, so that a bad setting fails once, with its reason.
     let ctx = RunContext::load(info.clone(), &cfg.worker_id, cfg.out.as_deref())?;
     let info_json = serde_json::to_string(&info)?;
@@ -278,7 +300,7 @@ pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
             // Not the jobs' fault as far as this worker can tell: give them back uncharged.
             for h in held.values() {
                 release(
-                    &client,
+                    &link.client,
                     &cfg,
                     &h.job.job_id,
                     h.lease_id,
@@ -319,7 +341,7 @@ pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
                             h.solo_crashes
                         );
                         tracing::error!(job = h.job.job_id, "poison job: {reason}; giving it back");
-                        release(&client, &cfg, &h.job.job_id, h.lease_id, true, &reason);
+                        release(&link.client, &cfg, &h.job.job_id, h.lease_id, true, &reason);
                         poisoned.insert(h.job.job_id.clone());
                     }
                 } else if let Some(h) = held.get_mut(&seq) {
@@ -343,7 +365,7 @@ pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
         {
             let fresh = next_seq;
             next_seq += 1;
-            h.ticket = ticket_for(&ctx, &h.job, fresh)?;
+            h.ticket = ticket_for(&ctx, &h.job, h.lease_id, fresh)?;
             h.dispatched = true;
             tickets.send(h.ticket)?;
             tracing::info!(job = h.job.job_id, "held-back job dispatched");
@@ -361,7 +383,7 @@ pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
                 );
                 continue;
             }
-            match commit(&client, &ctx, &h, d.rows) {
+            match commit(&link.client, &ctx, &h, d.rows) {
                 Ok(()) => {
                     last_contact = Instant::now();
                     // Progress: only stages that keep dying without any give up the worker.
@@ -375,7 +397,7 @@ pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
         let mut lost = Vec::new();
         for (seq, h) in held.iter_mut() {
             if h.deadline_ms.saturating_sub(now) < h.lease_ms / 3 * 2 {
-                match client.heartbeat(&cfg.worker_id, h.lease_id) {
+                match link.client.heartbeat(&cfg.worker_id, h.lease_id) {
                     Ok(HeartbeatReply::Held { deadline_unix_ms }) => {
                         h.deadline_ms = deadline_unix_ms;
                         last_contact = Instant::now();
@@ -399,11 +421,11 @@ pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
             && !held.values().any(|h| h.suspect)
             && Instant::now() >= next_claim
         {
-            match client.claim(&cfg.worker_id) {
+            match link.client.claim(&cfg.worker_id) {
                 Ok(ClaimReply::Job { job, lease_id, .. }) if poisoned.contains(&job.job_id) => {
                     last_contact = Instant::now();
                     let reason = "its stages crashed on this job on this worker before";
-                    release(&client, &cfg, &job.job_id, lease_id, true, reason);
+                    release(&link.client, &cfg, &job.job_id, lease_id, true, reason);
                     // Let another worker take it first.
                     next_claim = Instant::now() + Duration::from_secs(2);
                 }
@@ -411,7 +433,7 @@ pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
                     last_contact = Instant::now();
                     let seq = next_seq;
                     next_seq += 1;
-                    match ticket_for(&ctx, &job, seq) {
+                    match ticket_for(&ctx, &job, lease_id, seq) {
                         Ok(ticket) => {
                             tickets.send(ticket)?;
                             tracing::info!(job = job.job_id, scenes = job.scene_ids.len(), "claimed");
@@ -464,6 +486,24 @@ pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
         {
             break Err(anyhow::anyhow!("the coordinator has not answered for {:?}", g));
         }
+        // A Zenoh session can stay split from the coordinator after a network fault (one side's
+        // lease expired, the other's not, and the reconnection merged into the stale transport):
+        // after long silence a fresh session (a new transport) is opened.
+        if last_contact.elapsed() > reopen_after && ctx.run_dir().finished_marker().exists() {
+            // The coordinator finished the run and left while this worker could not reach it.
+            tracing::info!(worker = cfg.worker_id, "the run is finished (its run directory says so)");
+            break Ok(());
+        }
+        if last_contact.elapsed() > reopen_after && link.opened.elapsed() > reopen_after {
+            tracing::warn!(
+                "no answer from the coordinator for {} s: opening a new Zenoh session",
+                last_contact.elapsed().as_secs()
+            );
+            match Link::open(&config, &cfg) {
+                Ok(fresh) => link = fresh,
+                Err(e) => tracing::warn!("cannot open a new Zenoh session: {e:#}"),
+            }
+        }
         bell.wait(Duration::from_millis(100))?;
     };
     // Stop the stages: the prior and the sink read a shutdown ticket; the optimizers and the
@@ -483,7 +523,7 @@ pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
     result
 }
 
-fn ticket_for(ctx: &RunContext, job: &Job, seq: u64) -> anyhow::Result<JobTicket> {
+fn ticket_for(ctx: &RunContext, job: &Job, lease: LeaseId, seq: u64) -> anyhow::Result<JobTicket> {
     anyhow::ensure!(
         job.run_id == ctx.info.run_id,
         "job of run {} offered to run {}",
@@ -492,6 +532,7 @@ fn ticket_for(ctx: &RunContext, job: &Job, seq: u64) -> anyhow::Result<JobTicket
     );
     let mut t = JobTicket::new(TicketKind::Start, seq);
     t.set_job_id(&job.job_id)?;
+    t.lease = lease.0;
     let idx: Vec<u32> = job
         .scene_ids
         .iter()
@@ -506,10 +547,10 @@ fn ticket_for(ctx: &RunContext, job: &Job, seq: u64) -> anyhow::Result<JobTicket
     Ok(t)
 }
 
-/// Commits the shard the sink wrote (the coordinator reads it, checks it against the job and
-/// computes its statistics).
+/// Commits the shard the sink wrote under the job's lease (the coordinator reads it, checks it
+/// against the job, computes its statistics and, once the ledger recorded it, puts it in place).
 fn commit(client: &ControlClient, ctx: &RunContext, h: &Held, rows: u64) -> anyhow::Result<()> {
-    let rel = RunContext::shard_rel_path(&h.job.job_id);
+    let rel = hugs_dataset::RunDir::staging_rel(&h.job.job_id, &h.lease_id);
     let path = ctx.out_dir.join(&rel);
     let req = CommitRequest {
         worker_id: ctx.worker_id.clone(),

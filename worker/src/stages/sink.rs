@@ -123,7 +123,8 @@ fn write_shard(ctx: &RunContext, job: &SinkJob) -> anyhow::Result<u64> {
         })
         .collect::<anyhow::Result<_>>()?;
     let scenes = job.ticket.scenes().iter().filter_map(|&s| ctx.scenes.get(s as usize).cloned()).collect();
-    let path = ctx.out_dir.join(RunContext::shard_rel_path(&job_id));
+    let lease = hugs_schemas::LeaseId(job.ticket.lease);
+    let path = ctx.out_dir.join(hugs_dataset::RunDir::staging_rel(&job_id, &lease));
     hugs_dataset::write_grasps(&path, &rows, &ctx.shard_meta(scenes))
         .with_context(|| format!("writing {}", path.display()))?;
     Ok(rows.len() as u64)
