@@ -499,34 +499,53 @@ fn answer_commits(
         .map(|(_, r, rec)| (r.worker_id.as_str(), r.job_id.as_str(), &r.lease_id, rec))
         .collect();
     let answers = ledger.commit_many(&batch)?;
-    for ((q, req, record), answer) in commits.iter().zip(answers) {
-        let body = match answer {
+    // Recorded shards are put in place, then one fsync of the folder makes every rename of the
+    // batch durable before any of them is answered.
+    let mut bodies = Vec::with_capacity(commits.len());
+    let mut placed = Vec::new();
+    for (i, ((_, req, record), answer)) in commits.iter().zip(answers).enumerate() {
+        bodies.push(match answer {
             Ok(Committed::AlreadyRecorded) => CommitReply::Committed,
             Ok(Committed::Recorded) => match check.promote(req, record) {
                 Ok(()) => {
-                    progress.add(&record.stats);
+                    placed.push(i);
                     CommitReply::Committed
                 }
-                Err(e) => {
-                    // Not in place, so not committed: the job goes back in the queue.
-                    tracing::error!(
-                        job = req.job_id,
-                        "cannot put the shard in place: {e}; the job is redone"
-                    );
-                    ledger.reopen(&req.job_id)?;
-                    CommitReply::Refused {
-                        reason: format!("the coordinator could not put the shard in place: {e}"),
-                    }
-                }
+                Err(e) => unplaced(ledger, req, &e)?,
             },
             Err(refused) => {
                 tracing::warn!(worker = req.worker_id, job = req.job_id, "commit refused: {refused}");
                 CommitReply::Refused { reason: refused.to_string() }
             }
-        };
+        });
+    }
+    if !placed.is_empty() {
+        match check.sync_placed() {
+            Ok(()) => placed.iter().for_each(|&i| progress.add(&commits[i].2.stats)),
+            // Not durably in place, so not committed: those jobs go back in the queue.
+            Err(e) => {
+                for &i in &placed {
+                    bodies[i] = unplaced(ledger, &commits[i].1, &e)?;
+                }
+            }
+        }
+    }
+    for ((q, _, _), body) in commits.iter().zip(bodies) {
         reply(q, encode(body));
     }
     Ok(())
+}
+
+/// A recorded commit whose shard could not be put in place: reopened (the job is redone), and
+/// the refusal that says so.
+fn unplaced(
+    ledger: &mut Ledger,
+    req: &CommitRequest,
+    e: &std::io::Error,
+) -> Result<CommitReply, ServerError> {
+    tracing::error!(job = req.job_id, "cannot put the shard in place: {e}; the job is redone");
+    ledger.reopen(&req.job_id)?;
+    Ok(CommitReply::Refused { reason: format!("the coordinator could not put the shard in place: {e}") })
 }
 
 /// Handles one event other than a claim, a commit or `Stop`.

@@ -141,9 +141,15 @@ impl ShardCheck {
         self.jobs.values().map(|j| j.scene_ids.len() as u64 * u64::from(j.budget_per_scene)).sum()
     }
 
-    /// Puts a recorded commit's staged shard in place (see [`RunDir::promote`]).
+    /// Puts a recorded commit's staged shard in place (see [`RunDir::promote`]); durable after
+    /// [`ShardCheck::sync_placed`].
     pub fn promote(&self, req: &CommitRequest, record: &CommitRecord) -> std::io::Result<()> {
         RunDir::new(&self.out_dir).promote(&req.shard_path, &record.shard_path)
+    }
+
+    /// Makes the shards put in place so far durable (one fsync of `grasps/`).
+    pub fn sync_placed(&self) -> std::io::Result<()> {
+        RunDir::new(&self.out_dir).sync_grasps()
     }
 
     /// Checks a commit's shard against its job and returns what the ledger records: the shard's

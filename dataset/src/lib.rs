@@ -133,10 +133,10 @@ impl RunDir {
     }
 
     /// Puts the staged shard `staging_rel` in place as `shard_rel` (both relative to the run
-    /// directory), replacing what is there, atomically and durably: a hard link (a copy where the
-    /// file system has none) under a hidden temporary name, renamed into place, the folder
-    /// fsynced. The staged name stays until [`RunDir::clear_staging`], so a retried commit of the
-    /// same lease finds its file again.
+    /// directory), replacing what is there, atomically: a hard link (a copy where the file system
+    /// has none) under a hidden temporary name, renamed into place. Durable once the folder is
+    /// fsynced ([`RunDir::sync_grasps`], once for a batch of them). The staged name stays until
+    /// [`RunDir::clear_staging`], so a retried commit of the same lease finds its file again.
     pub fn promote(&self, staging_rel: &str, shard_rel: &str) -> std::io::Result<()> {
         let (from, to) = (self.root.join(staging_rel), self.root.join(shard_rel));
         if let Some(parent) = to.parent() {
@@ -151,7 +151,12 @@ impl RunDir {
             let _ = std::fs::remove_file(&tmp);
             return Err(e);
         }
-        sync_parent(&to)
+        Ok(())
+    }
+
+    /// Makes the renames into `grasps/` durable: fsyncs the folder.
+    pub fn sync_grasps(&self) -> std::io::Result<()> {
+        std::fs::File::open(self.grasps_dir())?.sync_all()
     }
 
     /// `finished`: written when the run is finished (every job committed or given up, the
