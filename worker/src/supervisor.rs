@@ -486,14 +486,14 @@ pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
         {
             break Err(anyhow::anyhow!("the coordinator has not answered for {:?}", g));
         }
-        // A Zenoh session can stay split from the coordinator after a network fault (one side's
-        // lease expired, the other's not, and the reconnection merged into the stale transport):
-        // after long silence a fresh session (a new transport) is opened.
         if last_contact.elapsed() > reopen_after && ctx.run_dir().finished_marker().exists() {
             // The coordinator finished the run and left while this worker could not reach it.
             tracing::info!(worker = cfg.worker_id, "the run is finished (its run directory says so)");
             break Ok(());
         }
+        // A Zenoh session can stay split from the coordinator after a network fault (one side's
+        // lease expired, the other's not, and the reconnection merged into the stale transport):
+        // after long silence a fresh session (a new transport) is opened.
         if last_contact.elapsed() > reopen_after && link.opened.elapsed() > reopen_after {
             tracing::warn!(
                 "no answer from the coordinator for {} s: opening a new Zenoh session",
