@@ -186,6 +186,18 @@ print(d['run']['budget'], 'solver_tolerance' in d['sim'], 'iterations' in d['opt
         .collect();
     let again = run_to_end(&out);
     assert!(stderr(&again).contains("already finished"), "{}", stderr(&again));
+    assert!(out.join("finished").is_file() && !out.join("staging").exists());
+    // A worker that arrives after the coordinator has left reads that the run is finished and
+    // exits 0, instead of waiting for a coordinator that will not come back.
+    let port = std::net::TcpListener::bind("127.0.0.1:0").expect("bind").local_addr().expect("addr").port();
+    let late = Command::new(bin("hugs-worker"))
+        .args(["--connect", &format!("tcp/127.0.0.1:{port}"), "--worker-id", "late", "--give-up-s", "60"])
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .expect("worker runs");
+    assert!(late.status.success(), "{}", stderr(&late));
+    assert!(stderr(&late).contains("the run is finished"), "{}", stderr(&late));
     for (p, t) in before {
         assert_eq!(
             p.metadata().and_then(|m| m.modified()).expect("mtime"),

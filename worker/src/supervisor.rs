@@ -148,17 +148,26 @@ fn spawn_stage(cfg: &WorkerConfig, info_json: &str, kind: StageKind, index: u32)
     cmd.spawn().with_context(|| format!("starting the {} stage", kind.name()))
 }
 
-/// Waits for the run's description from the coordinator.
-fn fetch_info(client: &ControlClient, cfg: &WorkerConfig) -> anyhow::Result<RunInfo> {
+/// Whether the run directory this worker was given (`--out`) says the run is finished.
+fn finished_here(cfg: &WorkerConfig) -> bool {
+    cfg.out.as_ref().is_some_and(|o| hugs_dataset::RunDir::new(o).finished_marker().exists())
+}
+
+/// Waits for the run's description from the coordinator; None when, meanwhile, the run directory
+/// says the run is finished (a worker started after its coordinator left).
+fn fetch_info(client: &ControlClient, cfg: &WorkerConfig) -> anyhow::Result<Option<RunInfo>> {
     let start = Instant::now();
     loop {
         match client.info() {
-            Ok(info) => return Ok(info),
+            Ok(info) => return Ok(Some(info)),
             Err(ClientError::Reply { source: e, .. }) => {
                 bail!("the coordinator's run description is unreadable: {e}")
             }
             Err(e @ ClientError::Refused { .. }) => bail!("{e}"),
             Err(e) => {
+                if finished_here(cfg) {
+                    return Ok(None);
+                }
                 if cfg.give_up_after.is_some_and(|g| start.elapsed() > g) {
                     bail!("no coordinator of run {} answered: {e}", cfg.run_id);
                 }
@@ -180,6 +189,7 @@ fn wait_for_tls(config: &zenoh::Config, cfg: &WorkerConfig) -> anyhow::Result<()
                 tracing::info!("the coordinator accepted this worker's TLS certificate");
                 return Ok(());
             }
+            TlsCheck::Unreachable(_) if finished_here(cfg) => return Ok(()),
             TlsCheck::Unreachable(why) => {
                 if cfg.give_up_after.is_some_and(|g| start.elapsed() > g) {
                     bail!("no coordinator of run {} listens: {why}", cfg.run_id);
@@ -205,7 +215,10 @@ pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
     wait_for_tls(&config, &cfg)?;
     let mut link = Link::open(&config, &cfg)?;
     let reopen_after = reopen_after(&config);
-    let info = fetch_info(&link.client, &cfg)?;
+    let Some(info) = fetch_info(&link.client, &cfg)? else {
+        tracing::info!(worker = cfg.worker_id, "the run is finished (its run directory says so)");
+        return Ok(());
+    };
     // Check here what every stage will load, so that a bad setting fails once, with its reason.
     let ctx = RunContext::load(info.clone(), &cfg.worker_id, cfg.out.as_deref())?;
     let info_json = serde_json::to_string(&info)?;
