@@ -154,9 +154,9 @@ impl ShardCheck {
 
     /// Checks a commit's shard against its job and returns what the ledger records: the shard's
     /// place under `grasps/`, its rows and the statistics computed from them. The shard must be
-    /// the lease's staged file (`staging/part-<job>.<lease>.parquet`) inside the run directory, hold the bytes of the named sha256, read as a grasp
-    /// file and hold each of the job's attempts (scene × attempt index) exactly once, all of this
-    /// run, this job and the committing worker.
+    /// the lease's staged file (`staging/part-<job>.<lease>.parquet`) inside the run directory,
+    /// hold the bytes of the named sha256, read as a grasp file and hold each of the job's attempts
+    /// (scene × attempt index) exactly once, all of this run, this job and the committing worker.
     pub fn verify(&self, req: &CommitRequest) -> Result<CommitRecord, ShardRefusal> {
         let job = self.jobs.get(&req.job_id).ok_or_else(|| ShardRefusal::UnknownJob(req.job_id.clone()))?;
         let shard = req.shard_path.clone();

@@ -3,8 +3,8 @@
 //! A run directory holds `scenes.parquet` (the catalog, [`write_catalog`] / [`read_catalog`]),
 //! `grasps/part-<job>.parquet` (one shard per job, [`write_grasps`] / [`read_grasps`], checked
 //! cheaply with [`inspect_grasps`]; a worker writes it under `staging/`, named by its lease, and
-//! the coordinator puts it in place once the commit is recorded: [`RunDir::promote`]) and `stats/{jobs,summary}.parquet` ([`write_stats`], from
-//! [`job_stats`] and [`aggregate`]). Every file is written under a hidden temporary name, fsynced
+//! the coordinator puts it in place once the commit is recorded: [`RunDir::promote`]) and
+//! `stats/{jobs,summary}.parquet` ([`write_stats`], from [`job_stats`] and [`aggregate`]). Every file is written under a hidden temporary name, fsynced
 //! and renamed into place, so a reader never sees half a file. [`RunDir`] names the paths of a
 //! run directory and lists its shards.
 //!
