@@ -8,10 +8,9 @@ use std::time::{Duration, Instant};
 use clap::Args;
 use hugs_coordinator::control::Server;
 use hugs_coordinator::setup::prepare;
-use hugs_schemas::StatsRow;
 
 use crate::args::RunArgs;
-use crate::report::{finish, report_given_up, report_opened};
+use crate::report::{committed_stats, finish, report_given_up, report_opened};
 
 /// Arguments of `hugs coordinator`.
 #[derive(Args, Debug)]
@@ -61,8 +60,7 @@ pub fn run(args: CoordinatorArgs) -> anyhow::Result<()> {
     report_opened(&prepared, &settings.run_id, settings.job_size);
     if prepared.ledger.counts()?.done() {
         eprintln!("run {} is already finished; nothing to do", settings.run_id);
-        let jobs: Vec<StatsRow> =
-            prepared.ledger.committed()?.into_iter().flat_map(|j| j.record.stats).collect();
+        let jobs = committed_stats(&prepared.ledger)?;
         return finish(&args.out, &settings.run_id, &jobs);
     }
     hugs_dataset::RunDir::new(&args.out).set_finished(false)?;
@@ -100,7 +98,7 @@ pub fn run(args: CoordinatorArgs) -> anyhow::Result<()> {
     }
     let ledger = server.stop()?;
     report_given_up(&ledger);
-    let jobs: Vec<StatsRow> = ledger.committed()?.into_iter().flat_map(|j| j.record.stats).collect();
+    let jobs = committed_stats(&ledger)?;
     let attempts: u64 = jobs.iter().map(|s| s.attempts).sum();
     eprintln!(
         "run {} finished: {} jobs, {attempts} attempts in {:.1} s",

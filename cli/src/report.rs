@@ -48,6 +48,11 @@ pub fn report_given_up(ledger: &Ledger) {
     );
 }
 
+/// The statistics of every committed job, as the ledger recorded them (what [`finish`] writes).
+pub fn committed_stats(ledger: &Ledger) -> anyhow::Result<Vec<StatsRow>> {
+    Ok(ledger.committed()?.into_iter().flat_map(|j| j.record.stats).collect())
+}
+
 /// Writes `stats/jobs.parquet`, `stats/summary.parquet` and `report.md`, and prints the table.
 /// Staged shards left by workers that lost their leases are removed.
 pub fn finish(out: &Path, run_id: &str, jobs: &[StatsRow]) -> anyhow::Result<()> {

@@ -11,14 +11,13 @@ use anyhow::{Context, bail};
 use clap::Args;
 use hugs_coordinator::setup::{RunSettings, prepare};
 use hugs_scene::{CatalogOptions, ObjectSource};
-use hugs_schemas::StatsRow;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
 use hugs_coordinator::control::Server;
 
 use crate::args::RunArgs;
-use crate::report::{finish, report_given_up, report_opened};
+use crate::report::{committed_stats, finish, report_given_up, report_opened};
 
 /// Arguments of `hugs run`.
 #[derive(Args, Debug)]
@@ -168,8 +167,7 @@ pub fn run(args: LocalRunArgs) -> anyhow::Result<()> {
     let counts = prepared.ledger.counts()?;
     if counts.done() {
         eprintln!("run {} is already finished ({} jobs); nothing to do", settings.run_id, counts.total());
-        let jobs: Vec<StatsRow> =
-            prepared.ledger.committed()?.into_iter().flat_map(|j| j.record.stats).collect();
+        let jobs = committed_stats(&prepared.ledger)?;
         return finish(&args.out, &settings.run_id, &jobs);
     }
 
@@ -257,6 +255,6 @@ pub fn run(args: LocalRunArgs) -> anyhow::Result<()> {
         st.jobs_total,
         started.elapsed().as_secs_f64()
     );
-    let jobs: Vec<StatsRow> = ledger.committed()?.into_iter().flat_map(|j| j.record.stats).collect();
+    let jobs = committed_stats(&ledger)?;
     finish(&args.out, &settings.run_id, &jobs)
 }
