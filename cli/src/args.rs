@@ -83,7 +83,8 @@ fn read_text(p: &Option<PathBuf>) -> anyhow::Result<Option<String>> {
 }
 
 impl RunArgs {
-    /// The run's settings with catalog `catalog` and run directory `out`.
+    /// The run's settings with catalog `catalog` and run directory `out` (for a bucket run, its
+    /// local directory; `RunSettings::store` is set by the caller).
     pub fn settings(&self, catalog: &Path, out: &Path) -> anyhow::Result<RunSettings> {
         let optim_config = read_text(&self.optim_config)?;
         if let Some(t) = &optim_config {
@@ -110,6 +111,7 @@ impl RunArgs {
             optim_config,
             sim_config,
             ledger: None,
+            store: None,
         })
     }
 }
@@ -127,4 +129,33 @@ pub fn parse_mode(s: &str) -> Result<ContactMode, String> {
             ContactMode::ALL.iter().map(|m| m.name()).collect::<Vec<_>>().join(", ")
         )
     })
+}
+
+/// Where `--out` puts a run: its local directory and, for `s3://bucket/prefix`, the bucket. A
+/// bucket run's local directory (the ledger, the catalog built or read, the statistics before
+/// they are uploaded) is `--state-dir`, by default
+/// `$XDG_STATE_HOME/hugs/s3/<bucket>/<prefix>` (`~/.local/state/…`).
+pub fn out_location(out: &str, state_dir: Option<&Path>) -> anyhow::Result<(PathBuf, Option<String>)> {
+    match hugs_dataset::Location::parse(out)? {
+        hugs_dataset::Location::Dir(dir) => {
+            anyhow::ensure!(state_dir.is_none(), "--state-dir is for a run in a bucket (--out s3://…)");
+            Ok((dir, None))
+        }
+        hugs_dataset::Location::Bucket(url) => {
+            let local = match state_dir {
+                Some(d) => d.to_path_buf(),
+                None => {
+                    let base = match std::env::var_os("XDG_STATE_HOME").filter(|v| !v.is_empty()) {
+                        Some(d) => PathBuf::from(d),
+                        None => PathBuf::from(std::env::var_os("HOME").context(
+                            "neither XDG_STATE_HOME nor HOME is set: give --state-dir for the run's ledger",
+                        )?)
+                        .join(".local/state"),
+                    };
+                    base.join("hugs/s3").join(url.trim_start_matches("s3://"))
+                }
+            };
+            Ok((local, Some(url)))
+        }
+    }
 }

@@ -9,8 +9,8 @@ use clap::Args;
 use hugs_coordinator::control::Server;
 use hugs_coordinator::setup::prepare;
 
-use crate::args::RunArgs;
-use crate::report::{committed_stats, finish, report_given_up, report_opened};
+use crate::args::{RunArgs, out_location};
+use crate::report::{committed_stats, finish, report_given_up, report_opened, unfinish};
 
 /// Arguments of `hugs coordinator`.
 #[derive(Args, Debug)]
@@ -18,9 +18,15 @@ pub struct CoordinatorArgs {
     /// Scene catalog (`hugs scenes build`).
     #[arg(long)]
     pub scenes: PathBuf,
-    /// Run directory: the ledger (`ledger.sqlite`) and the workers' shards live here.
+    /// Where the run lives: a run directory every worker mounts (the ledger, `ledger.sqlite`, and
+    /// the workers' shards live there), or a bucket, `s3://bucket/prefix` (configured by the
+    /// `AWS_*` environment; the ledger stays on this host, see --state-dir).
     #[arg(long)]
-    pub out: PathBuf,
+    pub out: String,
+    /// For a run in a bucket: this host's directory for its ledger and statistics [default:
+    /// $XDG_STATE_HOME/hugs/s3/<bucket>/<prefix>, i.e. ~/.local/state/…].
+    #[arg(long, value_name = "DIR")]
+    pub state_dir: Option<PathBuf>,
     /// Zenoh endpoint to listen on, e.g. `tls/0.0.0.0:7447` (repeatable; replaces the endpoints
     /// of the configuration file).
     #[arg(long)]
@@ -29,9 +35,10 @@ pub struct CoordinatorArgs {
     /// file `ZENOH_CONFIG` names, else plain TCP on --listen].
     #[arg(long, value_name = "FILE")]
     pub zenoh_config: Option<PathBuf>,
-    /// The ledger [default: <out>/ledger.sqlite]: e.g. on a disk of the coordinator's own when the
-    /// run directory is on a network file system (SQLite's locking is not for those). The run
-    /// directory records where it is; a resume must give the same path.
+    /// The ledger [default: <out>/ledger.sqlite, or <state dir>/ledger.sqlite for a bucket]: e.g.
+    /// on a disk of the coordinator's own when the run directory is on a network file system
+    /// (SQLite's locking is not for those). The run directory records where it is; a resume must
+    /// give the same path.
     #[arg(long, value_name = "FILE")]
     pub ledger: Option<PathBuf>,
     /// Once the run is finished, serve "finished" for at most this long while workers are still
@@ -53,17 +60,21 @@ pub fn run(args: CoordinatorArgs) -> anyhow::Result<()> {
         !listen.is_empty(),
         "nothing to listen on: give --listen <endpoint> (e.g. tls/0.0.0.0:7447) or a --zenoh-config that names one"
     );
-    let mut settings = args.run.settings(&args.scenes, &args.out)?;
+    let (out, bucket) = out_location(&args.out, args.state_dir.as_deref())?;
+    let mut settings = args.run.settings(&args.scenes, &out)?;
     settings.ledger = args.ledger.clone();
+    settings.store = bucket;
     let mut prepared = prepare(&settings)?;
+    let store = prepared.check.store().cloned();
     prepared.ledger.set_max_leases(args.run.max_leases);
     report_opened(&prepared, &settings.run_id, settings.job_size);
     if prepared.ledger.counts()?.done() {
         eprintln!("run {} is already finished; nothing to do", settings.run_id);
         let jobs = committed_stats(&prepared.ledger)?;
-        return finish(&args.out, &settings.run_id, &jobs);
+        let bucket = store.as_ref().map(|s| (s, &prepared.ledger));
+        return finish(&out, &settings.run_id, &jobs, bucket);
     }
-    hugs_dataset::RunDir::new(&args.out).set_finished(false)?;
+    unfinish(&out, store.as_ref())?;
     let secured = hugs_control::all_tls(&config);
     let (_session, server) = Server::listen(config, prepared, &settings, args.run.lease_s * 1000)?;
     eprintln!("coordinator of run {} listening on {}", settings.run_id, listen.join(", "));
@@ -106,5 +117,5 @@ pub fn run(args: CoordinatorArgs) -> anyhow::Result<()> {
         ledger.counts()?.total(),
         started.elapsed().as_secs_f64()
     );
-    finish(&args.out, &settings.run_id, &jobs)
+    finish(&out, &settings.run_id, &jobs, store.as_ref().map(|s| (s, &ledger)))
 }

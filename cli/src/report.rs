@@ -3,9 +3,10 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
+use anyhow::Context as _;
 use hugs_coordinator::ledger::{Ledger, Opened};
 use hugs_coordinator::setup::PreparedRun;
-use hugs_dataset::{RunDir, aggregate, write_stats};
+use hugs_dataset::{RunDir, Store, aggregate, write_stats};
 use hugs_schemas::{ContactMode, StatsRow};
 
 /// Reports how a run was opened.
@@ -53,9 +54,25 @@ pub fn committed_stats(ledger: &Ledger) -> anyhow::Result<Vec<StatsRow>> {
     Ok(ledger.committed()?.into_iter().flat_map(|j| j.record.stats).collect())
 }
 
+/// Marks the run in `out` (and its bucket) as not finished, as a run that starts serving does.
+pub fn unfinish(out: &Path, store: Option<&Store>) -> anyhow::Result<()> {
+    RunDir::new(out).set_finished(false)?;
+    if let Some(store) = store {
+        store.delete(hugs_dataset::FINISHED)?;
+    }
+    Ok(())
+}
+
 /// Writes `stats/jobs.parquet`, `stats/summary.parquet` and `report.md`, and prints the table.
-/// Staged shards left by workers that lost their leases are removed.
-pub fn finish(out: &Path, run_id: &str, jobs: &[StatsRow]) -> anyhow::Result<()> {
+/// Staged shards left by workers that lost their leases are removed. For a run in a bucket
+/// (`store`), they are written in its local directory `out` and uploaded with a copy of the
+/// ledger ([`hugs_coordinator::bucket::upload_finished`]).
+pub fn finish(
+    out: &Path,
+    run_id: &str,
+    jobs: &[StatsRow],
+    bucket: Option<(&Store, &Ledger)>,
+) -> anyhow::Result<()> {
     RunDir::new(out).clear_staging()?;
     let summary = aggregate(run_id, jobs);
     write_stats(&out.join("stats/jobs.parquet"), jobs)?;
@@ -67,12 +84,19 @@ pub fn finish(out: &Path, run_id: &str, jobs: &[StatsRow]) -> anyhow::Result<()>
             "# Run {run_id}\n\nLift-test success per contact mode and half-diagonal (from `stats/summary.parquet`).\n\n```\n{table}```\n"
         ),
     )?;
-    RunDir::new(out).set_finished(true)?;
+    let place = match bucket {
+        Some((store, ledger)) => {
+            hugs_coordinator::bucket::upload_finished(store, out, ledger)
+                .with_context(|| format!("uploading the finished run's files to {}", store.url()))?;
+            store.url().to_string()
+        }
+        None => {
+            RunDir::new(out).set_finished(true)?;
+            out.display().to_string()
+        }
+    };
     print!("{table}");
-    println!(
-        "grasps: {}/grasps/part-*.parquet, statistics: {0}/stats/, settings: {0}/run.toml",
-        out.display()
-    );
+    println!("grasps: {place}/grasps/part-*.parquet, statistics: {place}/stats/, settings: {place}/run.toml");
     Ok(())
 }
 

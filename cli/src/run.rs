@@ -16,8 +16,8 @@ use serde::{Deserialize, Serialize};
 
 use hugs_coordinator::control::Server;
 
-use crate::args::RunArgs;
-use crate::report::{committed_stats, finish, report_given_up, report_opened};
+use crate::args::{RunArgs, out_location};
+use crate::report::{committed_stats, finish, report_given_up, report_opened, unfinish};
 
 /// Arguments of `hugs run`.
 #[derive(Args, Debug)]
@@ -36,9 +36,14 @@ pub struct LocalRunArgs {
     #[arg(long)]
     pub optimizers: Option<u32>,
     /// Run directory: scenes.parquet, objects/, ledger.sqlite, grasps/, stats/, run.toml,
-    /// report.md.
+    /// report.md; or a bucket, `s3://bucket/prefix` (configured by the `AWS_*` environment; the
+    /// ledger stays on this host, see --state-dir).
     #[arg(long, default_value = "out/run")]
-    pub out: PathBuf,
+    pub out: String,
+    /// For a run in a bucket: this host's directory for its ledger, catalog and statistics
+    /// [default: $XDG_STATE_HOME/hugs/s3/<bucket>/<prefix>, i.e. ~/.local/state/…].
+    #[arg(long, value_name = "DIR")]
+    pub state_dir: Option<PathBuf>,
     #[command(flatten)]
     pub run: RunArgs,
 }
@@ -80,10 +85,12 @@ fn spawn_worker(
     run_id: &str,
     id: &str,
     optimizers: u32,
+    place: &[String],
 ) -> anyhow::Result<Child> {
     let mut cmd = Command::new(exe);
     cmd.args(["--connect", endpoint, "--run-id", run_id, "--worker-id", id, "--exit-with-parent"])
         .args(["--optimizers", &optimizers.to_string()])
+        .args(place)
         // Local mode is plain TCP on loopback: a Zenoh configuration meant for a cluster is not
         // the workers'.
         .env_remove(hugs_control::CONFIG_ENV);
@@ -99,10 +106,12 @@ pub fn run(args: LocalRunArgs) -> anyhow::Result<()> {
     anyhow::ensure!(args.workers >= 1, "--workers must be at least 1");
     anyhow::ensure!(args.max_poses >= 1, "--max-poses must be at least 1");
     let source: ObjectSource = args.objects.parse().map_err(anyhow::Error::msg)?;
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-    let catalog = args.out.join("scenes.parquet");
-    let settings = args.run.settings(&catalog, &args.out)?;
-    let toml_path = args.out.join("run.toml");
+    let (out, bucket) = out_location(&args.out, args.state_dir.as_deref())?;
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let catalog = out.join("scenes.parquet");
+    let mut settings = args.run.settings(&catalog, &out)?;
+    settings.store = bucket.clone();
+    let toml_path = out.join("run.toml");
     let mut wanted = RunToml {
         objects: args.objects.clone(),
         max_poses: args.max_poses,
@@ -135,13 +144,13 @@ pub fn run(args: LocalRunArgs) -> anyhow::Result<()> {
         if same(found) != same(&wanted) {
             bail!(
                 "{} holds a run with other settings (see {}); resume it with the same arguments or choose another --out",
-                args.out.display(),
+                args.out,
                 toml_path.display()
             );
         }
     }
     if !catalog.exists() {
-        let mut opts = CatalogOptions::new(args.out.join("objects"));
+        let mut opts = CatalogOptions::new(out.join("objects"));
         opts.max_poses = args.max_poses;
         let built = hugs_scene::build_catalog(&source, &opts).context("building the scene catalog")?;
         for s in &built.skipped {
@@ -160,6 +169,10 @@ pub fn run(args: LocalRunArgs) -> anyhow::Result<()> {
     wanted.optim = table(&prepared.info.optim_config).context("the run's optimizer settings")?;
     wanted.sim = table(&prepared.info.sim_config).context("the run's lift-test settings")?;
     std::fs::write(&toml_path, toml::to_string_pretty(&wanted)?)?;
+    let store = prepared.check.store().cloned();
+    if let Some(store) = &store {
+        store.put_file("run.toml", &toml_path)?;
+    }
     prepared.ledger.set_max_leases(args.run.max_leases);
     report_opened(&prepared, &settings.run_id, settings.job_size);
     let total_attempts: u64 =
@@ -168,10 +181,10 @@ pub fn run(args: LocalRunArgs) -> anyhow::Result<()> {
     if counts.done() {
         eprintln!("run {} is already finished ({} jobs); nothing to do", settings.run_id, counts.total());
         let jobs = committed_stats(&prepared.ledger)?;
-        return finish(&args.out, &settings.run_id, &jobs);
+        return finish(&out, &settings.run_id, &jobs, store.as_ref().map(|s| (s, &prepared.ledger)));
     }
 
-    hugs_dataset::RunDir::new(&args.out).set_finished(false)?;
+    unfinish(&out, store.as_ref())?;
     let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let scenes: usize = prepared.jobs.iter().map(|j| j.scene_ids.len()).sum();
@@ -180,18 +193,23 @@ pub fn run(args: LocalRunArgs) -> anyhow::Result<()> {
     let exe = worker_exe()?;
     let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
     let optimizers = args.optimizers.unwrap_or((cores / args.workers).max(1) as u32);
+    // Workers of a bucket run read it from the bucket, into one cache beside the ledger.
+    let place: Vec<String> = match &bucket {
+        Some(url) => {
+            vec!["--out".into(), url.clone(), "--cache".into(), out.join("cache").display().to_string()]
+        }
+        None => Vec::new(),
+    };
     let mut workers: Vec<(String, Child)> = Vec::new();
     let mut spawned = 0usize;
     for _ in 0..args.workers {
         spawned += 1;
         let id = format!("w{spawned}-{}", std::process::id());
-        workers.push((id.clone(), spawn_worker(&exe, &endpoint, &settings.run_id, &id, optimizers)?));
+        workers.push((id.clone(), spawn_worker(&exe, &endpoint, &settings.run_id, &id, optimizers, &place)?));
     }
     eprintln!(
         "run {}: coordinator on {endpoint} (plain TCP, loopback only: local mode; `hugs coordinator --zenoh-config` serves a cluster over TLS), {} workers × {optimizers} optimizer(s), output in {}",
-        settings.run_id,
-        args.workers,
-        args.out.display()
+        settings.run_id, args.workers, args.out
     );
     let bar = ProgressBar::new(total_attempts);
     bar.set_style(
@@ -230,7 +248,8 @@ pub fn run(args: LocalRunArgs) -> anyhow::Result<()> {
                 bar.suspend(|| eprintln!("worker {} exited ({status}); starting another", slot.0));
                 spawned += 1;
                 let id = format!("w{spawned}-{}", std::process::id());
-                *slot = (id.clone(), spawn_worker(&exe, &endpoint, &settings.run_id, &id, optimizers)?);
+                *slot =
+                    (id.clone(), spawn_worker(&exe, &endpoint, &settings.run_id, &id, optimizers, &place)?);
             }
         }
     };
@@ -256,5 +275,5 @@ pub fn run(args: LocalRunArgs) -> anyhow::Result<()> {
         started.elapsed().as_secs_f64()
     );
     let jobs = committed_stats(&ledger)?;
-    finish(&args.out, &settings.run_id, &jobs)
+    finish(&out, &settings.run_id, &jobs, store.as_ref().map(|s| (s, &ledger)))
 }

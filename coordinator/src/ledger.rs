@@ -281,6 +281,17 @@ impl Ledger {
         Ok((ledger, opened))
     }
 
+    /// Writes a consistent copy of the ledger to `dest` (SQLite's `VACUUM INTO`: one file, no
+    /// write-ahead log, readable while this ledger goes on), replacing what `dest` held.
+    pub fn snapshot(&self, dest: &Path) -> Result<()> {
+        let err = sqlite_err(dest.to_owned());
+        // VACUUM INTO writes only a new file: a copy left by an earlier snapshot goes first (one
+        // that cannot be removed makes VACUUM INTO fail, naming it).
+        let _ = std::fs::remove_file(dest);
+        self.conn.execute("VACUUM INTO ?1", [dest.display().to_string()]).map_err(err)?;
+        Ok(())
+    }
+
     /// The settings recorded with the run whose ledger is at `path` (see
     /// [`Ledger::open_with_settings`]): `None` where there is no ledger yet, an empty map for a
     /// ledger that recorded none (written by a version of hugs before settings were recorded).

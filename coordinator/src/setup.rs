@@ -51,6 +51,11 @@ pub struct RunSettings {
     /// the run directory is on a network file system).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ledger: Option<PathBuf>,
+    /// The bucket the run's files live in (`s3://bucket/prefix`); `out` is then the run's local
+    /// directory on the coordinator's host (its ledger, the catalog it reads, the statistics
+    /// before they are uploaded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub store: Option<String>,
 }
 
 /// The file in a run directory that names its ledger when the ledger lives elsewhere.
@@ -146,6 +151,15 @@ pub fn prepare(s: &RunSettings) -> anyhow::Result<PreparedRun> {
     );
     anyhow::ensure!(s.budget > 0, "--budget must be at least 1");
     anyhow::ensure!(!s.modes.is_empty(), "--modes names no mode");
+    // A bucket that does not answer, or refuses these credentials, is said before anything else.
+    let store = match &s.store {
+        Some(url) => {
+            let store = hugs_dataset::Store::open(url)?;
+            store.check(true).context("checking the run's bucket (AWS_* settings)")?;
+            Some(store)
+        }
+        None => None,
+    };
     // A prior this build cannot run, or rules that do not parse, fail here, not on the workers.
     hugs_prior::Baseline::for_run(
         s.prior,
@@ -191,8 +205,11 @@ pub fn prepare(s: &RunSettings) -> anyhow::Result<PreparedRun> {
         })
         .collect();
     let ledger_path = ledger_path(s)?;
-    let recorded = Ledger::recorded_settings(&ledger_path)?;
     let mut notes = Vec::new();
+    if let Some(store) = &store {
+        notes.extend(crate::bucket::claim_ledger(store, &std::path::absolute(&ledger_path)?)?);
+    }
+    let recorded = Ledger::recorded_settings(&ledger_path)?;
     let (optim_config, optim_for_workers) = resolve::<hugs_optim::OptimConfig>(
         Component {
             name: OPTIM_SETTING,
@@ -251,7 +268,8 @@ pub fn prepare(s: &RunSettings) -> anyhow::Result<PreparedRun> {
     }
     let (mut ledger, opened) =
         Ledger::open_with_settings(&ledger_path, &s.run_id, &config_hash, &jobs, &recorded_now)?;
-    for dir in ["grasps", "stats"] {
+    let local_dirs: &[&str] = if store.is_some() { &["stats"] } else { &["grasps", "stats"] };
+    for dir in local_dirs {
         let removed = remove_stale_temporaries(&s.out.join(dir), STALE_TEMPORARY)?;
         if removed > 0 {
             notes.push(format!(
@@ -260,13 +278,23 @@ pub fn prepare(s: &RunSettings) -> anyhow::Result<PreparedRun> {
         }
     }
     let mut redone = Vec::new();
-    for job in ledger.committed()? {
-        let path = s.out.join(&job.record.shard_path);
-        let ok = sha256_file(&path).is_ok_and(|sha| sha == job.record.shard_sha256)
-            && hugs_dataset::inspect_grasps(&path).is_ok_and(|sum| sum.rows == job.record.rows);
-        if !ok {
-            ledger.reopen(&job.job_id)?;
-            redone.push(job.job_id);
+    match &store {
+        Some(store) => {
+            for job in crate::bucket::changed_shards(store, &ledger.committed()?)? {
+                ledger.reopen(&job)?;
+                redone.push(job);
+            }
+        }
+        None => {
+            for job in ledger.committed()? {
+                let path = s.out.join(&job.record.shard_path);
+                let ok = sha256_file(&path).is_ok_and(|sha| sha == job.record.shard_sha256)
+                    && hugs_dataset::inspect_grasps(&path).is_ok_and(|sum| sum.rows == job.record.rows);
+                if !ok {
+                    ledger.reopen(&job.job_id)?;
+                    redone.push(job.job_id);
+                }
+            }
         }
     }
     // The prior travels with the run directory, as the catalog does (after the ledger accepted
@@ -280,10 +308,30 @@ pub fn prepare(s: &RunSettings) -> anyhow::Result<PreparedRun> {
     } else {
         s.hand.clone()
     };
+    // Workers of a bucket run read its files from the bucket, not from this host's paths.
+    let (out_dir, catalog, prior_path) = match &store {
+        Some(store) => {
+            crate::bucket::publish(
+                store,
+                &s.catalog,
+                &scenes,
+                prior_model.as_ref().map(|(p, _)| p.as_path()),
+                &s.out,
+            )
+            .with_context(|| format!("putting the run's catalog, meshes and prior into {}", store.url()))?;
+            let prior = prior_model.as_ref().map(|_| store.url_of("prior"));
+            (store.url().to_string(), store.url_of("scenes.parquet"), prior)
+        }
+        None => (
+            absolute(&s.out)?.display().to_string(),
+            absolute(&s.catalog)?.display().to_string(),
+            prior_model.as_ref().map(|(p, _)| p.display().to_string()),
+        ),
+    };
     let info = RunInfo {
         run_id: s.run_id.clone(),
-        out_dir: absolute(&s.out)?.display().to_string(),
-        catalog: absolute(&s.catalog)?.display().to_string(),
+        out_dir,
+        catalog,
         hand,
         modes: s.modes.clone(),
         budget_per_scene: s.budget,
@@ -293,14 +341,15 @@ pub fn prepare(s: &RunSettings) -> anyhow::Result<PreparedRun> {
         prior_threshold: s.prior_threshold,
         optim_config: Some(optim_for_workers),
         sim_config: Some(sim_for_workers),
-        prior_model: prior_model.as_ref().map(|(p, _)| p.display().to_string()),
+        prior_model: prior_path,
         prior_model_sha256: prior_model.map(|(_, sha)| sha),
     };
     let optim: hugs_optim::OptimConfig = toml::from_str(info.optim_config.as_deref().unwrap_or_default())
         .context("parsing the run's optimizer settings")?;
     let scale = scenes.iter().map(|sc| (sc.scene_id.clone(), sc.half_diagonal)).collect();
     let check = crate::verify::ShardCheck::new(&s.out, &jobs, scale, optim.thresholds)
-        .with_context(|| format!("resolving the run directory {}", s.out.display()))?;
+        .with_context(|| format!("resolving the run directory {}", s.out.display()))?
+        .with_store(store);
     let check = std::sync::Arc::new(check);
     Ok(PreparedRun { ledger, opened, info, jobs, check, redone, notes })
 }

@@ -115,6 +115,9 @@ pub struct ShardCheck {
     /// Half-diagonal of each scene of the run (its scale bin).
     scale: HashMap<String, Real>,
     thresholds: hugs_optim::Thresholds,
+    /// The bucket of a run whose files live in object storage: shards are read and put in place
+    /// there.
+    store: Option<hugs_dataset::Store>,
 }
 
 impl ShardCheck {
@@ -133,7 +136,19 @@ impl ShardCheck {
             jobs: jobs.iter().map(|j| (j.job_id.clone(), j.clone())).collect(),
             scale,
             thresholds,
+            store: None,
         })
+    }
+
+    /// The same check for a run whose shards live in `store` (none: in the run directory).
+    pub fn with_store(mut self, store: Option<hugs_dataset::Store>) -> Self {
+        self.store = store;
+        self
+    }
+
+    /// The run's bucket, if its files live in one.
+    pub fn store(&self) -> Option<&hugs_dataset::Store> {
+        self.store.as_ref()
     }
 
     /// Attempts the run budgets: every job's scenes × its budget per scene.
@@ -143,13 +158,52 @@ impl ShardCheck {
 
     /// Puts a recorded commit's staged shard in place (see [`RunDir::promote`]); durable after
     /// [`ShardCheck::sync_placed`].
+    /// In a bucket, the staged object is copied (S3 makes a copy durable before it answers).
     pub fn promote(&self, req: &CommitRequest, record: &CommitRecord) -> std::io::Result<()> {
-        RunDir::new(&self.out_dir).promote(&req.shard_path, &record.shard_path)
+        match &self.store {
+            Some(store) => store
+                .copy(&RunDir::staging_rel(&req.job_id, &req.lease_id), &record.shard_path)
+                .map_err(std::io::Error::other),
+            None => RunDir::new(&self.out_dir).promote(&req.shard_path, &record.shard_path),
+        }
     }
 
-    /// Makes the shards put in place so far durable (one fsync of `grasps/`).
+    /// Makes the shards put in place so far durable (one fsync of `grasps/`; nothing to do in a
+    /// bucket).
     pub fn sync_placed(&self) -> std::io::Result<()> {
-        RunDir::new(&self.out_dir).sync_grasps()
+        match &self.store {
+            Some(_) => Ok(()),
+            None => RunDir::new(&self.out_dir).sync_grasps(),
+        }
+    }
+
+    /// The bytes of the staged file `rel` in the run directory, read once from the descriptor
+    /// whose real place was checked to lie inside it.
+    fn read_staged(&self, rel: &Path, shard: &str) -> Result<Vec<u8>, ShardRefusal> {
+        let missing =
+            |e: std::io::Error| ShardRefusal::Missing { shard: shard.to_string(), cause: e.to_string() };
+        // The file opened is the file checked and read: where it really lies is asked of the
+        // open descriptor, and its bytes are read once, for the sha256 and the rows alike.
+        // Non-blocking: opening a FIFO someone put there must not stall the check.
+        let mut file = std::fs::OpenOptions::new()
+            .read(true)
+            .custom_flags(O_NONBLOCK)
+            .open(self.out_dir.join(rel))
+            .map_err(missing)?;
+        let real = std::fs::read_link(format!("/proc/self/fd/{}", file.as_raw_fd())).map_err(missing)?;
+        if !real.starts_with(&self.root) {
+            return Err(ShardRefusal::Outside(shard.to_string()));
+        }
+        let meta = file.metadata().map_err(missing)?;
+        if !meta.is_file() || meta.len() > MAX_SHARD_BYTES {
+            return Err(ShardRefusal::Missing {
+                shard: shard.to_string(),
+                cause: format!("not a regular file of at most {MAX_SHARD_BYTES} bytes"),
+            });
+        }
+        let mut bytes = Vec::new();
+        file.read_to_end(&mut bytes).map_err(missing)?;
+        Ok(bytes)
     }
 
     /// Checks a commit's shard against its job and returns what the ledger records: the shard's
@@ -172,29 +226,33 @@ impl ShardCheck {
         if named != Path::new(&staged) {
             return Err(ShardRefusal::NotStaged { shard, staged });
         }
-        let missing =
-            |e: std::io::Error| ShardRefusal::Missing { shard: shard.clone(), cause: e.to_string() };
-        // The file opened is the file checked and read: where it really lies is asked of the
-        // open descriptor, and its bytes are read once, for the sha256 and the rows alike.
-        // Non-blocking: opening a FIFO someone put there must not stall the check.
-        let mut file = std::fs::OpenOptions::new()
-            .read(true)
-            .custom_flags(O_NONBLOCK)
-            .open(self.out_dir.join(rel))
-            .map_err(missing)?;
-        let real = std::fs::read_link(format!("/proc/self/fd/{}", file.as_raw_fd())).map_err(missing)?;
-        if !real.starts_with(&self.root) {
-            return Err(ShardRefusal::Outside(shard));
-        }
-        let meta = file.metadata().map_err(missing)?;
-        if !meta.is_file() || meta.len() > MAX_SHARD_BYTES {
-            return Err(ShardRefusal::Missing {
-                shard,
-                cause: format!("not a regular file of at most {MAX_SHARD_BYTES} bytes"),
-            });
-        }
-        let mut bytes = Vec::new();
-        file.read_to_end(&mut bytes).map_err(missing)?;
+        let bytes = match &self.store {
+            Some(store) => match store.get(&staged, MAX_SHARD_BYTES) {
+                Ok(Some(bytes)) => bytes.to_vec(),
+                Ok(None) => {
+                    return Err(ShardRefusal::Missing {
+                        shard,
+                        cause: "no such object in the run's bucket".into(),
+                    });
+                }
+                Err(hugs_dataset::StoreError::TooLarge { size, .. }) => {
+                    return Err(ShardRefusal::Missing {
+                        shard,
+                        cause: format!("{size} bytes, more than the {MAX_SHARD_BYTES} a shard may have"),
+                    });
+                }
+                Err(e) => {
+                    // Not the worker's fault, and not to be told to it in full: the store's
+                    // answer is logged here.
+                    tracing::warn!("reading a staged shard: {e}");
+                    return Err(ShardRefusal::Missing {
+                        shard,
+                        cause: "the run's bucket did not answer".into(),
+                    });
+                }
+            },
+            None => self.read_staged(rel, &shard)?,
+        };
         let sha = hugs_dataset::sha256_bytes(&bytes);
         if sha != req.shard_sha256 {
             return Err(ShardRefusal::Sha256 { shard, found: sha, named: req.shard_sha256.clone() });

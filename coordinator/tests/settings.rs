@@ -39,6 +39,7 @@ fn settings(dir: &Path, optim: Option<&str>, sim: Option<&str>) -> RunSettings {
         optim_config: optim.map(str::to_string),
         sim_config: sim.map(str::to_string),
         ledger: None,
+        store: None,
     }
 }
 

@@ -24,12 +24,14 @@ use std::path::{Path, PathBuf};
 mod catalog;
 mod grasps;
 mod stats;
+pub mod store;
 
 pub use catalog::{read_catalog, write_catalog};
 pub use grasps::{
     Attempt, GraspFileMeta, ShardSummary, inspect_grasps, read_attempts, read_grasps, write_grasps,
 };
 pub use stats::{aggregate, first_component_ratio, job_stats, write_stats};
+pub use store::{Location, Store, StoreError};
 
 /// What can go wrong with a file of a run directory; every variant names the file.
 #[derive(Debug, thiserror::Error)]
@@ -163,7 +165,7 @@ impl RunDir {
     /// statistics written); a worker that cannot reach the coordinator any more reads it and
     /// leaves.
     pub fn finished_marker(&self) -> PathBuf {
-        self.root.join("finished")
+        self.root.join(FINISHED)
     }
 
     /// Writes or removes [`RunDir::finished_marker`].
@@ -206,6 +208,10 @@ impl RunDir {
         Ok(shards)
     }
 }
+
+/// The name of the marker of a finished run ([`RunDir::finished_marker`]; the object of that name
+/// below a bucket run's prefix).
+pub const FINISHED: &str = "finished";
 
 /// Rows per row group of every file written here.
 pub(crate) const ROW_GROUP: usize = 65_536;

@@ -37,9 +37,15 @@ struct Cli {
     /// Optimizer stage processes [default: one per core].
     #[arg(long)]
     optimizers: Option<u32>,
-    /// The run directory as this host mounts it [default: the coordinator's path].
+    /// The run directory as this host mounts it [default: the coordinator's path], or the run's
+    /// bucket, `s3://bucket/prefix` (read with the `AWS_*` environment) [default: the bucket the
+    /// coordinator names]. Either lets a worker started after the run finished see so and exit.
     #[arg(long)]
-    out: Option<PathBuf>,
+    out: Option<String>,
+    /// Cache of a bucket run's catalog, meshes and prior on this host [default:
+    /// $XDG_CACHE_HOME/hugs, i.e. ~/.cache/hugs].
+    #[arg(long, value_name = "DIR")]
+    cache: Option<PathBuf>,
     /// Jobs held at once.
     #[arg(long, default_value_t = 2)]
     max_jobs: usize,
@@ -104,13 +110,20 @@ fn main() -> anyhow::Result<()> {
         }
         None => {
             let cores = std::thread::available_parallelism().map(|n| n.get() as u32).unwrap_or(1);
+            let (out, bucket) = match cli.out.as_deref().map(hugs_dataset::Location::parse).transpose()? {
+                Some(hugs_dataset::Location::Dir(d)) => (Some(d), None),
+                Some(hugs_dataset::Location::Bucket(url)) => (None, Some(url)),
+                None => (None, None),
+            };
             run_worker(WorkerConfig {
                 connect: cli.connect,
                 zenoh_config: cli.zenoh_config,
                 run_id: cli.run_id,
                 worker_id: cli.worker_id.unwrap_or_else(|| format!("{}-{}", host_name(), std::process::id())),
                 optimizers: cli.optimizers.unwrap_or(cores),
-                out: cli.out,
+                out,
+                bucket,
+                cache: cli.cache,
                 max_jobs: cli.max_jobs.max(1),
                 exit_with_parent: cli.exit_with_parent,
                 give_up_after: cli.give_up_s.map(Duration::from_secs),

@@ -19,6 +19,7 @@ use hugs_schemas::{
 use iceoryx2::node::NodeView;
 use zenoh::Wait;
 
+use crate::bucket::Cache;
 use crate::context::RunContext;
 use crate::ipc::{Doorbell, Inbox, Names, Outbox, node};
 use crate::stages::StageKind;
@@ -39,6 +40,11 @@ pub struct WorkerConfig {
     pub optimizers: u32,
     /// The run directory as this host sees it (default: the coordinator's path).
     pub out: Option<PathBuf>,
+    /// The run's bucket (`s3://bucket/prefix`), when the worker is told it before it reaches the
+    /// coordinator (default: the bucket the coordinator names, for a run in one).
+    pub bucket: Option<String>,
+    /// The root of the local cache of a bucket run's files [default: `~/.cache/hugs`].
+    pub cache: Option<PathBuf>,
     /// Jobs held at once (two keep the stages busy across job boundaries).
     pub max_jobs: usize,
     /// Exit when the process that started this worker exits (local mode).
@@ -148,8 +154,11 @@ fn spawn_stage(cfg: &WorkerConfig, info_json: &str, kind: StageKind, index: u32)
     cmd.spawn().with_context(|| format!("starting the {} stage", kind.name()))
 }
 
-/// Whether the run directory this worker was given (`--out`) says the run is finished.
+/// Whether the run directory or bucket this worker was given (`--out`) says the run is finished.
 fn finished_here(cfg: &WorkerConfig) -> bool {
+    if let Some(url) = &cfg.bucket {
+        return hugs_dataset::Store::open(url).is_ok_and(|s| crate::bucket::finished_in(&s));
+    }
     cfg.out.as_ref().is_some_and(|o| hugs_dataset::RunDir::new(o).finished_marker().exists())
 }
 
@@ -219,6 +228,17 @@ pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
         tracing::info!(worker = cfg.worker_id, "the run is finished (its run directory says so)");
         return Ok(());
     };
+    // A run in a bucket: its files are fetched into a local cache, which the stages read as
+    // the run directory.
+    let url = cfg
+        .bucket
+        .clone()
+        .or_else(|| hugs_dataset::store::is_bucket(&info.out_dir).then(|| info.out_dir.clone()));
+    let cache = match url {
+        Some(url) => Some(Cache::open(&url, &info, cfg.cache.as_deref())?),
+        None => None,
+    };
+    let cfg = WorkerConfig { out: cache.as_ref().map(|c| c.dir.clone()).or(cfg.out), ..cfg };
     // Check here what every stage will load, so that a bad setting fails once, with its reason.
     let ctx = RunContext::load(info.clone(), &cfg.worker_id, cfg.out.as_deref())?;
     let info_json = serde_json::to_string(&info)?;
@@ -396,7 +416,7 @@ pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
                 );
                 continue;
             }
-            match commit(&link.client, &ctx, &h, d.rows) {
+            match commit(&link.client, &ctx, cache.as_ref(), &h, d.rows) {
                 Ok(()) => {
                     last_contact = Instant::now();
                     // Progress: only stages that keep dying without any give up the worker.
@@ -446,7 +466,13 @@ pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
                     last_contact = Instant::now();
                     let seq = next_seq;
                     next_seq += 1;
-                    match ticket_for(&ctx, &job, lease_id, seq) {
+                    let ticket = ticket_for(&ctx, &job, lease_id, seq).and_then(|t| {
+                        if let Some(c) = &cache {
+                            c.fetch_for(&ctx, &job)?;
+                        }
+                        Ok(t)
+                    });
+                    match ticket {
                         Ok(ticket) => {
                             tickets.send(ticket)?;
                             tracing::info!(job = job.job_id, scenes = job.scene_ids.len(), "claimed");
@@ -499,7 +525,11 @@ pub fn run_worker(cfg: WorkerConfig) -> anyhow::Result<()> {
         {
             break Err(anyhow::anyhow!("the coordinator has not answered for {:?}", g));
         }
-        if last_contact.elapsed() > reopen_after && ctx.run_dir().finished_marker().exists() {
+        let finished_there = || match &cache {
+            Some(c) => c.finished(),
+            None => ctx.run_dir().finished_marker().exists(),
+        };
+        if last_contact.elapsed() > reopen_after && finished_there() {
             // The coordinator finished the run and left while this worker could not reach it.
             tracing::info!(worker = cfg.worker_id, "the run is finished (its run directory says so)");
             break Ok(());
@@ -562,15 +592,26 @@ fn ticket_for(ctx: &RunContext, job: &Job, lease: LeaseId, seq: u64) -> anyhow::
 
 /// Commits the shard the sink wrote under the job's lease (the coordinator reads it, checks it
 /// against the job, computes its statistics and, once the ledger recorded it, puts it in place).
-fn commit(client: &ControlClient, ctx: &RunContext, h: &Held, rows: u64) -> anyhow::Result<()> {
+/// For a run in a bucket the shard is put there first.
+fn commit(
+    client: &ControlClient,
+    ctx: &RunContext,
+    cache: Option<&Cache>,
+    h: &Held,
+    rows: u64,
+) -> anyhow::Result<()> {
     let rel = hugs_dataset::RunDir::staging_rel(&h.job.job_id, &h.lease_id);
     let path = ctx.out_dir.join(&rel);
+    let shard_sha256 = match cache {
+        Some(c) => c.put_shard(&rel)?,
+        None => sha256_file(&path).with_context(|| format!("reading back {}", path.display()))?,
+    };
     let req = CommitRequest {
         worker_id: ctx.worker_id.clone(),
         job_id: h.job.job_id.clone(),
         lease_id: h.lease_id,
         shard_path: rel,
-        shard_sha256: sha256_file(&path).with_context(|| format!("reading back {}", path.display()))?,
+        shard_sha256,
         rows,
     };
     for attempt in 0..3 {
