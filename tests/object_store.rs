@@ -28,14 +28,17 @@ fn free_port() -> u16 {
     TcpListener::bind("127.0.0.1:0").expect("bind").local_addr().expect("addr").port()
 }
 
-/// A moto S3 server on loopback whose first four requests (the set-up below) need no signature:
-/// an IAM user with a key is made and a bucket `hugs` created; every later request must be
-/// signed with that key.
+/// A moto S3 server on loopback whose first seven requests (the set-up below) need no signature:
+/// an IAM user with a key for everything, a bucket `hugs`, and a worker user whose key may read
+/// the bucket and put objects only below `*/staging/`; every later request must be signed with a key
+/// whose policy allows it.
 struct S3 {
     _server: Proc,
     endpoint: String,
     key: String,
     secret: String,
+    /// The workers' key and secret.
+    worker: (String, String),
 }
 
 const SETUP: &str = r#"
@@ -47,7 +50,13 @@ iam.put_user_policy(UserName='hugs', PolicyName='all', PolicyDocument=json.dumps
     {'Version': '2012-10-17', 'Statement': [{'Effect': 'Allow', 'Action': '*', 'Resource': '*'}]}))
 k = iam.create_access_key(UserName='hugs')['AccessKey']
 boto3.client('s3', **kw).create_bucket(Bucket='hugs')
-print(k['AccessKeyId'], k['SecretAccessKey'])
+# The workers' own key: read the bucket, write only below <prefix>/staging/.
+iam.create_user(UserName='worker')
+iam.put_user_policy(UserName='worker', PolicyName='staging', PolicyDocument=json.dumps({'Version': '2012-10-17', 'Statement': [
+    {'Effect': 'Allow', 'Action': ['s3:GetObject', 's3:ListBucket'], 'Resource': ['arn:aws:s3:::hugs', 'arn:aws:s3:::hugs/*']},
+    {'Effect': 'Allow', 'Action': ['s3:PutObject'], 'Resource': ['arn:aws:s3:::hugs/*/staging/*']}]}))
+w = iam.create_access_key(UserName='worker')['AccessKey']
+print(k['AccessKeyId'], k['SecretAccessKey'], w['AccessKeyId'], w['SecretAccessKey'])
 "#;
 
 impl S3 {
@@ -57,7 +66,7 @@ impl S3 {
         let log = std::fs::File::create(dir.join("moto.log")).expect("moto.log");
         let server = Command::new(&moto)
             .args(["-H", "127.0.0.1", "-p", &port.to_string()])
-            .env("INITIAL_NO_AUTH_ACTION_COUNT", "4")
+            .env("INITIAL_NO_AUTH_ACTION_COUNT", "7")
             .stdout(log.try_clone().expect("log"))
             .stderr(log)
             .spawn()
@@ -70,14 +79,20 @@ impl S3 {
         }
         let endpoint = format!("http://127.0.0.1:{port}");
         let keys = python_check(SETUP, &[Path::new(&endpoint)]);
-        let (key, secret) = keys.split_once(' ').expect("key and secret");
-        S3 { _server: server, endpoint, key: key.into(), secret: secret.into() }
+        let keys: Vec<String> = keys.split_whitespace().map(str::to_string).collect();
+        let [key, secret, wkey, wsecret] = <[String; 4]>::try_from(keys).expect("two keys and secrets");
+        S3 { _server: server, endpoint, key, secret, worker: (wkey, wsecret) }
     }
 
-    /// The environment of a client of this server (to `endpoint`, e.g. a proxy in front of it).
+    /// The environment of a client of this server (to `endpoint`, e.g. a proxy in front of it)
+    /// with the full key and `secret`.
     fn env(&self, cmd: &mut Command, endpoint: &str, secret: &str) {
+        self.env_key(cmd, endpoint, &self.key, secret);
+    }
+
+    fn env_key(&self, cmd: &mut Command, endpoint: &str, key: &str, secret: &str) {
         cmd.env("AWS_ENDPOINT_URL", endpoint)
-            .env("AWS_ACCESS_KEY_ID", &self.key)
+            .env("AWS_ACCESS_KEY_ID", key)
             .env("AWS_SECRET_ACCESS_KEY", secret)
             .env("AWS_REGION", "us-east-1")
             .env("AWS_ALLOW_HTTP", "true");
@@ -259,7 +274,7 @@ fn a_run_in_a_bucket_gives_the_rows_of_a_run_in_a_directory_and_redoes_damaged_s
 }
 
 /// A TCP proxy to `upstream` that, once armed, stalls the first request whose line starts with
-/// `PUT <path>` containing `/staging/`: it forwards the request line and part of its body, then
+/// `PUT <path>` of a staged shard (`/staging/part-`): it forwards the request line and part of its body, then
 /// nothing more, and sends the request line on `stalled`.
 fn stalling_proxy(upstream: String, armed: Arc<AtomicBool>, stalled: mpsc::Sender<String>) -> u16 {
     let listener = TcpListener::bind("127.0.0.1:0").expect("bind");
@@ -288,7 +303,7 @@ fn stalling_proxy(upstream: String, armed: Arc<AtomicBool>, stalled: mpsc::Sende
                     let text = String::from_utf8_lossy(chunk);
                     if armed.load(Ordering::SeqCst)
                         && let Some(at) = text.find("PUT /")
-                        && text[at..].lines().next().is_some_and(|l| l.contains("/staging/"))
+                        && text[at..].lines().next().is_some_and(|l| l.contains("/staging/part-"))
                         && let Some(tx) = stalled.lock().expect("lock").take()
                     {
                         let line = text[at..].lines().next().unwrap_or_default().to_string();
@@ -330,9 +345,10 @@ fn kill_9_of_a_worker_mid_upload_and_of_the_coordinator_then_resume_gives_the_id
             .stderr(log(name));
         Proc(Some(c.spawn().expect("hugs coordinator")))
     };
+    // Workers run with their own key: read the bucket, write below staging/ only.
     let worker = |id: &str, s3_endpoint: &str| {
         let mut w = Command::new(bin("hugs-worker"));
-        s3.env(&mut w, s3_endpoint, &s3.secret);
+        s3.env_key(&mut w, s3_endpoint, &s3.worker.0, &s3.worker.1);
         w.args(["--connect", &endpoint, "--run-id", "s3run", "--worker-id", id, "--optimizers", "1"])
             .args(["--max-jobs", "1", "--give-up-s", "120", "--out", "s3://hugs/k1", "--cache"])
             .arg(dir.path().join(format!("cache-{id}")))
@@ -358,8 +374,10 @@ fn kill_9_of_a_worker_mid_upload_and_of_the_coordinator_then_resume_gives_the_id
     let mut slow = worker("slow", &proxy);
     let _fast = worker("fast", &s3.endpoint);
     armed.store(true, Ordering::SeqCst);
-    let line =
-        stalled.recv_timeout(Duration::from_secs(120)).expect("no staged upload went through the proxy");
+    let line = stalled.recv_timeout(Duration::from_secs(120)).unwrap_or_else(|_| {
+        let log = std::fs::read_to_string(dir.path().join("worker-slow.log")).unwrap_or_default();
+        panic!("no staged upload went through the proxy in 120 s; the worker said:\n{log}")
+    });
     // `PUT /hugs/k1/staging/part-job-….<lease>.parquet HTTP/1.1`
     let key = line.split_whitespace().nth(1).expect("path").trim_start_matches("/hugs/").to_string();
     let _ = slow.0.as_mut().map(|c| c.kill());
@@ -389,6 +407,14 @@ fn kill_9_of_a_worker_mid_upload_and_of_the_coordinator_then_resume_gives_the_id
     assert!(!keys.iter().any(|k| k.contains("staging/")), "staged shards left: {keys:?}");
     let uploads = s3.python("print(len(s3.list_multipart_uploads(Bucket='hugs').get('Uploads', [])))");
     assert_eq!(uploads, "0");
+    // The workers' key cannot replace a committed shard: only the coordinator writes grasps/.
+    let denied = s3.python(&format!(
+        "w = boto3.client('s3', endpoint_url='{}', region_name='us-east-1', aws_access_key_id='{}', aws_secret_access_key='{}')\n\
+         try:\n    w.put_object(Bucket='hugs', Key='k1/grasps/part-job-000000.parquet', Body=b'forged')\n    print('written')\n\
+         except Exception as e:\n    print(e.response['Error']['Code'])",
+        s3.endpoint, s3.worker.0, s3.worker.1
+    ));
+    assert_eq!(denied, "AccessDenied");
     let copy: PathBuf = dir.path().join("copy");
     download(&s3, "k1", &copy);
     assert_same_dataset(local, &copy, 24);

@@ -283,19 +283,23 @@ impl Store {
     }
 
     /// The start-up check, failing within seconds: the bucket answers a listing of the run's
-    /// prefix with these credentials and, with `write`, takes and deletes a small object
-    /// (`.hugs-probe-<pid>`). A wrong key, a missing bucket or an endpoint that does not answer is
+    /// prefix with these credentials and, with `write`, takes a small object
+    /// (`staging/.hugs-probe-<pid>`, where workers write their shards; deleted again where the key
+    /// may). A wrong key, a missing bucket or an endpoint that does not answer is
     /// said here, not after the first job.
     pub fn check(&self, write: bool) -> Result<(), StoreError> {
         let (probe, prefix) = (self.probe.clone(), self.prefix.clone());
         let listed = block(async move { probe.list_with_delimiter(Some(&prefix)).await.map(|_| ()) });
         listed.map_err(|e| self.error("", "LIST", e))?;
         if write {
-            let rel = format!(".hugs-probe-{}", std::process::id());
+            let rel = format!("staging/.hugs-probe-{}", std::process::id());
             let (probe, key) = (self.probe.clone(), self.key(&rel));
             let put = block(async move {
                 probe.put(&key, Bytes::from_static(b"probe\n").into()).await?;
-                probe.delete(&key).await
+                // A key that may not delete (a worker's needs only to put shards) leaves the
+                // probe to the coordinator, which clears `staging/` when the run finishes.
+                let _ = probe.delete(&key).await;
+                Ok::<(), object_store::Error>(())
             });
             put.map_err(|e| self.error(&rel, "PUT", e))?;
         }
