@@ -325,18 +325,20 @@ impl Store {
     /// (its body is not read).
     pub fn get(&self, rel: &str, max: u64) -> Result<Option<Bytes>, StoreError> {
         let (inner, key) = (self.inner.clone(), self.key(rel));
-        let got = block(async move {
-            let r = inner.get(&key).await?;
-            if r.meta.size > max {
-                return Ok(Err(r.meta.size));
-            }
-            r.bytes().await.map(Ok)
-        });
+        let got = block(async move { get_bounded(inner.as_ref(), &key, max).await });
+        self.got(rel, max, got)
+    }
+
+    /// What a [`get_bounded`] of `rel` means for its caller: the bytes, `None` for no such
+    /// object, or the error that names it.
+    fn got(
+        &self,
+        rel: &str,
+        max: u64,
+        got: object_store::Result<Result<Bytes, u64>>,
+    ) -> Result<Option<Bytes>, StoreError> {
         match got {
-            Ok(Ok(bytes)) if bytes.len() as u64 <= max => Ok(Some(bytes)),
-            Ok(Ok(bytes)) => {
-                Err(StoreError::TooLarge { url: self.url_of(rel), size: bytes.len() as u64, max })
-            }
+            Ok(Ok(bytes)) => Ok(Some(bytes)),
             Ok(Err(size)) => Err(StoreError::TooLarge { url: self.url_of(rel), size, max }),
             Err(object_store::Error::NotFound { .. }) => Ok(None),
             Err(e) => Err(self.error(rel, "GET", e)),
@@ -414,14 +416,7 @@ impl Store {
                 .map(|(rel, key)| {
                     let inner = inner.clone();
                     async move {
-                        let got = async {
-                            let r = inner.get(&key).await?;
-                            if r.meta.size > max {
-                                return Ok(Err(r.meta.size));
-                            }
-                            r.bytes().await.map(Ok)
-                        }
-                        .await;
+                        let got = get_bounded(inner.as_ref(), &key, max).await;
                         (rel, got)
                     }
                 })
@@ -433,13 +428,7 @@ impl Store {
             }
         });
         for (rel, got) in rx {
-            let result = match got {
-                Ok(Ok(bytes)) => Ok(Some(bytes)),
-                Ok(Err(size)) => Err(StoreError::TooLarge { url: self.url_of(&rel), size, max }),
-                Err(object_store::Error::NotFound { .. }) => Ok(None),
-                Err(e) => Err(self.error(&rel, "GET", e)),
-            };
-            each(&rel, result);
+            each(&rel, self.got(&rel, max, got));
         }
     }
 
@@ -448,15 +437,35 @@ impl Store {
     /// store has no such object.
     pub fn fetch(&self, rel: &str, dest: &Path) -> Result<bool, StoreError> {
         let Some(bytes) = self.get(rel, u64::MAX)? else { return Ok(false) };
-        let local = |source| StoreError::Local { path: dest.to_owned(), source };
-        if let Some(dir) = dest.parent() {
-            std::fs::create_dir_all(dir).map_err(local)?;
-        }
-        let tmp = hugs_schemas::temporary_path(dest);
-        std::fs::write(&tmp, &bytes).map_err(local)?;
-        std::fs::rename(&tmp, dest).map_err(local)?;
+        write_whole(dest, &bytes).map_err(|source| StoreError::Local { path: dest.to_owned(), source })?;
         Ok(true)
     }
+}
+
+/// Writes `bytes` to `path` (its folder made if missing) under a temporary name of this process's
+/// own, renamed into place: processes filling one cache at once never see half a file.
+pub fn write_whole(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
+    let tmp = hugs_schemas::temporary_path(path);
+    std::fs::write(&tmp, bytes)?;
+    std::fs::rename(&tmp, path)
+}
+
+/// The object at `key`: its bytes, or `Err(size)` when it holds more than `max` (the body is then
+/// not read, and a body longer than its listed size is refused the same way).
+async fn get_bounded(
+    inner: &dyn ObjectStore,
+    key: &Key,
+    max: u64,
+) -> object_store::Result<Result<Bytes, u64>> {
+    let r = inner.get(key).await?;
+    if r.meta.size > max {
+        return Ok(Err(r.meta.size));
+    }
+    let bytes = r.bytes().await?;
+    Ok(if bytes.len() as u64 > max { Err(bytes.len() as u64) } else { Ok(bytes) })
 }
 
 /// An error with its causes, `: `-separated; an S3 error document in it is cut down to the

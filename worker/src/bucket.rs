@@ -55,7 +55,8 @@ impl Cache {
         let dir = root.join(format!("{}-{}", info.run_id, &sha[..16]));
         let path = dir.join("scenes.parquet");
         if !path.exists() {
-            write_atomically(&path, &catalog)?;
+            hugs_dataset::store::write_whole(&path, &catalog)
+                .with_context(|| format!("writing {}", path.display()))?;
         }
         if let (Some(_), Some(want)) = (&info.prior_model, &info.prior_model_sha256) {
             use hugs_prior::learned::{SIDECAR_FILE, WEIGHTS_FILE};
@@ -122,14 +123,4 @@ impl Cache {
 /// Whether the run in `store` is marked finished (an unanswered request says no).
 pub fn finished_in(store: &Store) -> bool {
     store.exists(hugs_dataset::FINISHED).unwrap_or(false)
-}
-
-/// Writes `bytes` to `path` under a temporary name, renamed into place.
-fn write_atomically(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    }
-    let tmp = hugs_schemas::temporary_path(path);
-    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))
 }
