@@ -369,7 +369,9 @@ fn a_corrupt_mesh_fails_its_attempts_and_the_run_finishes() {
         .collect();
     objs.sort();
     assert_eq!(objs.len(), 2);
-    std::fs::write(&objs[0], "v 0 0 nonsense\nf 1 2\n").expect("corrupt the mesh");
+    // What the optimizer and the lift test read is the object's solid: corrupt one of its pieces.
+    let piece = objs[0].with_extension("pieces").join("piece_000.obj");
+    std::fs::write(&piece, "v 0 0 nonsense\nf 1 2\n").expect("corrupt the piece");
     let o = Command::new(bin("hugs"))
         .args(["run", "--objects", "builtin:2", "--max-poses", "1", "--modes", "single-two", "--budget", "1"])
         .args(["--job-size", "4", "--workers", "2", "--optimizers", "1", "--out"])
@@ -377,7 +379,7 @@ fn a_corrupt_mesh_fails_its_attempts_and_the_run_finishes() {
         .output()
         .expect("hugs run ends");
     assert!(o.status.success(), "{}", stderr(&o));
-    assert!(stderr(&o).contains(&objs[0].display().to_string()), "the log names the file:\n{}", stderr(&o));
+    assert!(stderr(&o).contains(&piece.display().to_string()), "the log names the file:\n{}", stderr(&o));
     let bad = objs[0].file_stem().expect("stem").to_string_lossy().into_owned();
     let check = python_check(
         r#"

@@ -99,6 +99,29 @@ print(con.execute(f"select count(*) filter (where success), count(*) from '{afte
         .expect("hugs runs");
     let stderr = String::from_utf8_lossy(&res.stderr);
     assert!(!res.status.success() && stderr.contains("has 6 rows"), "{stderr}");
+
+    // What MuJoCo sees at the keyframes of each validated grasp: one line per row, every hand
+    // touching the object at the squeeze (it held the object up, so it must).
+    let res = hugs(&["sim", "touches", "--json", "--in"], &[&validated]);
+    assert!(res.status.success(), "{}", String::from_utf8_lossy(&res.stderr));
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&res.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("one JSON object per line"))
+        .collect();
+    let passed: usize =
+        counts.trim_start_matches('(').split(',').next().and_then(|n| n.trim().parse().ok()).expect("count");
+    assert_eq!(lines.len(), passed, "one line per validated row");
+    for l in &lines {
+        for phase in ["grasp", "squeeze"] {
+            assert_eq!(l[phase].as_array().expect("per hand").len(), 1, "{l}");
+        }
+        let squeeze = &l["squeeze"][0];
+        assert!(squeeze["contacts"].as_u64().expect("contacts") >= 2, "{l}");
+        assert!(squeeze["penetration_m"].as_f64().expect("depth") < 0.02, "{l}");
+    }
+    let res = hugs(&["sim", "touches", "--all", "--in"], &[&validated]);
+    let summary = String::from_utf8_lossy(&res.stdout);
+    assert!(res.status.success() && summary.starts_with("rows: 6\n"), "{summary}");
 }
 
 #[test]

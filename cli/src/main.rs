@@ -3,7 +3,6 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::Context;
 use clap::{Parser, Subcommand};
 
 mod args;
@@ -71,6 +70,8 @@ enum Command {
 enum SimCommand {
     /// Write one grasp as a standalone MJCF scene with pregrasp/grasp/squeeze keyframes.
     Export(sim::ExportArgs),
+    /// Hand–object contacts and penetration MuJoCo finds at each grasp's keyframes.
+    Touches(sim::TouchesArgs),
 }
 
 #[derive(Subcommand, Debug)]
@@ -98,9 +99,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Scenes(ScenesCommand::Build(args)) => scenes::build(args),
-        Command::Scenes(ScenesCommand::Summary { catalog }) => hugs_dataset::read_catalog(&catalog)
-            .with_context(|| format!("reading catalog {}", catalog.display()))
-            .map(|rows| print!("{}", scenes::summary(&rows, &[]))),
+        Command::Scenes(ScenesCommand::Summary { catalog }) => scenes::print_summary(&catalog),
         Command::Hand(args) => hand::run(args),
         Command::Optimize(args) => optimize::run(args),
         Command::Filter(args) => filter::run(args),
@@ -109,6 +108,7 @@ fn main() -> ExitCode {
         Command::Status(args) => status::run(args),
         Command::Prior(cmd) => prior::run(cmd),
         Command::Sim(SimCommand::Export(args)) => sim::export(args),
+        Command::Sim(SimCommand::Touches(args)) => sim::touches(args),
         Command::Secrets(cmd) => secrets::run(cmd),
     };
     match result {

@@ -130,7 +130,7 @@ pub fn run(args: OptimizeArgs) -> anyhow::Result<()> {
     };
     let (scene, prepared) =
         find_scene(&args.objects, &args.objects_dir, &args.object, args.pose, args.scale)?;
-    let geo = SceneGeometry::from_mesh(&scene, &prepared.mesh, &config.grid)?;
+    let geo = SceneGeometry::from_solid(&scene, &prepared.solid, &config.grid)?;
     let (right, left);
     let hands = if args.mode.is_bimanual() {
         anyhow::ensure!(!args.hand.ends_with(".toml"), "bimanual modes take a hand family (shadow, leap)");

@@ -402,7 +402,7 @@ fn sample_learned(args: SampleArgs) -> anyhow::Result<()> {
     let bimanual = modes.iter().any(|m| m.is_bimanual()) && !args.hand.ends_with(".toml");
     let hands = HandSet::load(&args.hand, bimanual).with_context(|| format!("loading hand {}", args.hand))?;
     let mesh =
-        hugs_scene::load_scene_mesh(&scene).with_context(|| format!("mesh of scene {}", scene.scene_id))?;
+        hugs_scene::load_scene_solid(&scene).with_context(|| format!("solid of scene {}", scene.scene_id))?;
     let points = hugs_prior::plan::scene_cloud(&scene, &mesh);
     let params = QueryParams {
         seed: hugs_prior::plan::query_seed(&scene.scene_id, args.run_seed),

@@ -156,8 +156,11 @@ pub fn run(args: LocalRunArgs) -> anyhow::Result<()> {
         for s in &built.skipped {
             eprintln!("skipped object {}: {}", s.object, s.reason);
         }
+        eprint!("{}", crate::scenes::preparation_report(&built));
         anyhow::ensure!(!built.scenes.is_empty(), "no usable object in {}", args.objects);
-        hugs_dataset::write_catalog(&built.scenes, &catalog)?;
+        let skipped: Vec<(String, String)> =
+            built.skipped.iter().map(|s| (s.object.clone(), s.reason.clone())).collect();
+        hugs_dataset::write_catalog_noting(&built.scenes, &skipped, &catalog)?;
     }
     let mut prepared = prepare(&settings)?;
     if let Some(found) = found {

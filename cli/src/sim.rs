@@ -1,4 +1,5 @@
-//! `hugs sim export`: one row of a grasp file as a standalone MJCF scene.
+//! `hugs sim export`: one row of a grasp file as a standalone MJCF scene; `hugs sim touches`: what
+//! MuJoCo sees between hand and object at each row's grasp and squeeze keyframes.
 
 use std::path::PathBuf;
 
@@ -42,5 +43,69 @@ pub fn export(args: ExportArgs) -> anyhow::Result<()> {
         "open it with: python -m mujoco.viewer --mjcf {}  (keyframes: pregrasp, grasp, squeeze)",
         path.display()
     );
+    Ok(())
+}
+
+/// Arguments of `hugs sim touches`.
+#[derive(Args, Debug)]
+pub struct TouchesArgs {
+    #[command(flatten)]
+    pub grasps: GraspInput,
+    /// Every row, not only the validated ones.
+    #[arg(long)]
+    pub all: bool,
+    /// One JSON object per row on stdout instead of the summary.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Runs `hugs sim touches`: for each (validated) row, the hand–object contacts MuJoCo finds with
+/// the hands set at the grasp and at the squeeze keyframe (object at rest in its scene pose), per
+/// hand: how many and the deepest penetration.
+pub fn touches(args: TouchesArgs) -> anyhow::Result<()> {
+    let (config, loaded) = args.grasps.load()?;
+    let mut scenes: std::collections::HashMap<(String, bool), hugs_sim::LiftScene> = Default::default();
+    let (mut rows, mut touching, mut worst) = (0usize, 0usize, 0.0f64);
+    for row in loaded.rows.iter().filter(|r| args.all || r.success == Some(true)) {
+        let key = (row.scene_id.clone(), row.left.is_some() && row.right.is_some());
+        if !scenes.contains_key(&key) {
+            let scene = loaded.scene(&row.scene_id)?;
+            let pieces = scene_pieces(scene)?;
+            let hands = row_hands(&loaded.hands, row)?;
+            scenes.insert(key.clone(), hugs_sim::LiftScene::build(hands, scene, &pieces, &config)?);
+        }
+        let lift = &scenes[&key];
+        let mut data = lift.new_data();
+        let mut at = Vec::new();
+        for phase in [1, 2] {
+            lift.set_phase(&mut data, row, phase)?;
+            at.push(lift.touches(&data));
+        }
+        let grasp = &at[0];
+        let ok = grasp.iter().all(|(n, _)| *n >= 2);
+        let deepest = grasp.iter().map(|(_, d)| *d).fold(0.0, f64::max);
+        rows += 1;
+        touching += usize::from(ok);
+        worst = worst.max(deepest);
+        if args.json {
+            let per_hand = |t: &Vec<(usize, f64)>| -> Vec<serde_json::Value> {
+                t.iter().map(|(n, d)| serde_json::json!({"contacts": n, "penetration_m": d})).collect()
+            };
+            println!(
+                "{}",
+                serde_json::json!({
+                    "scene_id": row.scene_id, "attempt_index": row.attempt_index, "mode": row.mode.name(),
+                    "success": row.success, "grasp": per_hand(&at[0]), "squeeze": per_hand(&at[1]),
+                })
+            );
+        }
+    }
+    if !args.json {
+        println!("rows: {rows}");
+        println!(
+            "rows where every hand touches the object at the grasp keyframe (>= 2 contacts): {touching}"
+        );
+        println!("deepest penetration at the grasp keyframe: {:.2} mm", worst * 1e3);
+    }
     Ok(())
 }

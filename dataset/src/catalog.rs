@@ -13,16 +13,49 @@ use crate::{FileError, ROW_GROUP};
 
 /// Writes a catalog's scenes as Parquet (zstd), atomically.
 pub fn write_catalog(scenes: &[SceneRow], path: &Path) -> Result<(), FileError> {
+    write_catalog_noting(scenes, &[], path)
+}
+
+/// [`write_catalog`], recording the objects the build left out (file or id, and why) in the
+/// file's metadata (`hugs.skipped`, JSON), so that its summary can say what is missing.
+pub fn write_catalog_noting(
+    scenes: &[SceneRow],
+    skipped: &[(String, String)],
+    path: &Path,
+) -> Result<(), FileError> {
     let dir = folder(path);
     let _ = std::fs::create_dir_all(&dir);
     let dir = std::fs::canonicalize(&dir).unwrap_or(dir);
     let relative: Vec<SceneRow> =
         scenes.iter().map(|s| SceneRow { mesh_path: relative_to(&dir, &s.mesh_path), ..s.clone() }).collect();
+    let mut schema = scene_schema();
+    if !skipped.is_empty() {
+        let noted = serde_json::to_string(skipped).expect("strings serialize");
+        schema.metadata.insert("hugs.skipped".to_string(), noted);
+    }
+    let schema = Arc::new(schema);
     crate::write_parquet(
         path,
-        Arc::new(scene_schema()),
-        relative.chunks(ROW_GROUP).map(|c| Ok(scenes_to_batch(c))),
+        schema.clone(),
+        relative.chunks(ROW_GROUP).map(|c| {
+            scenes_to_batch(c)
+                .with_schema(schema.clone())
+                .map_err(|e| FileError::Parquet { path: path.to_owned(), message: e.to_string() })
+        }),
     )
+}
+
+/// The objects a catalog's build left out, as [`write_catalog_noting`] recorded them.
+pub fn read_catalog_skipped(path: &Path) -> Result<Vec<(String, String)>, FileError> {
+    let parquet = |message: String| FileError::Parquet { path: path.to_owned(), message };
+    let file = std::fs::File::open(path).map_err(|source| FileError::Io { path: path.to_owned(), source })?;
+    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| parquet(e.to_string()))?;
+    match builder.schema().metadata().get("hugs.skipped") {
+        None => Ok(Vec::new()),
+        Some(text) => {
+            serde_json::from_str(text).map_err(|e| parquet(format!("metadata `hugs.skipped`: {e}")))
+        }
+    }
 }
 
 /// The folder of `path` as an absolute path.

@@ -26,7 +26,7 @@ mod grasps;
 mod stats;
 pub mod store;
 
-pub use catalog::{read_catalog, write_catalog};
+pub use catalog::{read_catalog, read_catalog_skipped, write_catalog, write_catalog_noting};
 pub use grasps::{
     Attempt, GraspFileMeta, ShardSummary, inspect_grasps, read_attempts, read_grasps, write_grasps,
 };

@@ -98,7 +98,7 @@ fn main() {
         let lift = LiftScene::build(sim, &f.scene, &f.pieces, &SimConfig::default()).expect("lift scene");
         let mut data = lift.new_data();
         let base = OptimConfig::default();
-        let geo = SceneGeometry::from_mesh(&f.scene, &f.mesh, &base.grid).expect("geometry");
+        let geo = SceneGeometry::from_solid(&f.scene, &f.solid, &base.grid).expect("geometry");
         let mut energy = Energy::new(&base);
         let mut t = [Tally::default(); 4];
         for attempt in 0..k {

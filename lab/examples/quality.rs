@@ -32,7 +32,7 @@ use hugs_optim::{
 };
 use hugs_scene::PreparedObject;
 use hugs_schemas::ContactMode;
-use hugs_sim::{DecompositionParams, LiftScene, SimConfig, convex_pieces};
+use hugs_sim::{LiftScene, SimConfig};
 use rayon::prelude::*;
 
 /// The scales (half-diagonals, m) of the catalog grid each mode is tried at: pinches for small
@@ -182,8 +182,8 @@ fn main() {
             .expect("prepared object");
         let sp = &prepared.poses[0];
         let scene = prepared.scene(0, sp.probability, &sp.rotation, s);
-        let geo = SceneGeometry::from_mesh(&scene, &prepared.mesh, &optim.grid).expect("geometry");
-        let pieces = convex_pieces(&obj.id, &prepared.mesh, &DecompositionParams::default()).expect("pieces");
+        let geo = SceneGeometry::from_solid(&scene, &prepared.solid, &optim.grid).expect("geometry");
+        let pieces = hugs_sim::ConvexPieces::of(&prepared.solid, Some(prepared.source));
         let mut energy = Energy::new(&optim);
         for &mode in modes.iter().filter(|m| scales(**m).contains(&s)) {
             let (hands, sim_hands) = if mode.is_bimanual() {

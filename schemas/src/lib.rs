@@ -21,7 +21,8 @@ pub use control::{
 pub use grasp::{FailureReason, GraspRow, GraspSchemaError, HandPose, grasp_schema};
 pub use mode::{ContactMode, PriorMethod};
 pub use scene::{
-    SCALE_HALF_DIAGONALS, SceneRow, SceneSchemaError, scene_schema, scenes_from_batch, scenes_to_batch,
+    SCALE_HALF_DIAGONALS, SceneRow, SceneSchemaError, SolidInfo, scene_schema, scenes_from_batch,
+    scenes_to_batch,
 };
 pub use shm::{
     AttemptSeed, GraspPayload, JobDone, JobTicket, MAX_ATTEMPTS_PER_BATCH, MAX_JOB_ID, MAX_JOINTS,
@@ -31,13 +32,14 @@ pub use stats::{StatsRow, stats_schema, stats_to_batch};
 
 /// Version of every file layout and wire message defined here. Bump it on any incompatible change;
 /// peers with another version are refused with both versions named.
-pub const SCHEMA_VERSION: u32 = 5;
+pub const SCHEMA_VERSION: u32 = 6;
 
 /// Versions whose files (grasps, scene catalogs) this build reads: the file layouts did not
-/// change from v2 to v5 (v3 added the learned prior to the control plane's `RunInfo`; v4 made
+/// change from v2 to v5, and v6 only added columns that readers take as empty when missing (v3 added the learned prior to the control plane's `RunInfo`; v4 made
 /// lease ids random and left the statistics out of commits; v5 added the run's progress to the
-/// status reply and lets a catalog name its meshes relative to its own folder).
-pub const READABLE_FILE_VERSIONS: [u32; 4] = [2, 3, 4, 5];
+/// status reply and lets a catalog name its meshes relative to its own folder; v6 added the object's
+/// solid to the catalog: its convex pieces' source, count, volume ratio and Hausdorff distance).
+pub const READABLE_FILE_VERSIONS: [u32; 5] = [2, 3, 4, 5, 6];
 
 /// Checks the value of the `hugs.schema_version` key of a file's Arrow metadata, if it has one,
 /// against [`READABLE_FILE_VERSIONS`]; the error says both versions.

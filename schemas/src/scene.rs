@@ -39,6 +39,26 @@ pub struct SceneRow {
     pub scale_factor: Real,
     /// Mass from the density rule d(s) = 700 (s/0.06)^-2 kg/m³, capped at 0.5 kg.
     pub mass: Real,
+    /// The object's solid: its convex pieces and how faithful they are to the mesh.
+    #[serde(default)]
+    pub solid: SolidInfo,
+}
+
+/// How an object's solid (the convex pieces the optimizer and the lift test both use) was made and
+/// how far it is from the mesh. Empty in catalogs written before pieces were recorded.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct SolidInfo {
+    /// `hull` (a convex mesh), `parts` (the file's own convex parts), `given` (pieces shipped beside
+    /// the mesh), `coacd` (CoACD's decomposition), `remeshed` (CoACD's after remeshing an open or
+    /// non-manifold surface into a solid).
+    pub source: String,
+    /// Number of convex pieces, written as `<mesh stem>.pieces/piece_NNN.obj` beside the mesh.
+    pub pieces: u32,
+    /// The pieces' volume over the mesh's; null where the mesh encloses no volume (remeshed).
+    pub volume_ratio: Option<Real>,
+    /// Symmetric Hausdorff distance between the pieces' outer surface and the mesh, metres at this
+    /// scene's scale (estimated on surface samples).
+    pub hausdorff_m: Option<Real>,
 }
 
 /// Error reading a scene catalog batch.
@@ -80,6 +100,10 @@ pub fn scene_schema() -> Schema {
         Field::new("half_diagonal_m", DataType::Float64, false),
         Field::new("scale_factor", DataType::Float64, false),
         Field::new("mass_kg", DataType::Float64, false),
+        Field::new("pieces_source", DataType::Utf8, false),
+        Field::new("pieces", DataType::UInt32, false),
+        Field::new("pieces_volume_ratio", DataType::Float64, true),
+        Field::new("pieces_hausdorff_m", DataType::Float64, true),
     ])
     .with_metadata(HashMap::from([
         ("hugs.schema_version".to_string(), SCHEMA_VERSION.to_string()),
@@ -120,6 +144,10 @@ pub fn scenes_to_batch(rows: &[SceneRow]) -> RecordBatch {
         x(|r| r.half_diagonal),
         x(|r| r.scale_factor),
         x(|r| r.mass),
+        s(|r| &r.solid.source),
+        Arc::new(UInt32Array::from_iter_values(rows.iter().map(|r| r.solid.pieces))),
+        Arc::new(Float64Array::from_iter(rows.iter().map(|r| r.solid.volume_ratio))),
+        Arc::new(Float64Array::from_iter(rows.iter().map(|r| r.solid.hausdorff_m))),
     ];
     RecordBatch::try_new(Arc::new(scene_schema()), columns).expect("columns are built to match scene_schema")
 }
@@ -182,8 +210,21 @@ pub fn scenes_from_batch(batch: &RecordBatch) -> Result<Vec<SceneRow>, SceneSche
             return Err(SceneSchemaError::Null { column: name, row });
         }
     }
+    // The solid's columns came later: a catalog without them reads with an empty `SolidInfo`.
+    let optional = |name| batch.column_by_name(name).map(|c| c.as_any());
+    let source = optional("pieces_source").and_then(|c| c.downcast_ref::<StringArray>());
+    let pieces = optional("pieces").and_then(|c| c.downcast_ref::<UInt32Array>());
+    let ratio = optional("pieces_volume_ratio").and_then(|c| c.downcast_ref::<Float64Array>());
+    let hausdorff = optional("pieces_hausdorff_m").and_then(|c| c.downcast_ref::<Float64Array>());
+    let value = |c: Option<&Float64Array>, i: usize| c.filter(|c| c.is_valid(i)).map(|c| c.value(i));
     Ok((0..batch.num_rows())
         .map(|i| SceneRow {
+            solid: SolidInfo {
+                source: source.filter(|c| c.is_valid(i)).map(|c| c.value(i).to_string()).unwrap_or_default(),
+                pieces: pieces.filter(|c| c.is_valid(i)).map(|c| c.value(i)).unwrap_or(0),
+                volume_ratio: value(ratio, i),
+                hausdorff_m: value(hausdorff, i),
+            },
             scene_id: scene_id.value(i).to_string(),
             object_id: object_id.value(i).to_string(),
             mesh_path: mesh_path.value(i).to_string(),
@@ -216,6 +257,12 @@ mod tests {
                 half_diagonal: 0.02,
                 scale_factor: 0.5,
                 mass: 0.03,
+                solid: SolidInfo {
+                    source: "coacd".into(),
+                    pieces: 3,
+                    volume_ratio: Some(1.02),
+                    hausdorff_m: Some(0.001),
+                },
             },
             SceneRow {
                 scene_id: "box/pose001/scale300".into(),
@@ -232,6 +279,7 @@ mod tests {
                     half_diagonal: 0.3,
                     scale_factor: 7.5,
                     mass: 0.5,
+                    solid: SolidInfo::default(),
                 }
             },
         ];

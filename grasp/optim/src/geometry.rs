@@ -1,12 +1,12 @@
-//! The object of one scene in the world (table) frame: posed and scaled mesh, signed-distance
-//! grid, surface point cloud, convex hull, exact distance queries for the final metrics.
+//! The object of one scene in the world (table) frame: its posed and scaled solid (the convex pieces
+//! the lift test collides), signed-distance grid, surface point cloud, convex hull, exact distance
+//! queries for the final metrics. Every distance is to that solid, so "converged" and the lift
+//! test's checks measure the same surface.
 
 pub use hugs_scene::stable_hash;
-use hugs_scene::{Hull, Mesh, SdfGrid, scene_points};
+use hugs_scene::{Hull, Mesh, SdfGrid, Solid, scene_points};
 use hugs_schemas::SceneRow;
 use nalgebra::{Matrix3, Vector3};
-use parry3d_f64::query::PointQuery;
-use parry3d_f64::shape::{TriMesh, TriMeshFlags};
 
 use crate::{OptimError, Real};
 
@@ -15,7 +15,7 @@ use crate::{OptimError, Real};
 pub struct SceneGeometry {
     /// Scene id.
     pub scene_id: String,
-    /// The mesh in the world frame (resting on z = 0).
+    /// The solid's pieces in the world frame as one mesh (resting on z = 0).
     pub mesh: Mesh,
     /// Centre of mass in the world frame.
     pub com: Vector3<Real>,
@@ -28,7 +28,7 @@ pub struct SceneGeometry {
     /// Area-uniform surface points (seeded by the scene id).
     pub points: Vec<Vector3<Real>>,
     sdf: SdfGrid,
-    exact: TriMesh,
+    solid: Solid,
 }
 
 /// SDF grid settings.
@@ -50,36 +50,37 @@ impl Default for GridParams {
 }
 
 impl SceneGeometry {
-    /// Loads the scene's mesh file, checks it as the catalog did, and places it.
+    /// Loads the scene's solid (the pieces beside its mesh file) and places it.
     pub fn from_scene(scene: &SceneRow, grid: &GridParams) -> Result<SceneGeometry, OptimError> {
-        let mesh = hugs_scene::load_scene_mesh(scene)
+        let solid = hugs_scene::load_scene_solid(scene)
             .map_err(|e| OptimError::Scene { scene: scene.scene_id.clone(), message: e.to_string() })?;
-        Self::from_mesh(scene, &mesh, grid)
+        Self::from_solid(scene, &solid, grid)
     }
 
-    /// Places an already checked object-frame mesh as `scene` says.
-    pub fn from_mesh(scene: &SceneRow, mesh: &Mesh, grid: &GridParams) -> Result<SceneGeometry, OptimError> {
-        let world = hugs_scene::place(scene, mesh);
+    /// Places an object-frame solid as `scene` says.
+    pub fn from_solid(
+        scene: &SceneRow,
+        solid: &Solid,
+        grid: &GridParams,
+    ) -> Result<SceneGeometry, OptimError> {
+        let world = hugs_scene::place_solid(scene, solid);
         let com = world.mass_properties().com;
         let err = |message: String| OptimError::Scene { scene: scene.scene_id.clone(), message };
         let padding = (grid.padding_fraction * scene.half_diagonal).max(grid.padding_min);
-        let sdf = SdfGrid::build(&world, grid.resolution, padding).map_err(|e| err(e.to_string()))?;
-        let verts: Vec<parry3d_f64::math::Vector> =
-            world.vertices.iter().map(|v| parry3d_f64::math::Vector::new(v.x, v.y, v.z)).collect();
-        let exact = TriMesh::with_flags(verts, world.faces.clone(), TriMeshFlags::ORIENTED)
-            .map_err(|e| err(e.to_string()))?;
+        let sdf = SdfGrid::of_solid(&world, grid.resolution, padding).map_err(|e| err(e.to_string()))?;
         let points = scene_points(&scene.scene_id, &world);
-        let hull = Hull::of(&world);
+        let mesh = world.union_mesh();
+        let hull = Hull::of(&mesh);
         Ok(SceneGeometry {
             scene_id: scene.scene_id.clone(),
-            mesh: world,
+            mesh,
             com,
             half_diagonal: scene.half_diagonal,
             mass: scene.mass,
             hull,
             points,
             sdf,
-            exact,
+            solid: world,
         })
     }
 
@@ -105,7 +106,7 @@ impl SceneGeometry {
         .map_err(|e| err(e.to_string()))?;
         let sp = prepared.poses.get(pose).ok_or_else(|| err(format!("no stable pose {pose}")))?;
         let row = prepared.scene(pose as u32, sp.probability, &sp.rotation, scale);
-        Self::from_mesh(&row, &prepared.mesh, grid)
+        Self::from_solid(&row, &prepared.solid, grid)
     }
 
     /// Grid signed distance, gradient and Hessian (negative inside).
@@ -114,12 +115,15 @@ impl SceneGeometry {
         self.sdf.eval_hessian(p)
     }
 
-    /// Exact signed distance to the mesh (negative inside), for reported metrics.
+    /// Exact signed distance to the solid (negative inside: minus the depth in the deepest piece),
+    /// for reported metrics.
     pub fn exact_distance(&self, p: &Vector3<Real>) -> Real {
-        let q = parry3d_f64::math::Vector::new(p.x, p.y, p.z);
-        let proj = self.exact.project_local_point(q, false);
-        let d = (q - proj.point).length();
-        if proj.is_inside { -d } else { d }
+        self.solid.signed_distance(p)
+    }
+
+    /// The placed solid.
+    pub fn solid(&self) -> &Solid {
+        &self.solid
     }
 
     /// The SDF grid.

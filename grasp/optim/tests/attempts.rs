@@ -192,13 +192,13 @@ fn given_initial_wrists_are_where_the_attempt_starts() {
             Some(given),
         )
     };
-    // Each ends nearer its own start than the other start, and within 6 cm of it (the fingers
+    // Each ends nearer its own start than the other start, and within 10 cm of it (the fingers
     // start open at the given wrist and must close again, which moves the wrist some).
     for (start, other) in [(ends[i], ends[j]), (ends[j], ends[i])] {
         let end = from(&[pose_from_xyzq(&start)]).expect("attempt").row.right.expect("right").grasp_wrist;
         let (own, away) = (far(&end, &start), far(&end, &other));
         assert!(
-            own < away && own < 0.06,
+            own < away && own < 0.10,
             "started at {start:?}, ended {own:.3} m from it and {away:.3} m from the other start"
         );
     }

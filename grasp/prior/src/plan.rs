@@ -43,9 +43,9 @@ pub struct ScenePlan {
 }
 
 /// The cloud the prior sees of a scene: the points the optimizer's scene geometry holds
-/// ([`hugs_scene::scene_points`] of the placed mesh).
-pub fn scene_cloud(scene: &SceneRow, mesh: &hugs_scene::Mesh) -> Vec<Vector3<Real>> {
-    hugs_scene::scene_points(&scene.scene_id, &hugs_scene::place(scene, mesh))
+/// ([`hugs_scene::scene_points`] of the placed solid).
+pub fn scene_cloud(scene: &SceneRow, solid: &hugs_scene::Solid) -> Vec<Vector3<Real>> {
+    hugs_scene::scene_points(&scene.scene_id, &hugs_scene::place_solid(scene, solid))
 }
 
 /// The seed of a scene's prior query in a run: the factory's prior stage and `hugs prior sample

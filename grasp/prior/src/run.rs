@@ -71,7 +71,7 @@ pub fn load_run(dir: &Path) -> Result<Dataset, PriorError> {
     let mut ds = Dataset { source: format!("run:{}", dir.display()), ..Dataset::default() };
     let mut hands: HashMap<String, Hand> = HashMap::new();
     let mut objects: HashMap<String, (usize, nalgebra::Vector3<f64>, f64)> = HashMap::new();
-    let mut meshes: HashMap<String, hugs_scene::Mesh> = HashMap::new();
+    let mut meshes: HashMap<String, hugs_scene::Solid> = HashMap::new();
     for shard in shards {
         let bad =
             |message: String| PriorError::Demonstrations { origin: shard.display().to_string(), message };
@@ -94,8 +94,8 @@ pub fn load_run(dir: &Path) -> Result<Dataset, PriorError> {
                 .ok_or_else(|| bad(format!("scene {} is not in its metadata", r.scene_id)))?;
             if !objects.contains_key(&scene.scene_id) {
                 if !meshes.contains_key(&scene.mesh_path) {
-                    let m = hugs_scene::load_scene_mesh(scene)
-                        .map_err(|e| bad(format!("mesh of scene {}: {e}", scene.scene_id)))?;
+                    let m = hugs_scene::load_scene_solid(scene)
+                        .map_err(|e| bad(format!("solid of scene {}: {e}", scene.scene_id)))?;
                     meshes.insert(scene.mesh_path.clone(), m);
                 }
                 let mut pts = crate::plan::scene_cloud(scene, &meshes[&scene.mesh_path]);

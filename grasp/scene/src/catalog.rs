@@ -8,8 +8,10 @@ use nalgebra::{UnitQuaternion, Vector3};
 use rayon::prelude::*;
 
 use crate::dgn::{self, DgnObject};
+use crate::pieces::{self, Decomposition, PieceSource};
 use crate::poses::{Hull, StablePose, stable_poses};
 use crate::procedural::{DEFAULT_BUILTIN_COUNT, builtin_objects_n};
+use crate::solid::Solid;
 use crate::{Mesh, MeshError, Real, Repairs};
 
 /// Where the objects of a catalog come from.
@@ -49,8 +51,25 @@ pub struct CatalogOptions {
     pub max_poses: usize,
     /// Target half-diagonals, metres.
     pub scales: Vec<Real>,
-    /// Where built-in objects are written as OBJ files.
+    /// Where every object is written as `<id>.obj` with its convex pieces in `<id>.pieces/`.
     pub objects_dir: PathBuf,
+    /// How the meshes become solids.
+    pub preparation: Preparation,
+}
+
+/// How a mesh becomes the object's solid.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Preparation {
+    /// Remesh an open or non-manifold surface into a solid (else refuse it).
+    pub repair: bool,
+    /// The convex decomposition.
+    pub decomposition: Decomposition,
+}
+
+impl Default for Preparation {
+    fn default() -> Self {
+        Preparation { repair: true, decomposition: Decomposition::default() }
+    }
 }
 
 impl CatalogOptions {
@@ -60,6 +79,7 @@ impl CatalogOptions {
             max_poses: 6,
             scales: SCALE_HALF_DIAGONALS.to_vec(),
             objects_dir: objects_dir.into(),
+            preparation: Preparation::default(),
         }
     }
 }
@@ -96,33 +116,110 @@ pub enum CatalogError {
     },
 }
 
-/// An object ready for the factory: checked mesh, mass properties, hull, stable poses.
+/// An object ready for the factory: its surface mesh, its solid (convex pieces), mass properties,
+/// hull and stable poses, all of the solid.
 #[derive(Debug, Clone)]
 pub struct PreparedObject {
     /// Object id.
     pub id: String,
     /// Mesh file (absolute path).
     pub mesh_path: PathBuf,
-    /// The checked and repaired mesh.
+    /// The checked and repaired surface (closed unless it was remeshed).
     pub mesh: Mesh,
     /// What was repaired.
     pub repairs: Repairs,
-    /// Enclosed volume (mesh units³).
+    /// The solid the optimizer and the lift test use.
+    pub solid: Solid,
+    /// Where its pieces came from.
+    pub source: PieceSource,
+    /// Volume of the solid (mesh units³).
     pub volume: Real,
-    /// Centre of mass (uniform density).
+    /// Centre of mass of the solid (uniform density).
     pub com: Vector3<Real>,
     /// Convex hull.
     pub hull: Hull,
     /// Stable poses, most probable first (already cut to `max_poses`).
     pub poses: Vec<StablePose>,
+    /// The solid's volume over the mesh's (`None` for a remeshed surface, which encloses none).
+    pub volume_ratio: Option<Real>,
+    /// Hausdorff distance between the solid's surface and the mesh (mesh units).
+    pub hausdorff: Real,
 }
 
 impl PreparedObject {
-    /// Checks a mesh and finds its stable poses.
+    /// Checks a closed mesh, decomposes it and finds its stable poses (no remeshing).
     pub fn new(id: &str, mesh_path: PathBuf, mesh: Mesh, max_poses: usize) -> Result<Self, MeshError> {
-        let (mesh, repairs) = mesh.prepare(id)?;
-        let mp = mesh.mass_properties();
-        let hull = Hull::of(&mesh);
+        let strict = Preparation { repair: false, ..Preparation::default() };
+        Self::prepare(id, mesh_path, mesh, None, None, max_poses, &strict)
+    }
+
+    /// Loads a mesh file and prepares it as the catalog does (its own convex parts and pieces shipped
+    /// beside it used, an open surface remeshed).
+    pub fn load(id: &str, path: &Path, max_poses: usize) -> Result<Self, MeshError> {
+        let mesh = Mesh::load(path)?;
+        let parts = Mesh::load_parts(path)?;
+        let given = pieces::given_pieces(path)?;
+        Self::prepare(id, absolute(path), mesh, parts, given, max_poses, &Preparation::default())
+    }
+
+    /// The whole preparation: clean the surface; if it is closed, use the given pieces, else its
+    /// convex parts, else decompose it; if it is open (and `prep.repair`), use its convex parts or
+    /// the given pieces, else remesh and decompose it.
+    pub fn prepare(
+        id: &str,
+        mesh_path: PathBuf,
+        raw: Mesh,
+        parts: Option<Vec<Mesh>>,
+        given: Option<Solid>,
+        max_poses: usize,
+        prep: &Preparation,
+    ) -> Result<Self, MeshError> {
+        let (clean, mut repairs) = raw.clean(id)?;
+        let mut closed = clean.clone();
+        let (mesh, solid, source) = match closed.close(id, &mut repairs) {
+            Ok(()) => {
+                let (solid, source) = match (given, parts.as_deref().and_then(pieces::from_parts)) {
+                    (Some(g), _) => (g, PieceSource::Given),
+                    (None, Some(p)) => (p, PieceSource::Parts),
+                    (None, None) => pieces::decompose(id, &closed, &prep.decomposition)?,
+                };
+                (closed, solid, source)
+            }
+            Err(e) if e.remeshable() && prep.repair => {
+                let (lo, hi) = clean.bounds();
+                if (hi - lo).min() <= 1e-6 * (hi - lo).norm() {
+                    return Err(MeshError::Degenerate {
+                        name: id.into(),
+                        detail: format!(
+                            "a flat open surface of {} triangles bounds no solid, and remeshing cannot make one",
+                            clean.faces.len()
+                        ),
+                    });
+                }
+                let (_, holes, non_manifold) = clean.openness();
+                repairs.remeshed = Some((holes, non_manifold));
+                repairs.flipped_faces = 0;
+                let (solid, source) = match (parts.as_deref().and_then(pieces::from_parts), given) {
+                    (Some(p), _) => (p, PieceSource::Parts),
+                    (None, Some(g)) => (g, PieceSource::Given),
+                    (None, None) => (
+                        pieces::remesh_and_decompose(id, &clean, &prep.decomposition)?,
+                        PieceSource::Remeshed,
+                    ),
+                };
+                (clean, solid, source)
+            }
+            Err(e) => return Err(e),
+        };
+        let (lo, hi) = mesh.bounds();
+        if (hi - lo).max() > 5.0 {
+            tracing::info!(
+                "{id}: largest extent {:.1} mesh units, likely millimetres; fine, the scale grid rescales every object",
+                (hi - lo).max()
+            );
+        }
+        let mp = solid.mass_properties();
+        let hull = Hull::of(&solid.union_mesh());
         let poses = stable_poses(&hull, &mp.com, max_poses);
         if poses.is_empty() {
             return Err(MeshError::Degenerate {
@@ -130,22 +227,34 @@ impl PreparedObject {
                 detail: "no stable resting pose found".into(),
             });
         }
+        let (ratio, hausdorff) = solid.fidelity(&mesh, 2000);
+        let volume_ratio = (repairs.remeshed.is_none() && ratio.is_finite()).then_some(ratio);
         Ok(PreparedObject {
             id: id.into(),
             mesh_path,
             mesh,
             repairs,
+            solid,
+            source,
             volume: mp.volume,
             com: mp.com,
             hull,
             poses,
+            volume_ratio,
+            hausdorff,
         })
     }
 
-    /// Loads a mesh file and prepares it; the same call later stages use, so they see the same mesh.
-    pub fn load(id: &str, path: &Path, max_poses: usize) -> Result<Self, MeshError> {
-        let mesh = Mesh::load(path)?;
-        PreparedObject::new(id, absolute(path), mesh, max_poses)
+    /// Writes the surface as `<dir>/<id>.obj` and the pieces as `<dir>/<id>.pieces/`, and points
+    /// `mesh_path` at the former.
+    pub fn write_into(&mut self, dir: &Path) -> std::io::Result<()> {
+        let path = absolute(&dir.join(format!("{}.obj", self.id)));
+        let what = format!("{} ({})", self.id, self.mesh_path.display());
+        self.mesh.write_obj(&path, &format!("HUGS object {what}"))?;
+        self.solid
+            .write_pieces(&dir.join(format!("{}.pieces", self.id)), &format!("HUGS object {}", self.id))?;
+        self.mesh_path = path;
+        Ok(())
     }
 
     /// The scene row of this object in `rotation` at half-diagonal `half_diagonal`.
@@ -173,6 +282,12 @@ impl PreparedObject {
             half_diagonal,
             scale_factor: factor,
             mass: object_mass(half_diagonal, self.volume * factor.powi(3)),
+            solid: hugs_schemas::SolidInfo {
+                source: self.source.as_str().into(),
+                pieces: self.solid.pieces().len() as u32,
+                volume_ratio: self.volume_ratio,
+                hausdorff_m: Some(self.hausdorff * factor),
+            },
         }
     }
 }
@@ -182,9 +297,14 @@ pub fn scene_id(object: &str, pose: u32, half_diagonal: Real) -> String {
     format!("{object}/pose{pose:03}/scale{:03}", (half_diagonal * 1000.0).round() as i64)
 }
 
-/// The scene's object-frame mesh, loaded from its file and checked as the catalog did.
-pub fn load_scene_mesh(scene: &SceneRow) -> Result<Mesh, MeshError> {
-    Ok(Mesh::load(Path::new(&scene.mesh_path))?.prepare(&scene.object_id)?.0)
+/// The scene's object-frame solid: the pieces beside its mesh file (what the catalog wrote), or, for
+/// a catalog without them, the mesh prepared as the catalog does now.
+pub fn load_scene_solid(scene: &SceneRow) -> Result<Solid, MeshError> {
+    let path = Path::new(&scene.mesh_path);
+    if let Some(solid) = pieces::given_pieces(path)? {
+        return Ok(solid);
+    }
+    Ok(PreparedObject::load(&scene.object_id, path, 1)?.solid)
 }
 
 /// The object-frame `mesh` of `scene` scaled, rotated and translated into the world as the
@@ -195,6 +315,15 @@ pub fn place(scene: &SceneRow, mesh: &Mesh) -> Mesh {
     let tr = nalgebra::Vector3::new(scene.position[0], scene.position[1], scene.position[2]);
     let f = scene.scale_factor;
     Mesh { vertices: mesh.vertices.iter().map(|v| rot * (v * f) + tr).collect(), faces: mesh.faces.clone() }
+}
+
+/// The object-frame `solid` of `scene` placed in the world as [`place`] places its mesh.
+pub fn place_solid(scene: &SceneRow, solid: &Solid) -> Solid {
+    let [w, x, y, z] = scene.quaternion;
+    let rot = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
+    let tr = nalgebra::Vector3::new(scene.position[0], scene.position[1], scene.position[2]);
+    let f = scene.scale_factor;
+    solid.map(|v| rot * (v * f) + tr)
 }
 
 /// Density rule of docs/design.md §7: d(s) = 700 (s / 0.06)^-2 kg/m³.
@@ -210,9 +339,9 @@ pub fn object_mass(half_diagonal: Real, volume: Real) -> Real {
 /// An object that was left out of the catalog, and why.
 #[derive(Debug, Clone)]
 pub struct Skipped {
-    /// Object id or file.
+    /// The object's file (or id, for a built-in object).
     pub object: String,
-    /// The error, as text.
+    /// The problem, as text (without the file's name).
     pub reason: String,
 }
 
@@ -225,6 +354,23 @@ pub struct ObjectReport {
     pub poses: usize,
     /// What was repaired in its mesh.
     pub repairs: Repairs,
+    /// Where its pieces came from, and how many.
+    pub source: PieceSource,
+    /// Number of convex pieces.
+    pub pieces: usize,
+}
+
+impl ObjectReport {
+    /// The report of a prepared object with `poses` poses kept.
+    pub fn of(obj: &PreparedObject, poses: usize) -> ObjectReport {
+        ObjectReport {
+            id: obj.id.clone(),
+            poses,
+            repairs: obj.repairs,
+            source: obj.source,
+            pieces: obj.solid.pieces().len(),
+        }
+    }
 }
 
 /// The result of a catalog build.
@@ -236,6 +382,8 @@ pub struct Catalog {
     pub objects: Vec<ObjectReport>,
     /// Objects left out.
     pub skipped: Vec<Skipped>,
+    /// Files of the source that are not meshes (nor a mesh's material or texture), ignored.
+    pub ignored: Vec<PathBuf>,
 }
 
 enum Input {
@@ -244,40 +392,73 @@ enum Input {
     Dgn(DgnObject),
 }
 
-fn skip(object: &str, e: MeshError) -> Skipped {
-    Skipped { object: object.to_string(), reason: e.to_string() }
+/// `e` as a skip of `object` (a file or built-in id), without repeating the names the error starts
+/// with.
+fn skip(object: &str, id: &str, e: MeshError) -> Skipped {
+    let text = e.to_string();
+    let mut reason = text.as_str();
+    for name in [object, id] {
+        reason = reason.strip_prefix(name).and_then(|r| r.strip_prefix(": ")).unwrap_or(reason);
+    }
+    Skipped { object: object.to_string(), reason: reason.to_string() }
 }
 
 /// Builds the catalog of a source. One bad object is skipped and reported, never fatal.
 pub fn build_catalog(source: &ObjectSource, opts: &CatalogOptions) -> Result<Catalog, CatalogError> {
-    let inputs = list_inputs(source, opts)?;
+    let (inputs, ignored) = list_inputs(source, opts)?;
+    std::fs::create_dir_all(&opts.objects_dir)
+        .map_err(|source| CatalogError::Write { path: opts.objects_dir.clone(), source })?;
     let results: Vec<Result<(ObjectReport, Vec<SceneRow>), Skipped>> = inputs
         .into_par_iter()
         .map(|input| {
-            let obj = match input {
+            let (name, mut obj) = match input {
                 Input::Built(id, mesh) => {
-                    let path = absolute(&opts.objects_dir.join(format!("{id}.obj")));
-                    mesh.write_obj(&path, &format!("HUGS built-in object {id}")).map_err(|e| Skipped {
-                        object: id.clone(),
-                        reason: format!("{}: cannot write: {e}", path.display()),
-                    })?;
-                    PreparedObject::new(&id, path, mesh, opts.max_poses).map_err(|e| skip(&id, e))?
+                    let path = opts.objects_dir.join(format!("{id}.obj"));
+                    let obj = PreparedObject::prepare(
+                        &id,
+                        path,
+                        mesh,
+                        None,
+                        None,
+                        opts.max_poses,
+                        &opts.preparation,
+                    )
+                    .map_err(|e| skip(&id, &id, e))?;
+                    (id, obj)
                 }
                 Input::File(id, path) => {
-                    PreparedObject::load(&id, &path, opts.max_poses).map_err(|e| skip(&id, e))?
+                    let name = path.display().to_string();
+                    let load = || -> Result<PreparedObject, MeshError> {
+                        let mesh = Mesh::load(&path)?;
+                        let parts = Mesh::load_parts(&path)?;
+                        let given = pieces::given_pieces(&path)?;
+                        PreparedObject::prepare(
+                            &id,
+                            absolute(&path),
+                            mesh,
+                            parts,
+                            given,
+                            opts.max_poses,
+                            &opts.preparation,
+                        )
+                    };
+                    (name.clone(), load().map_err(|e| skip(&name, &id, e))?)
                 }
                 Input::Dgn(d) => {
                     let id = d.id.clone();
                     return dgn::scenes(d, opts).map_err(|reason| Skipped { object: id, reason });
                 }
             };
+            obj.write_into(&opts.objects_dir).map_err(|e| Skipped {
+                object: name.clone(),
+                reason: format!("cannot write it into {}: {e}", opts.objects_dir.display()),
+            })?;
             let poses: Vec<_> =
                 obj.poses.iter().enumerate().map(|(i, p)| (i as u32, p.probability, p.rotation)).collect();
-            let report = ObjectReport { id: obj.id.clone(), poses: poses.len(), repairs: obj.repairs };
-            Ok((report, scenes_of(&obj, &poses, opts)))
+            Ok((ObjectReport::of(&obj, poses.len()), scenes_of(&obj, &poses, opts)))
         })
         .collect();
-    let mut catalog = Catalog { scenes: Vec::new(), objects: Vec::new(), skipped: Vec::new() };
+    let mut catalog = Catalog { scenes: Vec::new(), objects: Vec::new(), skipped: Vec::new(), ignored };
     for r in results {
         match r {
             Ok((report, scenes)) => {
@@ -304,22 +485,25 @@ pub(crate) fn scenes_of(
     out
 }
 
-fn list_inputs(source: &ObjectSource, opts: &CatalogOptions) -> Result<Vec<Input>, CatalogError> {
+fn list_inputs(
+    source: &ObjectSource,
+    _opts: &CatalogOptions,
+) -> Result<(Vec<Input>, Vec<PathBuf>), CatalogError> {
     match source {
         ObjectSource::Builtin(n) => {
-            std::fs::create_dir_all(&opts.objects_dir)
-                .map_err(|source| CatalogError::Write { path: opts.objects_dir.clone(), source })?;
-            Ok(builtin_objects_n(*n).into_iter().map(|o| Input::Built(o.id, o.mesh)).collect())
+            Ok((builtin_objects_n(*n).into_iter().map(|o| Input::Built(o.id, o.mesh)).collect(), Vec::new()))
         }
         ObjectSource::Dir(dir) => {
-            let mut files = Vec::new();
-            walk(dir, &mut files).map_err(|source| CatalogError::Source { path: dir.clone(), source })?;
+            let (mut files, mut ignored) = (Vec::new(), Vec::new());
+            walk(dir, &mut files, &mut ignored)
+                .map_err(|source| CatalogError::Source { path: dir.clone(), source })?;
             files.sort();
+            ignored.sort();
             if files.is_empty() {
                 return Err(CatalogError::NoObjects(dir.clone()));
             }
             let mut ids = std::collections::HashSet::new();
-            Ok(files
+            let inputs = files
                 .into_iter()
                 .map(|f| {
                     let rel = f.strip_prefix(dir).unwrap_or(&f).with_extension("");
@@ -333,22 +517,27 @@ fn list_inputs(source: &ObjectSource, opts: &CatalogOptions) -> Result<Vec<Input
                     }
                     Input::File(id, f)
                 })
-                .collect())
+                .collect();
+            Ok((inputs, ignored))
         }
-        ObjectSource::Dgn2k(dir) => Ok(dgn::list(dir)?.into_iter().map(Input::Dgn).collect()),
+        ObjectSource::Dgn2k(dir) => Ok((dgn::list(dir)?.into_iter().map(Input::Dgn).collect(), Vec::new())),
     }
 }
 
-fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> std::io::Result<()> {
+/// Mesh files go to `out`; other files to `ignored`, but for a mesh's companions (materials,
+/// textures) and the pieces folders this catalog writes.
+fn walk(dir: &Path, out: &mut Vec<PathBuf>, ignored: &mut Vec<PathBuf>) -> std::io::Result<()> {
     for entry in std::fs::read_dir(dir)? {
         let p = entry?.path();
+        let ext = p.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase());
         if p.is_dir() {
-            walk(&p, out)?;
-        } else if matches!(
-            p.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).as_deref(),
-            Some("obj" | "stl" | "ply")
-        ) {
+            if ext.as_deref() != Some("pieces") {
+                walk(&p, out, ignored)?;
+            }
+        } else if matches!(ext.as_deref(), Some("obj" | "stl" | "ply")) {
             out.push(p);
+        } else if !matches!(ext.as_deref(), Some("mtl" | "png" | "jpg" | "jpeg" | "tga" | "bmp")) {
+            ignored.push(p);
         }
     }
     Ok(())

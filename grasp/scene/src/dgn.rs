@@ -107,7 +107,9 @@ pub fn scenes(obj: DgnObject, opts: &CatalogOptions) -> Result<(ObjectReport, Ve
             let name = p.file_name().map(|n| n.to_os_string()).unwrap_or_default();
             std::fs::copy(p, pieces_out.join(&name)).map_err(|e| format!("{}: {e}", p.display()))?;
         }
-        PreparedObject::new(&obj.id, path, mesh, usize::MAX).map_err(|e| e.to_string())?
+        let given = crate::pieces::given_pieces(&path).map_err(|e| e.to_string())?;
+        PreparedObject::prepare(&obj.id, path, mesh, None, given, usize::MAX, &opts.preparation)
+            .map_err(|e| e.to_string())?
     };
 
     let mut poses: Vec<(u32, Real, UnitQuaternion<Real>)> = Vec::new();
@@ -127,8 +129,7 @@ pub fn scenes(obj: DgnObject, opts: &CatalogOptions) -> Result<(ObjectReport, Ve
     }
     poses.sort_by_key(|p| p.0);
     poses.truncate(opts.max_poses);
-    let report = ObjectReport { id: prepared.id.clone(), poses: poses.len(), repairs: prepared.repairs };
-    Ok((report, scenes_of(&prepared, &poses, opts)))
+    Ok((ObjectReport::of(&prepared, poses.len()), scenes_of(&prepared, &poses, opts)))
 }
 
 fn check_info(path: &Path) -> Result<(), String> {

@@ -9,16 +9,21 @@ mod catalog;
 mod dgn;
 mod mesh;
 pub mod npy;
+mod pieces;
 mod poses;
 mod procedural;
 mod sample;
 mod sdf;
+mod solid;
 
 pub use catalog::{
-    Catalog, CatalogError, CatalogOptions, ObjectReport, ObjectSource, PreparedObject, Skipped,
-    build_catalog, density, load_scene_mesh, object_mass, place, sanitize, scene_id,
+    Catalog, CatalogError, CatalogOptions, ObjectReport, ObjectSource, Preparation, PreparedObject, Skipped,
+    build_catalog, density, load_scene_solid, object_mass, place, place_solid, sanitize, scene_id,
 };
 pub use mesh::{MassProperties, Mesh, MeshError, Repairs};
+pub use pieces::{
+    Decomposition, PieceSource, cache_dir, decompose, from_parts, given_pieces, remesh_and_decompose,
+};
 pub use poses::{Hull, StablePose, rotation_to_down, stable_poses};
 pub use procedural::{
     BuiltinObject, DEFAULT_BUILTIN_COUNT, builtin_objects, builtin_objects_n, capsule, cone, cuboid,
@@ -26,6 +31,7 @@ pub use procedural::{
 };
 pub use sample::{POINT_CLOUD_SIZE, centre, sample_surface, scene_points, stable_hash};
 pub use sdf::{SdfError, SdfGrid};
+pub use solid::{Piece, Solid};
 
 /// Floating-point type of all geometry.
 pub use hugs_schemas::Real;

@@ -85,20 +85,26 @@ pub enum MeshError {
         /// What was measured.
         detail: String,
     },
-    /// Some edges do not have exactly two faces.
+    /// Some edges do not have exactly two faces (only with repair off: by default such a mesh is
+    /// remeshed into a solid).
     #[error(
-        "{name}: mesh is not watertight: {boundary} boundary edges (holes) and {non_manifold} edges shared by more than two faces; close the holes (e.g. with a remesher such as ManifoldPlus) and retry"
+        "{name}: not watertight: {}; without --no-repair it is remeshed into a solid (or close it in a mesh editor)",
+        open_detail(*holes, *boundary, *non_manifold)
     )]
     NotWatertight {
         /// Mesh name.
         name: String,
+        /// Holes (loops of boundary edges).
+        holes: usize,
         /// Edges with one face.
         boundary: usize,
         /// Edges with three or more faces.
         non_manifold: usize,
     },
     /// Faces cannot be wound consistently (a Möbius-like surface).
-    #[error("{name}: mesh is not orientable: its faces cannot be wound consistently")]
+    #[error(
+        "{name}: not orientable: its faces cannot be wound consistently; without --no-repair it is remeshed into a solid"
+    )]
     NonOrientable {
         /// Mesh name.
         name: String,
@@ -114,12 +120,51 @@ pub struct Repairs {
     pub dropped_faces: usize,
     /// Faces whose winding was reversed to agree with their neighbours and face outward.
     pub flipped_faces: usize,
+    /// An open or non-manifold surface remeshed into a solid: (holes, non-manifold edges) it had.
+    pub remeshed: Option<(usize, usize)>,
 }
 
 impl Repairs {
     /// Whether anything was repaired.
     pub fn any(&self) -> bool {
-        self.merged_vertices + self.dropped_faces + self.flipped_faces > 0
+        self.merged_vertices + self.dropped_faces + self.flipped_faces > 0 || self.remeshed.is_some()
+    }
+
+    /// What was repaired, in words (empty when nothing was).
+    pub fn describe(&self) -> String {
+        let mut parts = Vec::new();
+        if let Some((holes, non_manifold)) = self.remeshed {
+            parts.push(format!("remeshed into a solid ({})", open_detail(holes, 0, non_manifold)));
+        }
+        for (n, what) in [
+            (self.merged_vertices, "duplicate vertices merged"),
+            (self.dropped_faces, "collapsed or repeated faces dropped"),
+            (self.flipped_faces, "faces turned outward"),
+        ] {
+            if n > 0 {
+                parts.push(format!("{n} {what}"));
+            }
+        }
+        parts.join(", ")
+    }
+}
+
+fn open_detail(holes: usize, boundary: usize, non_manifold: usize) -> String {
+    let mut parts = Vec::new();
+    if holes > 0 {
+        let edges = if boundary > 0 { format!(" ({boundary} boundary edges)") } else { String::new() };
+        parts.push(format!("open with {holes} hole{}{edges}", if holes == 1 { "" } else { "s" }));
+    }
+    if non_manifold > 0 {
+        parts.push(format!("{non_manifold} non-manifold edges (shared by more than two faces)"));
+    }
+    parts.join(" and ")
+}
+
+impl MeshError {
+    /// Whether a remeshing into a solid can fix it (an open, non-manifold or non-orientable surface).
+    pub fn remeshable(&self) -> bool {
+        matches!(self, MeshError::NotWatertight { .. } | MeshError::NonOrientable { .. })
     }
 }
 
@@ -146,10 +191,46 @@ impl Mesh {
         }
     }
 
+    /// The convex parts an OBJ file brings as its `o`/`g` groups (two or more), each as its own mesh;
+    /// `None` for other formats or a single group.
+    pub fn load_parts(path: &Path) -> Result<Option<Vec<Mesh>>, MeshError> {
+        if !path.extension().is_some_and(|e| e.eq_ignore_ascii_case("obj")) {
+            return Ok(None);
+        }
+        let opts = tobj::LoadOptions { triangulate: true, single_index: false, ..Default::default() };
+        let Ok((models, _)) = tobj::load_obj(path, &opts) else { return Ok(None) };
+        if models.len() < 2 {
+            return Ok(None);
+        }
+        Ok(Some(
+            models
+                .iter()
+                .map(|m| Mesh {
+                    vertices: m
+                        .mesh
+                        .positions
+                        .chunks_exact(3)
+                        .map(|c| Vector3::new(c[0], c[1], c[2]))
+                        .collect(),
+                    faces: m.mesh.indices.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+                })
+                .collect(),
+        ))
+    }
+
     /// Checks the mesh and repairs what is safe to repair: merges duplicate vertices, drops collapsed
     /// and repeated faces, makes the winding consistent and outward. Rejects empty, non-finite,
     /// non-watertight, non-orientable and zero-volume meshes. `name` goes into the errors.
-    pub fn prepare(mut self, name: &str) -> Result<(Mesh, Repairs), MeshError> {
+    pub fn prepare(self, name: &str) -> Result<(Mesh, Repairs), MeshError> {
+        let (mut mesh, mut repairs) = self.clean(name)?;
+        mesh.close(name, &mut repairs)?;
+        Ok((mesh, repairs))
+    }
+
+    /// The checks and repairs of [`Mesh::prepare`] that any surface gets, closed or not: rejects empty
+    /// and non-finite meshes and bad indices, merges duplicate vertices, drops collapsed and repeated
+    /// faces.
+    pub fn clean(mut self, name: &str) -> Result<(Mesh, Repairs), MeshError> {
         let mut repairs = Repairs::default();
         if self.vertices.is_empty() || self.faces.is_empty() {
             return Err(MeshError::Empty {
@@ -208,7 +289,50 @@ impl Mesh {
         if self.faces.is_empty() {
             return Err(MeshError::Empty { name: name.into(), vertices: self.vertices.len(), faces: 0 });
         }
+        Ok((self, repairs))
+    }
 
+    /// Boundary edges, holes (their loops) and non-manifold edges of the surface.
+    pub fn openness(&self) -> (usize, usize, usize) {
+        let mut edges: HashMap<(u32, u32), usize> = HashMap::with_capacity(self.faces.len() * 3 / 2);
+        for f in &self.faces {
+            for k in 0..3 {
+                let (a, b) = (f[k], f[(k + 1) % 3]);
+                *edges.entry((a.min(b), a.max(b))).or_insert(0) += 1;
+            }
+        }
+        let boundary: Vec<(u32, u32)> = edges.iter().filter(|(_, n)| **n == 1).map(|(e, _)| *e).collect();
+        let non_manifold = edges.values().filter(|n| **n > 2).count();
+        // Holes: connected components of the boundary edges (union-find over their vertices).
+        let mut parent: HashMap<u32, u32> = HashMap::new();
+        fn find(parent: &mut HashMap<u32, u32>, x: u32) -> u32 {
+            let mut r = x;
+            while let Some(&p) = parent.get(&r) {
+                if p == r {
+                    break;
+                }
+                r = p;
+            }
+            parent.insert(x, r);
+            r
+        }
+        for &(a, b) in &boundary {
+            parent.entry(a).or_insert(a);
+            parent.entry(b).or_insert(b);
+            let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
+            if ra != rb {
+                parent.insert(ra, rb);
+            }
+        }
+        let keys: Vec<u32> = parent.keys().copied().collect();
+        let holes =
+            keys.iter().map(|&k| find(&mut parent, k)).collect::<std::collections::HashSet<_>>().len();
+        (boundary.len(), holes, non_manifold)
+    }
+
+    pub(crate) fn close(&mut self, name: &str, repairs: &mut Repairs) -> Result<(), MeshError> {
+        let (lo, hi) = bounds(&self.vertices);
+        let diag = (hi - lo).norm();
         // Watertight: every undirected edge has exactly two faces.
         let mut edges: HashMap<(u32, u32), [usize; 3]> = HashMap::with_capacity(self.faces.len() * 3 / 2);
         for (fi, f) in self.faces.iter().enumerate() {
@@ -221,10 +345,9 @@ impl Mesh {
                 e[2] += 1;
             }
         }
-        let boundary = edges.values().filter(|e| e[2] == 1).count();
-        let non_manifold = edges.values().filter(|e| e[2] > 2).count();
-        if boundary + non_manifold > 0 {
-            return Err(MeshError::NotWatertight { name: name.into(), boundary, non_manifold });
+        if edges.values().any(|e| e[2] != 2) {
+            let (boundary, holes, non_manifold) = self.openness();
+            return Err(MeshError::NotWatertight { name: name.into(), holes, boundary, non_manifold });
         }
 
         // Consistent winding, component by component (breadth-first over shared edges).
@@ -294,7 +417,7 @@ impl Mesh {
                 ),
             });
         }
-        Ok((self, repairs))
+        Ok(())
     }
 
     /// Volume and centre of mass for uniform density (signed tetrahedra from a reference point).
@@ -400,7 +523,11 @@ fn load_stl(path: &Path) -> Result<Mesh, MeshError> {
     let stl = stl_io::read_stl(&mut file).map_err(|e| MeshError::Parse {
         path: path.to_path_buf(),
         format: "STL",
-        reason: e.to_string(),
+        reason: if e.kind() == std::io::ErrorKind::UnexpectedEof {
+            "truncated: the file ends before the triangles its header announces".into()
+        } else {
+            e.to_string()
+        },
     })?;
     Ok(Mesh {
         vertices: stl
@@ -423,7 +550,13 @@ fn load_ply(path: &Path) -> Result<Mesh, MeshError> {
         std::fs::File::open(path).map_err(|source| MeshError::Io { path: path.to_path_buf(), source })?;
     let mut reader = std::io::BufReader::new(file);
     let parser = ply_rs::parser::Parser::<ply_rs::ply::DefaultElement>::new();
-    let ply = parser.read_ply(&mut reader).map_err(|e| parse_err(e.to_string()))?;
+    let ply = parser.read_ply(&mut reader).map_err(|e| {
+        parse_err(if e.kind() == std::io::ErrorKind::UnexpectedEof {
+            "truncated: the file ends before the elements its header announces".into()
+        } else {
+            e.to_string()
+        })
+    })?;
     let scalar = |p: Option<&Property>| -> Option<Real> {
         Some(match p? {
             Property::Float(x) => *x as Real,
@@ -549,8 +682,15 @@ mod tests {
         let mut open = cube();
         open.faces.truncate(10);
         let err = open.prepare("open").expect_err("open");
-        assert!(matches!(err, MeshError::NotWatertight { boundary: 4, .. }), "{err}");
-        assert!(err.to_string().contains("open: mesh is not watertight"), "{err}");
+        assert!(
+            matches!(err, MeshError::NotWatertight { boundary: 4, holes: 1, non_manifold: 0, .. }),
+            "{err}"
+        );
+        assert!(
+            err.to_string().starts_with("open: not watertight: open with 1 hole (4 boundary edges);"),
+            "{err}"
+        );
+        assert!(err.remeshable());
 
         // A flat square, both sides: closed but encloses nothing.
         let flat = Mesh {

@@ -21,6 +21,19 @@ impl Hull {
         let pts: Vec<parry3d_f64::math::Vector> =
             mesh.vertices.iter().map(|v| parry3d_f64::math::Vector::new(v.x, v.y, v.z)).collect();
         let (vs, fs) = parry3d_f64::transformation::convex_hull(&pts);
+        Self::oriented(&vs, fs)
+    }
+
+    /// The hull of `points`, or `None` when quickhull fails on them (e.g. all coplanar).
+    pub fn try_of(points: &[Vector3<Real>]) -> Option<Hull> {
+        let pts: Vec<parry3d_f64::math::Vector> =
+            points.iter().map(|v| parry3d_f64::math::Vector::new(v.x, v.y, v.z)).collect();
+        let (vs, fs) = parry3d_f64::transformation::try_convex_hull(&pts).ok()?;
+        Some(Self::oriented(&vs, fs))
+    }
+
+    /// Quickhull's output with every face wound outward (seen from the centroid).
+    fn oriented(vs: &[parry3d_f64::math::Vector], fs: Vec<[u32; 3]>) -> Hull {
         let vertices: Vec<Vector3<Real>> = vs.iter().map(|v| Vector3::new(v.x, v.y, v.z)).collect();
         let centroid = vertices.iter().sum::<Vector3<Real>>() / vertices.len().max(1) as Real;
         let faces = fs

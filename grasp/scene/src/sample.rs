@@ -12,6 +12,13 @@ pub const POINT_CLOUD_SIZE: usize = 1024;
 /// Samples `n` points uniformly by area on the mesh surface. The same mesh, `n` and `seed` give the
 /// same points on every machine.
 pub fn sample_surface(mesh: &Mesh, n: usize, seed: u64) -> Vec<Vector3<Real>> {
+    let mut draw = area_sampler(mesh, seed);
+    (0..n).map(|_| draw().0).collect()
+}
+
+/// A seeded draw of points uniformly by area on `mesh`'s faces: each call gives a point and the
+/// index of its face.
+pub(crate) fn area_sampler(mesh: &Mesh, seed: u64) -> impl FnMut() -> (Vector3<Real>, usize) + '_ {
     let mut cdf = Vec::with_capacity(mesh.faces.len());
     let mut total = 0.0;
     for f in &mesh.faces {
@@ -19,18 +26,16 @@ pub fn sample_surface(mesh: &Mesh, n: usize, seed: u64) -> Vec<Vector3<Real>> {
         cdf.push(total);
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    (0..n)
-        .map(|_| {
-            let x = rng.random::<Real>() * total;
-            let t = cdf.partition_point(|&c| c < x).min(mesh.faces.len() - 1);
-            let f = mesh.faces[t];
-            let (a, b, c) =
-                (mesh.vertices[f[0] as usize], mesh.vertices[f[1] as usize], mesh.vertices[f[2] as usize]);
-            let (r1, r2): (Real, Real) = (rng.random(), rng.random());
-            let s = r1.sqrt();
-            a * (1.0 - s) + b * (s * (1.0 - r2)) + c * (s * r2)
-        })
-        .collect()
+    move || {
+        let x = rng.random::<Real>() * total;
+        let t = cdf.partition_point(|&c| c < x).min(mesh.faces.len() - 1);
+        let f = mesh.faces[t];
+        let (a, b, c) =
+            (mesh.vertices[f[0] as usize], mesh.vertices[f[1] as usize], mesh.vertices[f[2] as usize]);
+        let (r1, r2): (Real, Real) = (rng.random(), rng.random());
+        let s = r1.sqrt();
+        (a * (1.0 - s) + b * (s * (1.0 - r2)) + c * (s * r2), t)
+    }
 }
 
 /// A stable 64-bit FNV-1a hash (seeds must not depend on the Rust version's hasher).
@@ -48,11 +53,11 @@ pub fn stable_hash(parts: &[&[u8]]) -> u64 {
     h
 }
 
-/// The cloud of scene `scene_id`'s placed mesh: [`POINT_CLOUD_SIZE`] points seeded by the scene
-/// id. The optimizer's scene geometry and the prior both take their points from here, so the
-/// prior sees the points the optimizer works with.
-pub fn scene_points(scene_id: &str, placed: &Mesh) -> Vec<Vector3<Real>> {
-    sample_surface(placed, POINT_CLOUD_SIZE, stable_hash(&[scene_id.as_bytes(), b"points"]))
+/// The cloud of scene `scene_id`'s placed solid: [`POINT_CLOUD_SIZE`] points on its outer surface,
+/// seeded by the scene id. The optimizer's scene geometry and the prior both take their points from
+/// here, so the prior sees the points the optimizer works with.
+pub fn scene_points(scene_id: &str, placed: &crate::Solid) -> Vec<Vector3<Real>> {
+    placed.sample_surface(POINT_CLOUD_SIZE, stable_hash(&[scene_id.as_bytes(), b"points"]))
 }
 
 /// Subtracts the centroid of the points (the prior's input is a centred cloud).

@@ -5,7 +5,7 @@ use parry3d_f64::query::PointQuery;
 use parry3d_f64::shape::{TriMesh, TriMeshFlags};
 use rayon::prelude::*;
 
-use crate::{Mesh, Real};
+use crate::{Mesh, Real, Solid};
 
 /// A signed-distance function sampled on a regular grid over the object's padded bounding box.
 #[derive(Debug, Clone)]
@@ -31,14 +31,36 @@ impl SdfGrid {
     /// Samples the exact signed distance of the (closed, outward-wound) mesh at grid nodes.
     /// `resolution` cells span the longest side of the box padded by `padding` on each side.
     pub fn build(mesh: &Mesh, resolution: usize, padding: Real) -> Result<SdfGrid, SdfError> {
-        if resolution < 2 {
-            return Err(SdfError::Resolution(resolution));
-        }
         let verts: Vec<parry3d_f64::math::Vector> =
             mesh.vertices.iter().map(|v| parry3d_f64::math::Vector::new(v.x, v.y, v.z)).collect();
         let tri = TriMesh::with_flags(verts, mesh.faces.clone(), TriMeshFlags::ORIENTED)
             .map_err(|e| SdfError::Mesh(e.to_string()))?;
         let (lo, hi) = mesh.bounds();
+        Self::sample(lo, hi, resolution, padding, |p| {
+            let q = parry3d_f64::math::Vector::new(p.x, p.y, p.z);
+            let proj = tri.project_local_point(q, false);
+            let d = (q - proj.point).length();
+            if proj.is_inside { -d } else { d }
+        })
+    }
+
+    /// Samples the solid's signed distance ([`Solid::signed_distance`]) at grid nodes, as
+    /// [`SdfGrid::build`] does for a mesh.
+    pub fn of_solid(solid: &Solid, resolution: usize, padding: Real) -> Result<SdfGrid, SdfError> {
+        let (lo, hi) = solid.union_mesh().bounds();
+        Self::sample(lo, hi, resolution, padding, |p| solid.signed_distance(p))
+    }
+
+    fn sample(
+        lo: Vector3<Real>,
+        hi: Vector3<Real>,
+        resolution: usize,
+        padding: Real,
+        distance: impl Fn(&Vector3<Real>) -> Real + Sync,
+    ) -> Result<SdfGrid, SdfError> {
+        if resolution < 2 {
+            return Err(SdfError::Resolution(resolution));
+        }
         let lo = lo - Vector3::repeat(padding);
         let hi = hi + Vector3::repeat(padding);
         let ext = hi - lo;
@@ -52,11 +74,7 @@ impl SdfGrid {
             .into_par_iter()
             .map(|i| {
                 let (x, y, z) = (i % dims[0], (i / dims[0]) % dims[1], i / (dims[0] * dims[1]));
-                let p = lo + Vector3::new(x as Real, y as Real, z as Real) * cell;
-                let q = parry3d_f64::math::Vector::new(p.x, p.y, p.z);
-                let proj = tri.project_local_point(q, false);
-                let d = (q - proj.point).length();
-                if proj.is_inside { -d } else { d }
+                distance(&(lo + Vector3::new(x as Real, y as Real, z as Real) * cell))
             })
             .collect();
         Ok(SdfGrid { origin: lo, cell, dims, values })

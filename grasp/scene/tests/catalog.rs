@@ -2,7 +2,10 @@
 
 use std::path::{Path, PathBuf};
 
-use hugs_scene::{CatalogOptions, Mesh, ObjectSource, PreparedObject, build_catalog, cuboid, density};
+use hugs_scene::{
+    CatalogOptions, Mesh, ObjectSource, PieceSource, PreparedObject, build_catalog, builtin_objects, cuboid,
+    density,
+};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
 fn world_vertices(row: &hugs_schemas::SceneRow) -> Vec<Vector3<f64>> {
@@ -129,28 +132,98 @@ fn a_directory_with_bad_meshes_skips_them_with_reasons_and_keeps_the_rest() {
     write(&src.join("open.obj"), &obj_text(&open));
     write(&src.join("garbage.stl"), "\u{1}\u{2} this is not an STL file at all");
 
+    write(&src.join("notes.txt"), "not a mesh");
+    write(&src.join("good_box.mtl"), "newmtl a");
+    // An L of two boxes as two OBJ groups: the file's own convex parts.
+    let part = |lo: [f64; 3], size: [f64; 3]| {
+        let mut b = cuboid(size[0], size[1], size[2]);
+        for v in &mut b.vertices {
+            *v += nalgebra::Vector3::new(lo[0] + size[0] / 2.0, lo[1] + size[1] / 2.0, lo[2] + size[2] / 2.0);
+        }
+        b
+    };
+    let (a, b) = (part([0.0, 0.0, 0.0], [0.08, 0.02, 0.02]), part([0.0, 0.02, 0.0], [0.02, 0.06, 0.02]));
+    let mut ell = String::from("o long\n");
+    ell += &obj_text(&a);
+    ell += "o short\n";
+    ell += &obj_text(&b)
+        .lines()
+        .map(|l| match l.strip_prefix("f ") {
+            Some(f) => format!(
+                "f {}\n",
+                f.split(' ')
+                    .map(|i| (i.parse::<u32>().expect("index") + 8).to_string())
+                    .collect::<Vec<_>>()
+                    .join(" ")
+            ),
+            None => format!("{l}\n"),
+        })
+        .collect::<String>();
+    write(&src.join("ell.obj"), &ell);
+
     let opts = CatalogOptions::new(dir.path().join("objects"));
     let cat = build_catalog(&ObjectSource::Dir(src.clone()), &opts).expect("catalog");
     let kept: Vec<_> = cat.objects.iter().map(|o| o.id.as_str()).collect();
-    assert_eq!(kept, ["box_ply", "box_stl", "good_box", "sub_flipped"], "skipped: {:?}", cat.skipped);
-    let flipped_report = cat.objects.iter().find(|o| o.id == "sub_flipped").expect("flipped kept");
-    assert_eq!(flipped_report.repairs.flipped_faces, 1);
-    let reason = |id: &str| {
+    assert_eq!(
+        kept,
+        ["box_ply", "box_stl", "ell", "good_box", "open", "sub_flipped"],
+        "skipped: {:?}",
         cat.skipped
-            .iter()
-            .find(|s| s.object == id)
-            .map(|s| s.reason.clone())
-            .unwrap_or_else(|| panic!("{id} not skipped"))
-    };
-    assert!(reason("empty").contains("empty mesh"), "{}", reason("empty"));
-    assert!(reason("nan").contains("non-finite"), "{}", reason("nan"));
-    assert!(
-        reason("open").contains("open.obj") || reason("open").contains("not watertight"),
-        "{}",
-        reason("open")
     );
-    assert!(reason("open").contains("not watertight"), "{}", reason("open"));
-    assert!(reason("garbage").contains("garbage.stl"), "{}", reason("garbage"));
+    let report = |id: &str| cat.objects.iter().find(|o| o.id == id).expect("kept");
+    assert_eq!(report("sub_flipped").repairs.flipped_faces, 1);
+    assert_eq!(report("sub_flipped").source, PieceSource::Hull);
+    // The open box is remeshed into a solid, and says so.
+    assert_eq!(report("open").repairs.remeshed, Some((1, 0)));
+    assert_eq!(report("open").source, PieceSource::Remeshed);
+    assert!(
+        report("open").repairs.describe().starts_with("remeshed into a solid (open with 1 hole)"),
+        "{}",
+        report("open").repairs.describe()
+    );
+    assert_eq!((report("ell").source, report("ell").pieces), (PieceSource::Parts, 2));
+    // Every kept object is in objects/ with its pieces, and its rows name them.
+    for o in &cat.objects {
+        let pieces = dir.path().join("objects").join(format!("{}.pieces", o.id));
+        assert_eq!(std::fs::read_dir(&pieces).expect("pieces written").count(), o.pieces, "{}", o.id);
+        let row = cat.scenes.iter().find(|s| s.object_id == o.id).expect("rows");
+        assert_eq!(row.solid.pieces as usize, o.pieces);
+        assert_eq!(row.solid.source, o.source.as_str());
+        assert_eq!(Path::new(&row.mesh_path), dir.path().join("objects").join(format!("{}.obj", o.id)));
+    }
+    let open_row = cat.scenes.iter().find(|s| s.object_id == "open").expect("open rows");
+    assert_eq!(open_row.solid.volume_ratio, None, "an open surface encloses no volume");
+    // Skipped objects are named by their file, once; the reason is the problem in words.
+    let reason = |file: &str| {
+        let path = src.join(file).display().to_string();
+        let s = cat
+            .skipped
+            .iter()
+            .find(|s| s.object == path)
+            .unwrap_or_else(|| panic!("{file} not skipped: {:?}", cat.skipped));
+        assert!(!s.reason.contains(file), "the reason repeats the name: {}", s.reason);
+        s.reason.clone()
+    };
+    assert_eq!(reason("empty.obj"), "empty mesh (0 vertices, 0 faces)");
+    assert!(reason("nan.obj").starts_with("vertex 0 has a non-finite coordinate"), "{}", reason("nan.obj"));
+    assert!(
+        reason("garbage.stl").starts_with("not a valid STL file: truncated"),
+        "{}",
+        reason("garbage.stl")
+    );
+    assert_eq!(cat.skipped.len(), 3);
+    // Files that are no mesh are listed, a mesh's material is not.
+    assert_eq!(cat.ignored, [src.join("notes.txt")]);
+
+    // With repair off the open box is refused, with advice that fits.
+    let mut strict = CatalogOptions::new(dir.path().join("strict"));
+    strict.preparation.repair = false;
+    let cat_strict = build_catalog(&ObjectSource::Dir(src.clone()), &strict).expect("catalog");
+    let open = cat_strict.skipped.iter().find(|s| s.object.ends_with("open.obj")).expect("open refused");
+    assert_eq!(
+        open.reason,
+        "not watertight: open with 1 hole (3 boundary edges); without --no-repair it is remeshed into a solid (or close it in a mesh editor)"
+    );
     // The same box read from OBJ, STL and PLY gives the same scenes.
     let of = |id: &str| {
         cat.scenes.iter().filter(|s| s.object_id == id).map(|s| s.scale_factor).collect::<Vec<_>>()
@@ -229,4 +302,31 @@ for i, pose in enumerate([[0, 0, 0.01, 1, 0, 0, 0], [0, 0, 0.03, s, s, 0, 0]]):
     assert!(b.mesh_path.ends_with("objects/core-mug-b.obj"), "{}", b.mesh_path);
     // ... with its pieces next to it, where the lift test finds them.
     assert!(dir.path().join("objects/core-mug-b.pieces/convex_piece_0.obj").is_file());
+}
+
+#[test]
+fn the_pieces_of_concave_built_in_objects_stay_close_to_their_meshes() {
+    // Volume over the mesh's and Hausdorff distance over the bounding-box diagonal, per object.
+    let mut table = Vec::new();
+    for obj in builtin_objects()
+        .into_iter()
+        .filter(|o| o.id.starts_with("mug") || o.id.starts_with("torus") || o.id == "vase_bulb")
+    {
+        let prepared =
+            PreparedObject::new(&obj.id, format!("{}.obj", obj.id).into(), obj.mesh, 6).expect("prepared");
+        let (lo, hi) = prepared.mesh.bounds();
+        let diag = (hi - lo).norm();
+        let ratio = prepared.volume_ratio.expect("closed mesh");
+        let hausdorff = prepared.hausdorff / diag;
+        table.push(format!(
+            "{}: {:?}, {} pieces, volume x{ratio:.3}, Hausdorff {:.2} % of the diagonal",
+            obj.id,
+            prepared.source,
+            prepared.solid.pieces().len(),
+            100.0 * hausdorff
+        ));
+        assert_eq!(prepared.source, PieceSource::Coacd, "{}", obj.id);
+        assert!((0.97..=1.12).contains(&ratio) && hausdorff <= 0.015, "{}", table.join("\n"));
+    }
+    eprintln!("{}", table.join("\n"));
 }

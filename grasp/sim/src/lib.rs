@@ -8,7 +8,8 @@
 //! and `squeeze` keyframes ([`export_scene`]).
 //!
 //! The scene is assembled in memory with MuJoCo's model-editing API: a table plane at z = 0, the
-//! object as a free body of convex pieces ([`object`]: given with the mesh, its hull, or VHACD) with the density rule's mass, and each hand
+//! object as a free body of the convex pieces of its solid ([`object`]: the catalog's, which the
+//! optimizer measures too) with the density rule's mass, and each hand
 //! from the same description file the optimizer used, attached to a base body with three slide and
 //! three hinge joints, all position-controlled; the description's own actuators are replaced by one
 //! position actuator per finger joint (gain and force range from the hand config's `[actuators]`, by default
@@ -20,13 +21,12 @@
 //! # fn main() -> Result<(), Box<dyn std::error::Error>> {
 //! use std::path::Path;
 //! use hugs_hand::Hands;
-//! use hugs_sim::{DecompositionParams, LiftScene, SimConfig, convex_pieces};
+//! use hugs_sim::{LiftScene, SimConfig, scene_pieces};
 //! let hand = hugs_hand::Hand::shipped("shadow-right")?;
 //! // A file `hugs optimize` wrote; it carries its scene rows in the metadata.
 //! let (rows, meta) = hugs_dataset::read_grasps(Path::new("out/grasps/box_90x60x30mm-single-three.parquet"))?;
 //! let scene = &meta.scenes[0];
-//! let (mesh, _) = hugs_scene::Mesh::load(Path::new(&scene.mesh_path))?.prepare(&scene.object_id)?;
-//! let pieces = convex_pieces(&scene.object_id, &mesh, &DecompositionParams::default())?;
+//! let pieces = scene_pieces(scene)?;
 //! let lift = LiftScene::build(Hands::Single(&hand), scene, &pieces, &SimConfig::default())?;
 //! let mut data = lift.new_data();
 //! for row in &rows {
@@ -42,7 +42,8 @@ mod scene;
 
 pub use filter::{Filter, row_hands};
 
-pub use object::{ConvexPieces, DecompositionParams, PieceSource, convex_pieces, given_pieces, scene_pieces};
+pub use hugs_scene::Decomposition as DecompositionParams;
+pub use object::{ConvexPieces, PieceSource, convex_pieces, scene_pieces};
 pub use scene::{LiftScene, SimData, SimOutcome, export_scene};
 
 use serde::{Deserialize, Serialize};

@@ -3,13 +3,14 @@
 
 use hugs_hand::{Hand, Hands};
 use hugs_optim::{AttemptKey, Energy, OptimConfig, SceneGeometry, optimize_attempt};
-use hugs_scene::{Mesh, PreparedObject};
+use hugs_scene::{Mesh, PreparedObject, Solid};
 use hugs_schemas::{ContactMode, GraspRow, SceneRow};
-use hugs_sim::{ConvexPieces, DecompositionParams, LiftScene, SimConfig, convex_pieces};
+use hugs_sim::{ConvexPieces, LiftScene, SimConfig};
 
 pub struct Fixture {
     pub scene: SceneRow,
     pub mesh: Mesh,
+    pub solid: Solid,
     pub pieces: ConvexPieces,
 }
 
@@ -20,8 +21,8 @@ pub fn fixture(object: &str, pose: usize, scale: f64) -> Fixture {
         PreparedObject::new(&obj.id, format!("{object}.obj").into(), obj.mesh, 6).expect("prepared object");
     let sp = &prepared.poses[pose];
     let scene = prepared.scene(pose as u32, sp.probability, &sp.rotation, scale);
-    let pieces = convex_pieces(object, &prepared.mesh, &DecompositionParams::default()).expect("pieces");
-    Fixture { scene, mesh: prepared.mesh, pieces }
+    let pieces = ConvexPieces::of(&prepared.solid, Some(prepared.source));
+    Fixture { scene, mesh: prepared.mesh, solid: prepared.solid, pieces }
 }
 
 impl Fixture {
@@ -32,7 +33,7 @@ impl Fixture {
     /// Optimizer attempts `0..n` of `mode` on this scene, run seed `seed`.
     pub fn optimize(&self, hands: Hands<'_>, mode: ContactMode, seed: u64, n: u32) -> Vec<(GraspRow, bool)> {
         let cfg = OptimConfig::default();
-        let geo = SceneGeometry::from_mesh(&self.scene, &self.mesh, &cfg.grid).expect("geometry");
+        let geo = SceneGeometry::from_solid(&self.scene, &self.solid, &cfg.grid).expect("geometry");
         let mut energy = Energy::new(&cfg);
         (0..n)
             .map(|attempt| {

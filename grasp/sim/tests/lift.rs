@@ -201,15 +201,16 @@ fn object_masses_follow_the_density_rule() {
 #[test]
 fn non_convex_objects_are_decomposed_and_convex_ones_are_their_hull() {
     let convex = fixture("box_90x60x30mm", 0, 0.06);
-    assert_eq!(convex.pieces.source, PieceSource::Hull);
+    assert_eq!(convex.pieces.source, Some(PieceSource::Hull));
     assert_eq!(convex.pieces.pieces.len(), 1);
     for object in ["mug_r35_h80mm", "torus_R50_r15mm"] {
         let f = fixture(object, 0, 0.06);
-        assert_eq!(f.pieces.source, PieceSource::Vhacd, "{object}");
+        assert_eq!(f.pieces.source, Some(PieceSource::Coacd), "{object}");
         assert!(f.pieces.pieces.len() >= 3, "{object}: {} pieces", f.pieces.pieces.len());
         let total: f64 = f.pieces.volumes.iter().sum();
-        let ratio = total / f.pieces.mesh_volume;
-        assert!((0.85..1.35).contains(&ratio), "{object}: pieces hold {ratio} of the mesh volume");
+        let mesh_volume = f.mesh.mass_properties().volume;
+        let ratio = total / mesh_volume;
+        assert!((0.95..1.12).contains(&ratio), "{object}: pieces hold {ratio} of the mesh volume");
     }
 }
 
@@ -348,10 +349,9 @@ fn pieces_that_come_with_a_mesh_are_used() {
     std::fs::create_dir_all(dir.path().join("ell.pieces")).expect("dir");
     a.write_obj(&dir.path().join("ell.pieces/a.obj"), "a").expect("write");
     b.write_obj(&dir.path().join("ell.pieces/b.obj"), "b").expect("write");
-    let pieces = hugs_sim::given_pieces("ell", &mesh_path, &union).expect("readable").expect("given");
-    assert_eq!(pieces.source, PieceSource::Given);
-    assert_eq!(pieces.pieces.len(), 2);
-    let total: f64 = pieces.volumes.iter().sum();
+    let pieces = hugs_scene::given_pieces(&mesh_path).expect("readable").expect("given");
+    assert_eq!(pieces.pieces().len(), 2);
+    let total: f64 = pieces.volumes().iter().sum();
     assert!((total - (4e-6 + 3e-6)).abs() < 1e-12, "{total}");
     // The DGN_2k layout: <obj>/mesh/simplified.obj with <obj>/urdf/meshes/convex_piece_*.obj.
     let obj = dir.path().join("dgn_obj");
@@ -360,13 +360,12 @@ fn pieces_that_come_with_a_mesh_are_used() {
     union.write_obj(&obj.join("mesh/simplified.obj"), "union").expect("write");
     a.write_obj(&obj.join("urdf/meshes/convex_piece_0.obj"), "a").expect("write");
     b.write_obj(&obj.join("urdf/meshes/convex_piece_1.obj"), "b").expect("write");
-    let dgn =
-        hugs_sim::given_pieces("dgn", &obj.join("mesh/simplified.obj"), &union).expect("ok").expect("given");
-    assert_eq!(dgn.pieces.len(), 2);
+    let dgn = hugs_scene::given_pieces(&obj.join("mesh/simplified.obj")).expect("ok").expect("given");
+    assert_eq!(dgn.pieces().len(), 2);
     // No pieces: None; a broken piece file: an error naming it.
-    assert!(hugs_sim::given_pieces("x", &dir.path().join("other.obj"), &union).expect("ok").is_none());
+    assert!(hugs_scene::given_pieces(&dir.path().join("other.obj")).expect("ok").is_none());
     std::fs::write(dir.path().join("ell.pieces/c.obj"), "v 0 0 0\nf 1 2 3\n").expect("write");
-    let err = hugs_sim::given_pieces("ell", &mesh_path, &union).expect_err("broken piece");
+    let err = hugs_scene::given_pieces(&mesh_path).expect_err("broken piece");
     assert!(err.to_string().contains("c.obj"), "{err}");
 }
 

@@ -96,7 +96,7 @@ fn push_attempts(
 /// once) with the scenes' meshes cached.
 pub struct Planner {
     learned: Option<hugs_prior::learned::LearnedPrior>,
-    meshes: Lru<String, Result<Arc<hugs_scene::Mesh>, String>>,
+    meshes: Lru<String, Result<Arc<hugs_scene::Solid>, String>>,
 }
 
 impl Planner {
@@ -133,7 +133,7 @@ impl Planner {
                 .meshes
                 .get_or_try(scene.mesh_path.clone(), || {
                     Ok::<_, anyhow::Error>(
-                        hugs_scene::load_scene_mesh(scene).map(Arc::new).map_err(|e| e.to_string()),
+                        hugs_scene::load_scene_solid(scene).map(Arc::new).map_err(|e| e.to_string()),
                     )
                 })?
                 .clone();

@@ -367,6 +367,29 @@ impl LiftScene {
         out
     }
 
+    /// Hand–object contacts of the current state per hand (in the order of the scene's hands):
+    /// how many, and the deepest penetration (0 when none penetrates). MuJoCo counts a contact
+    /// where two geoms are closer than their margin, so these are the geoms that touch.
+    pub fn touches(&self, data: &SimData) -> Vec<(usize, Real)> {
+        let hands = self
+            .geom_owner
+            .iter()
+            .filter_map(|o| if let Owner::Hand(i) = o { Some(*i + 1) } else { None })
+            .max()
+            .unwrap_or(0);
+        let mut out = vec![(0usize, 0.0); hands];
+        for c in data.contact() {
+            let (a, b) = (c.geom[0] as usize, c.geom[1] as usize);
+            let hand = match (self.geom_owner[a], self.geom_owner[b]) {
+                (Owner::Hand(i), Owner::Object) | (Owner::Object, Owner::Hand(i)) => i,
+                _ => continue,
+            };
+            out[hand].0 += 1;
+            out[hand].1 = Real::max(out[hand].1, -c.dist);
+        }
+        out
+    }
+
     /// Contacts between links of one hand in the current state: (body, body, penetration depth).
     pub fn self_contacts(&self, data: &SimData) -> Vec<(String, String, Real)> {
         let name = |g: usize| {
