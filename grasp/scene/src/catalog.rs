@@ -247,10 +247,15 @@ impl PreparedObject {
 
     /// Writes the surface as `<dir>/<id>.obj` and the pieces as `<dir>/<id>.pieces/`, and points
     /// `mesh_path` at the former.
+    /// A source file that is that very file (objects read from the objects folder) is left as it is.
     pub fn write_into(&mut self, dir: &Path) -> std::io::Result<()> {
         let path = absolute(&dir.join(format!("{}.obj", self.id)));
-        let what = format!("{} ({})", self.id, self.mesh_path.display());
-        self.mesh.write_obj(&path, &format!("HUGS object {what}"))?;
+        let same =
+            |a: &Path, b: &Path| matches!((a.canonicalize(), b.canonicalize()), (Ok(a), Ok(b)) if a == b);
+        if !same(&path, &self.mesh_path) {
+            let what = format!("{} ({})", self.id, self.mesh_path.display());
+            self.mesh.write_obj(&path, &format!("HUGS object {what}"))?;
+        }
         self.solid
             .write_pieces(&dir.join(format!("{}.pieces", self.id)), &format!("HUGS object {}", self.id))?;
         self.mesh_path = path;

@@ -215,6 +215,23 @@ fn a_directory_with_bad_meshes_skips_them_with_reasons_and_keeps_the_rest() {
     // Files that are no mesh are listed, a mesh's material is not.
     assert_eq!(cat.ignored, [src.join("notes.txt")]);
 
+    // Objects read from the objects folder itself are not rewritten.
+    let own = dir.path().join("own");
+    write(&own.join("good_box.obj"), &obj_text(&good));
+    let before = std::fs::read_to_string(own.join("good_box.obj")).expect("read");
+    let cat_own =
+        build_catalog(&ObjectSource::Dir(own.clone()), &CatalogOptions::new(own.clone())).expect("catalog");
+    assert_eq!(cat_own.objects.len(), 1);
+    assert_eq!(std::fs::read_to_string(own.join("good_box.obj")).expect("read"), before);
+    assert!(own.join("good_box.pieces/piece_000.obj").is_file());
+    let again =
+        build_catalog(&ObjectSource::Dir(own.clone()), &CatalogOptions::new(own.clone())).expect("catalog");
+    assert_eq!(
+        (again.objects.len(), again.ignored.len()),
+        (1, 0),
+        "its pieces folder is not read as objects"
+    );
+
     // With repair off the open box is refused, with advice that fits.
     let mut strict = CatalogOptions::new(dir.path().join("strict"));
     strict.preparation.repair = false;
