@@ -156,10 +156,15 @@ impl PreparedObject {
     /// Loads a mesh file and prepares it as the catalog does (its own convex parts and pieces shipped
     /// beside it used, an open surface remeshed).
     pub fn load(id: &str, path: &Path, max_poses: usize) -> Result<Self, MeshError> {
+        Self::load_with(id, path, max_poses, &Preparation::default())
+    }
+
+    /// [`PreparedObject::load`] with these preparation settings.
+    pub fn load_with(id: &str, path: &Path, max_poses: usize, prep: &Preparation) -> Result<Self, MeshError> {
         let mesh = Mesh::load(path)?;
         let parts = Mesh::load_parts(path)?;
         let given = pieces::given_pieces(path)?;
-        Self::prepare(id, absolute(path), mesh, parts, given, max_poses, &Preparation::default())
+        Self::prepare(id, absolute(path), mesh, parts, given, max_poses, prep)
     }
 
     /// The whole preparation: clean the surface; if it is closed, use the given pieces, else its
@@ -433,21 +438,9 @@ pub fn build_catalog(source: &ObjectSource, opts: &CatalogOptions) -> Result<Cat
                 }
                 Input::File(id, path) => {
                     let name = path.display().to_string();
-                    let load = || -> Result<PreparedObject, MeshError> {
-                        let mesh = Mesh::load(&path)?;
-                        let parts = Mesh::load_parts(&path)?;
-                        let given = pieces::given_pieces(&path)?;
-                        PreparedObject::prepare(
-                            &id,
-                            absolute(&path),
-                            mesh,
-                            parts,
-                            given,
-                            opts.max_poses,
-                            &opts.preparation,
-                        )
-                    };
-                    (name.clone(), load().map_err(|e| skip(&name, &id, e))?)
+                    let obj = PreparedObject::load_with(&id, &path, opts.max_poses, &opts.preparation)
+                        .map_err(|e| skip(&name, &id, e))?;
+                    (name, obj)
                 }
                 Input::Dgn(d) => {
                     let id = d.id.clone();

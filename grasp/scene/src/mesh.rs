@@ -197,25 +197,20 @@ impl Mesh {
         if !path.extension().is_some_and(|e| e.eq_ignore_ascii_case("obj")) {
             return Ok(None);
         }
+        Ok(Mesh::load_groups(path).ok().filter(|groups| groups.len() >= 2))
+    }
+
+    /// Each `o`/`g` group of an OBJ file as its own mesh.
+    pub(crate) fn load_groups(path: &Path) -> Result<Vec<Mesh>, tobj::LoadError> {
         let opts = tobj::LoadOptions { triangulate: true, single_index: false, ..Default::default() };
-        let Ok((models, _)) = tobj::load_obj(path, &opts) else { return Ok(None) };
-        if models.len() < 2 {
-            return Ok(None);
-        }
-        Ok(Some(
-            models
-                .iter()
-                .map(|m| Mesh {
-                    vertices: m
-                        .mesh
-                        .positions
-                        .chunks_exact(3)
-                        .map(|c| Vector3::new(c[0], c[1], c[2]))
-                        .collect(),
-                    faces: m.mesh.indices.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
-                })
-                .collect(),
-        ))
+        let (models, _) = tobj::load_obj(path, &opts)?;
+        Ok(models
+            .iter()
+            .map(|m| Mesh {
+                vertices: m.mesh.positions.chunks_exact(3).map(|c| Vector3::new(c[0], c[1], c[2])).collect(),
+                faces: m.mesh.indices.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+            })
+            .collect())
     }
 
     /// Checks the mesh and repairs what is safe to repair: merges duplicate vertices, drops collapsed

@@ -57,14 +57,10 @@ impl Default for Decomposition {
     }
 }
 
-fn points(m: &Mesh) -> &[Vector3<Real>] {
-    &m.vertices
-}
-
 /// The pieces of a closed, prepared mesh: its hull when it is convex, else CoACD's (cached).
 pub fn decompose(name: &str, mesh: &Mesh, params: &Decomposition) -> Result<(Solid, PieceSource), MeshError> {
     let bad = |detail: String| MeshError::Degenerate { name: name.into(), detail };
-    let hull = Piece::hull_of(points(mesh)).ok_or_else(|| bad("its points span no volume".into()))?;
+    let hull = Piece::hull_of(&mesh.vertices).ok_or_else(|| bad("its points span no volume".into()))?;
     if mesh.mass_properties().volume >= params.convex_volume_ratio * hull.mesh.mass_properties().volume {
         return Ok((Solid::new(vec![hull]).ok_or_else(|| bad("no convex hull".into()))?, PieceSource::Hull));
     }
@@ -194,15 +190,10 @@ fn coacd(name: &str, mesh: &Mesh, remesh: bool, params: &Decomposition) -> Resul
 }
 
 fn read_cached(path: &Path) -> Option<Solid> {
-    let opts = tobj::LoadOptions { triangulate: true, single_index: false, ..Default::default() };
-    let (models, _) = tobj::load_obj(path, &opts).ok()?;
-    let pieces = models
+    let pieces = Mesh::load_groups(path)
+        .ok()?
         .iter()
-        .map(|m| {
-            Piece::hull_of(
-                &m.mesh.positions.chunks_exact(3).map(|c| Vector3::new(c[0], c[1], c[2])).collect::<Vec<_>>(),
-            )
-        })
+        .map(|m| Piece::hull_of(&m.vertices))
         .collect::<Option<Vec<_>>>()?;
     Solid::new(pieces)
 }
@@ -211,9 +202,10 @@ fn write_cached(path: &Path, solid: &Solid) -> std::io::Result<()> {
     use std::io::Write;
     let dir = path.parent().unwrap_or(Path::new("."));
     std::fs::create_dir_all(dir)?;
-    let mut tmp = tempfile_in(dir)?;
+    let tmp = hugs_schemas::temporary_path(path);
+    let mut file = std::fs::File::create(&tmp)?;
     {
-        let mut w = std::io::BufWriter::new(&mut tmp.1);
+        let mut w = std::io::BufWriter::new(&mut file);
         writeln!(w, "# convex pieces by CoACD {}", hugs_coacd::VERSION)?;
         let mut base = 1;
         for (k, p) in solid.pieces().iter().enumerate() {
@@ -228,12 +220,6 @@ fn write_cached(path: &Path, solid: &Solid) -> std::io::Result<()> {
         }
         w.flush()?;
     }
-    tmp.1.sync_all()?;
-    std::fs::rename(&tmp.0, path)
-}
-
-fn tempfile_in(dir: &Path) -> std::io::Result<(PathBuf, std::fs::File)> {
-    let name = format!(".tmp-{}-{:?}", std::process::id(), std::thread::current().id());
-    let path = dir.join(name.replace(['(', ')'], ""));
-    Ok((path.clone(), std::fs::File::create(&path)?))
+    file.sync_all()?;
+    std::fs::rename(&tmp, path)
 }
