@@ -140,6 +140,49 @@ pub fn cache_dir() -> Option<PathBuf> {
     Some(root.join("pieces"))
 }
 
+/// Meshes with more triangles than this are simplified before CoACD (meshoptimizer's edge
+/// collapse, at most [`SIMPLIFY_ERROR`] of the extent away): CoACD's cost grows with the
+/// triangles, far past the detail a fingertip feels; the pieces' fidelity is measured against the
+/// mesh as given.
+pub const COACD_MAX_FACES: usize = 8_000;
+
+/// The largest deviation the simplification may introduce, relative to the mesh's extent.
+pub const SIMPLIFY_ERROR: f32 = 0.002;
+
+/// `mesh` with at most [`COACD_MAX_FACES`] triangles where the simplifier can get there within
+/// [`SIMPLIFY_ERROR`] (it stops short otherwise), unused vertices dropped; the mesh itself when
+/// it is small enough.
+pub fn simplified(mesh: &Mesh) -> std::borrow::Cow<'_, Mesh> {
+    if mesh.faces.len() <= COACD_MAX_FACES {
+        return std::borrow::Cow::Borrowed(mesh);
+    }
+    let positions: Vec<[f32; 3]> =
+        mesh.vertices.iter().map(|v| [v.x as f32, v.y as f32, v.z as f32]).collect();
+    let indices: Vec<u32> = mesh.faces.iter().flatten().copied().collect();
+    let Ok(adapter) = meshopt::VertexDataAdapter::new(meshopt::typed_to_bytes(&positions), 12, 0) else {
+        return std::borrow::Cow::Borrowed(mesh);
+    };
+    let kept = meshopt::simplify(
+        &indices,
+        &adapter,
+        COACD_MAX_FACES * 3,
+        SIMPLIFY_ERROR,
+        meshopt::SimplifyOptions::LockBorder,
+        None,
+    );
+    let mut index = vec![u32::MAX; mesh.vertices.len()];
+    let mut vertices = Vec::new();
+    let mut remap = |k: u32| -> u32 {
+        if index[k as usize] == u32::MAX {
+            index[k as usize] = vertices.len() as u32;
+            vertices.push(mesh.vertices[k as usize]);
+        }
+        index[k as usize]
+    };
+    let faces = kept.chunks_exact(3).map(|t| [remap(t[0]), remap(t[1]), remap(t[2])]).collect();
+    std::borrow::Cow::Owned(Mesh { vertices, faces })
+}
+
 fn coacd(name: &str, mesh: &Mesh, remesh: bool, params: &Decomposition) -> Result<Solid, MeshError> {
     let coacd_params = hugs_coacd::Params {
         threshold: params.threshold,
@@ -150,6 +193,9 @@ fn coacd(name: &str, mesh: &Mesh, remesh: bool, params: &Decomposition) -> Resul
     };
     let mut h = Sha256::new();
     h.update(format!("coacd {} {coacd_params:?}\n", hugs_coacd::VERSION));
+    if mesh.faces.len() > COACD_MAX_FACES {
+        h.update(format!("simplified to {COACD_MAX_FACES} within {SIMPLIFY_ERROR}\n"));
+    }
     for v in &mesh.vertices {
         for c in v.iter() {
             h.update(c.to_le_bytes());
@@ -167,8 +213,16 @@ fn coacd(name: &str, mesh: &Mesh, remesh: bool, params: &Decomposition) -> Resul
     {
         return Ok(solid);
     }
-    let vertices: Vec<[f64; 3]> = mesh.vertices.iter().map(|v| [v.x, v.y, v.z]).collect();
-    let out = hugs_coacd::decompose(&vertices, &mesh.faces, &coacd_params).map_err(|e| {
+    let input = simplified(mesh);
+    if input.faces.len() < mesh.faces.len() {
+        tracing::info!(
+            "{name}: simplified from {} to {} triangles for CoACD",
+            mesh.faces.len(),
+            input.faces.len()
+        );
+    }
+    let vertices: Vec<[f64; 3]> = input.vertices.iter().map(|v| [v.x, v.y, v.z]).collect();
+    let out = hugs_coacd::decompose(&vertices, &input.faces, &coacd_params).map_err(|e| {
         MeshError::Degenerate { name: name.into(), detail: format!("convex decomposition: {e}") }
     })?;
     let pieces: Vec<Piece> = out
@@ -222,4 +276,24 @@ fn write_cached(path: &Path, solid: &Solid) -> std::io::Result<()> {
     }
     file.sync_all()?;
     std::fs::rename(&tmp, path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A fine mesh comes out of the simplifier closed, within the triangle budget and with the
+    /// same volume to 1 %; a small one is passed through untouched.
+    #[test]
+    fn simplified_keeps_a_closed_fine_mesh_closed_and_its_volume() {
+        let fine = crate::procedural::ellipsoid(0.05, 0.03, 0.02, 120, 240);
+        assert!(fine.faces.len() > 4 * COACD_MAX_FACES, "{}", fine.faces.len());
+        let coarse = simplified(&fine);
+        assert!(coarse.faces.len() <= COACD_MAX_FACES, "{}", coarse.faces.len());
+        assert_eq!(coarse.openness(), (0, 0, 0), "still closed and manifold");
+        let (v0, v1) = (fine.mass_properties().volume, coarse.mass_properties().volume);
+        assert!((v1 / v0 - 1.0).abs() < 0.01, "volume {v0} -> {v1}");
+        let small = crate::procedural::ellipsoid(0.05, 0.03, 0.02, 12, 24);
+        assert!(matches!(simplified(&small), std::borrow::Cow::Borrowed(_)));
+    }
 }

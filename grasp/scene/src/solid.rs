@@ -59,6 +59,14 @@ impl Piece {
         self.planes.iter().map(|(n, d)| n.dot(p) - d).fold(Real::NEG_INFINITY, Real::max)
     }
 
+    /// [`Piece::plane_distance`] with the normal of the plane that gives it.
+    fn plane_distance_normal(&self, p: &Vector3<Real>) -> (Real, Vector3<Real>) {
+        self.planes
+            .iter()
+            .map(|(n, d)| (n.dot(p) - d, *n))
+            .fold((Real::NEG_INFINITY, Vector3::z()), |a, b| if b.0 > a.0 { b } else { a })
+    }
+
     fn may_contain(&self, p: &Vector3<Real>) -> bool {
         (0..3).all(|k| p[k] >= self.lo[k] && p[k] <= self.hi[k])
     }
@@ -133,18 +141,43 @@ impl Solid {
 
     /// Signed distance of `p` (negative inside; see the module documentation).
     pub fn signed_distance(&self, p: &Vector3<Real>) -> Real {
-        let mut deepest = Real::INFINITY;
-        for piece in self.pieces.iter().filter(|piece| piece.may_contain(p)) {
-            let d = piece.plane_distance(p);
-            if d <= 0.0 {
-                deepest = deepest.min(d);
-            }
-        }
-        if deepest <= 0.0 {
-            return deepest;
+        if let Some((d, _)) = self.inside_distance_gradient(p) {
+            return d;
         }
         let q = parry3d_f64::math::Vector::new(p.x, p.y, p.z);
         (q - self.surface.project_local_point(q, false).point).length()
+    }
+
+    /// Inside the solid: [`Solid::signed_distance`] (minus the depth in the deepest piece) with
+    /// the outward normal of that piece's nearest face; `None` outside. Plane tests only, no
+    /// search of the surface: the cheap exact test of a penetration.
+    pub fn inside_distance_gradient(&self, p: &Vector3<Real>) -> Option<(Real, Vector3<Real>)> {
+        let mut deepest: Option<(Real, Vector3<Real>)> = None;
+        for piece in self.pieces.iter().filter(|piece| piece.may_contain(p)) {
+            let (d, n) = piece.plane_distance_normal(p);
+            if d <= 0.0 && deepest.is_none_or(|(best, _)| d < best) {
+                deepest = Some((d, n));
+            }
+        }
+        deepest
+    }
+
+    /// [`Solid::signed_distance`] with its gradient: inside, the outward normal of the face of
+    /// the deepest piece that is nearest; outside, the unit direction from the nearest surface
+    /// point to `p`.
+    pub fn signed_distance_gradient(&self, p: &Vector3<Real>) -> (Real, Vector3<Real>) {
+        if let Some(inside) = self.inside_distance_gradient(p) {
+            return inside;
+        }
+        let q = parry3d_f64::math::Vector::new(p.x, p.y, p.z);
+        let projection = self.surface.project_local_point(q, false);
+        let v = q - projection.point;
+        let d = v.length();
+        if d > 1e-12 {
+            (d, Vector3::new(v.x, v.y, v.z) / d)
+        } else {
+            (0.0, self.pieces.first().map_or(Vector3::z(), |piece| piece.plane_distance_normal(p).1))
+        }
     }
 
     /// `n` points uniformly by area on the solid's outer surface (the pieces' faces, less what lies
@@ -261,6 +294,31 @@ mod tests {
         assert!((s.signed_distance(&Vector3::new(0.095, 0.0, 0.0)) + 0.005).abs() < 1e-12);
         let mp = s.mass_properties();
         assert!((mp.volume - 2.0 * 0.11 * 0.01).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_gradient_points_out_of_the_deepest_piece_and_away_from_the_surface() {
+        let s = boxes();
+        // Inside: 0.01 deep in box b, whose nearest face is its top (+z).
+        let (d, g) = s.signed_distance_gradient(&Vector3::new(0.03, 0.0, 0.04));
+        assert!((d + 0.01).abs() < 1e-12 && (g - Vector3::z()).norm() < 1e-12, "{d} {g:?}");
+        assert_eq!(s.inside_distance_gradient(&Vector3::new(0.03, 0.0, 0.04)).map(|x| x.0), Some(d));
+        // Outside, off a corner: the unit direction from the nearest point.
+        let (d, g) = s.signed_distance_gradient(&Vector3::new(0.13, 0.09, 0.0));
+        assert!((d - 0.05).abs() < 1e-12, "{d}");
+        assert!((g - Vector3::new(0.6, 0.8, 0.0)).norm() < 1e-9, "{g:?}");
+        assert!(s.inside_distance_gradient(&Vector3::new(0.13, 0.09, 0.0)).is_none());
+        // Finite differences agree off the pieces' edges.
+        for p in
+            [Vector3::new(0.03, -0.02, 0.01), Vector3::new(0.14, 0.01, 0.02), Vector3::new(-0.05, 0.0, 0.045)]
+        {
+            let (_, g) = s.signed_distance_gradient(&p);
+            for k in 0..3 {
+                let e = Vector3::ith(k, 1e-7);
+                let fd = (s.signed_distance(&(p + e)) - s.signed_distance(&(p - e))) / 2e-7;
+                assert!((fd - g[k]).abs() < 1e-6, "{p:?} axis {k}: {fd} vs {}", g[k]);
+            }
+        }
     }
 
     #[test]
