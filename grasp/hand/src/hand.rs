@@ -236,12 +236,10 @@ impl Hand {
             if !f.point.iter().all(|x| x.is_finite()) {
                 return Err(invalid(format!("fingertip `{}` point is not finite", f.name)));
             }
-            fingertips.push(ContactPoint {
-                name: f.name.clone(),
-                link: l,
-                point: Point3::from(arr3(f.point)),
-                normal: unit(format!("fingertip `{}` normal", f.name), arr3(f.normal))?,
-            });
+            let point = Point3::from(arr3(f.point));
+            let normal = unit(format!("fingertip `{}` normal", f.name), arr3(f.normal))?;
+            check_pad_on_geometry(&model, &f.name, l, &point, &normal).map_err(invalid)?;
+            fingertips.push(ContactPoint { name: f.name.clone(), link: l, point, normal });
         }
         let mut modes: [Vec<usize>; 5] = Default::default();
         for mode in ContactMode::ALL {
@@ -651,4 +649,55 @@ impl Bimanual {
         q.extend_from_slice(left);
         q
     }
+}
+
+/// How far a fingertip's pad point may lie from its link's collision geometry, metres.
+pub const PAD_TOLERANCE: Real = 0.001;
+
+/// A pad point must lie on its link's collision geometry (within [`PAD_TOLERANCE`]): the
+/// optimizer brings the pad point to the object's surface, and MuJoCo collides the geoms, so a
+/// pad floating outside them never touches in the simulator and one inside them pushes the geom
+/// into the object. The error names the point moved along its normal onto the geometry.
+fn check_pad_on_geometry(
+    model: &KinematicModel,
+    name: &str,
+    link: usize,
+    point: &Point3<Real>,
+    normal: &Vector3<Real>,
+) -> std::result::Result<(), String> {
+    let link_name = &model.links()[link].name;
+    let Some((d, _)) = model.link_signed_distance(link, point) else {
+        return Err(format!(
+            "fingertip `{name}` is on link {link_name}, which has no collision geometry: MuJoCo could \
+             never touch the object with it"
+        ));
+    };
+    if d.abs() <= PAD_TOLERANCE {
+        return Ok(());
+    }
+    // Newton steps along the normal (out of the pad) to the geometry's surface.
+    let mut p = *point;
+    for _ in 0..8 {
+        if let Some((d, g)) = model.link_signed_distance(link, &p) {
+            let slope = g.dot(normal);
+            if slope.abs() < 0.1 {
+                break;
+            }
+            p -= (d / slope) * normal;
+        }
+    }
+    Err(format!(
+        "fingertip `{name}` point [{:.4}, {:.4}, {:.4}] is {:.1} mm {} the collision geometry of {link_name} \
+         (it must lie on it, within {:.0} mm, where MuJoCo's contact is); along its normal the surface is at \
+         [{:.4}, {:.4}, {:.4}]",
+        point.x,
+        point.y,
+        point.z,
+        d.abs() * 1e3,
+        if d > 0.0 { "outside" } else { "inside" },
+        PAD_TOLERANCE * 1e3,
+        p.x,
+        p.y,
+        p.z
+    ))
 }

@@ -13,6 +13,22 @@ const MAX_PER_AXIS: usize = 4;
 /// Most spheres per link after reduction.
 pub(crate) const MAX_PER_LINK: usize = 8;
 
+/// `spheres` shrunk to stay inside their link's collision geometry (merging two spheres puts the
+/// larger radius between them, which can reach millimetres beyond a rounded fingertip: MuJoCo
+/// would never see that part, and it would hold a pad off the surface); a sphere whose centre is
+/// outside the geometry is dropped.
+pub(crate) fn inscribed(mut spheres: Vec<Sphere>, surface: &crate::surface::Surface) -> Vec<Sphere> {
+    spheres.retain_mut(|s| match surface.link_distance(s.link, &s.center) {
+        Some((d, _, _)) if d < 0.0 => {
+            s.radius = s.radius.min(-d);
+            true
+        }
+        Some(_) => false,
+        None => true,
+    });
+    spheres
+}
+
 /// Spheres of all geoms, reduced per link: spheres inside another sphere of the same link are
 /// dropped, then the closest pair is merged into one sphere between them (the larger radius)
 /// until at most [`MAX_PER_LINK`] remain. Keeps link order.

@@ -60,8 +60,9 @@ fn shipped_configs_agree_with_their_models() {
 
 #[test]
 fn closing_the_fist_makes_self_contact_or_penetration() {
-    // Shadow: the thumb folded across the palm while the index curls: the proxies must see
-    // thumb–finger or finger–palm penetration.
+    // Shadow: the thumb folded across the palm while the index curls: the collision geoms'
+    // surface points must see thumb–finger or finger–palm penetration, and the proxies (inscribed
+    // in the geoms) come within a millimetre.
     let hand = Hand::shipped("shadow-right").expect("hand");
     let model = hand.model();
     let mut q = hand.open_qpos().to_vec();
@@ -73,8 +74,12 @@ fn closing_the_fist_makes_self_contact_or_penetration() {
     let mut st = model.new_state();
     model.forward(&Isometry3::identity(), &q, &mut st);
     model.update_spheres(&mut st);
+    model.update_surface(&mut st);
     let sc = model.self_collision(&mut st);
-    assert!(sc.min_distance < 0.0 && sc.penetration > 0.0, "{sc:?}");
+    assert!(sc.min_distance < 0.001, "{sc:?}");
+    let mut contacts = Vec::new();
+    let depth = model.surface_self_contacts(&st, 0.0, &mut contacts);
+    assert!(depth > 0.0 && !contacts.is_empty(), "no surface point of one link inside another: {depth}");
 }
 
 #[test]

@@ -161,6 +161,13 @@ impl KinematicModel {
         self.surface.link_distance(link, &local).map(|(d, g, _)| (d, pose.rotation * g))
     }
 
+    /// Signed distance of `p` (in `link`'s frame) to the link's collision geometry (negative
+    /// inside), with the outward direction in the link frame; `None` for a link without
+    /// collision geometry.
+    pub fn link_signed_distance(&self, link: usize, p: &Point3<Real>) -> Option<(Real, Vector3<Real>)> {
+        self.surface.link_distance(link, p).map(|(d, g, _)| (d, g))
+    }
+
     /// Surface points of this model's links closer than `margin` to (or inside) a link of
     /// `other` (another hand), into `out` (cleared first): `link` is this model's, `other` the
     /// other model's link. Both states after `forward` and `update_surface`. Returns the

@@ -283,8 +283,8 @@ impl KinematicModel {
             chain.extend(link.joints.clone().map(|j| j as u32));
             chain_ranges.push(start..chain.len());
         }
-        let spheres = spheres::fit_links(&geoms, links.len());
         let surface = Surface::build(&geoms, links.len());
+        let spheres = spheres::inscribed(spheres::fit_links(&geoms, links.len()), &surface);
         Ok(Self {
             source,
             links,
