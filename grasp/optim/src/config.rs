@@ -19,6 +19,10 @@ pub struct Weights {
     pub contact_alignment: Real,
     /// Hand spheres inside the object (SDF) and object surface points inside hand spheres.
     pub penetration: Real,
+    /// Points on the hand's collision geoms (the geometry MuJoCo collides) inside the object or
+    /// below the table. Off by default: it makes validated grasps shallower in MuJoCo but fewer
+    /// (the fingers fold into self collision); docs/results.md measures the trade-off.
+    pub surface_penetration: Real,
     /// Self and hand–hand sphere penetration.
     pub self_penetration: Real,
     /// Hand spheres below the table plane z = 0.
@@ -32,6 +36,7 @@ impl Default for Weights {
             contact_distance: 1.0,
             contact_alignment: 3.0,
             penetration: 50.0,
+            surface_penetration: 0.0,
             self_penetration: 20.0,
             table: 20.0,
         }

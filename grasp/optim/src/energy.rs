@@ -146,10 +146,14 @@ struct ContactData {
     x: Vector3<Real>,
     /// Pad normal (into the object) in the world.
     n_tip: Vector3<Real>,
+    /// The exact signed distance to the solid and its gradient (the contact-distance term: a
+    /// grid cell of a large object is centimetres wide, and the pad must meet the surface MuJoCo
+    /// collides, not the interpolant's).
     d: Real,
     g: Vector3<Real>,
+    /// The grid's Hessian, ‖∇d‖ (floored) and the surface's inward unit normal n = −∇d/‖∇d‖
+    /// (smooth across the pieces' edges, for pad alignment and the force-closure normals).
     h: Matrix3<Real>,
-    /// ‖∇d‖ (floored) and the surface's inward unit normal n = −∇d/‖∇d‖.
     gn: Real,
     n_in: Vector3<Real>,
 }
@@ -227,6 +231,7 @@ impl Energy {
             }
         }
         sphere_terms(slots, geo, config, &mut terms);
+        surface_terms(slots, geo, config, &mut terms);
         self.hand_overlap(slots, config, &mut terms);
         self.profile[3] += t3.elapsed().as_secs_f64();
         terms
@@ -350,7 +355,7 @@ fn move_hands(slots: &mut [Slot<'_>], terms: &mut Terms) {
     }
 }
 
-/// The active fingertips of every slot, with the object's SDF at their pad points.
+/// The active fingertips of every slot, with the object's distance at their pad points.
 fn active_contacts(slots: &[Slot<'_>], geo: &SceneGeometry) -> Vec<ContactData> {
     let mut contacts = Vec::new();
     for (si, s) in slots.iter().enumerate() {
@@ -359,9 +364,20 @@ fn active_contacts(slots: &[Slot<'_>], geo: &SceneGeometry) -> Vec<ContactData> 
             let pose = s.state.link_pose(tip.link);
             let x = (pose * tip.point).coords;
             let n_tip = pose.rotation * tip.normal.into_inner();
-            let (d, g, h) = geo.sdf(&x);
-            let gn = g.norm().max(1e-12);
-            contacts.push(ContactData { slot: si, link: tip.link, x, n_tip, d, g, h, gn, n_in: -g / gn });
+            let (_, grid_g, h) = geo.sdf(&x);
+            let (d, g) = geo.exact_distance_gradient(&x);
+            let gn = grid_g.norm().max(1e-12);
+            contacts.push(ContactData {
+                slot: si,
+                link: tip.link,
+                x,
+                n_tip,
+                d,
+                g,
+                h,
+                gn,
+                n_in: -grid_g / gn,
+            });
         }
     }
     contacts
@@ -443,6 +459,50 @@ fn sphere_terms(slots: &mut [Slot<'_>], geo: &SceneGeometry, config: &OptimConfi
             }
             if gc != Vector3::zeros() {
                 s.add_point_grad(sphere.link, &c, &gc);
+            }
+        }
+    }
+}
+
+/// The hands' surface points (on the collision geoms MuJoCo collides) inside the object or
+/// below the table: the spheres are inscribed in the links, and the real surface reaches
+/// millimetres beyond them where it meets the object. The depth is the solid's own (the
+/// deepest piece's), not the grid's. A link whose points' bounding sphere is clear of the
+/// object (by the grid, with a cell to spare) and of the table is skipped.
+fn surface_terms(slots: &mut [Slot<'_>], geo: &SceneGeometry, config: &OptimConfig, terms: &mut Terms) {
+    let w = &config.weights;
+    if w.surface_penetration == 0.0 {
+        return;
+    }
+    let inv_l2 = 1.0 / (config.length_scale * config.length_scale);
+    for s in slots.iter_mut() {
+        let model = s.hand.model();
+        for link in 0..model.links().len() {
+            let range = model.link_surface(link);
+            if range.is_empty() {
+                continue;
+            }
+            let (c, r) = model.link_surface_bound(link);
+            let centre = (s.state.link_pose(link) * c).coords;
+            let near_table = centre.z < r;
+            if !near_table && geo.grid().eval(&centre).0 > r + geo.grid().cell() {
+                continue;
+            }
+            for k in range {
+                let x = s.state.surface_points()[k].coords;
+                let mut gx = Vector3::zeros();
+                // Exact: the grid's cells are centimetres wide on a large object.
+                if let Some((d, g)) = geo.solid().inside_distance_gradient(&x) {
+                    terms.penetration += w.surface_penetration * d * d * inv_l2;
+                    gx += 2.0 * w.surface_penetration * d * inv_l2 * g;
+                }
+                if x.z < 0.0 {
+                    terms.table += w.surface_penetration * x.z * x.z * inv_l2;
+                    gx.z += 2.0 * w.surface_penetration * x.z * inv_l2;
+                }
+                if gx != Vector3::zeros() {
+                    s.add_point_grad(link, &x, &gx);
+                }
             }
         }
     }

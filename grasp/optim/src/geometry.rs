@@ -115,10 +115,14 @@ impl SceneGeometry {
         self.sdf.eval_hessian(p)
     }
 
-    /// Exact signed distance to the solid (negative inside: minus the depth in the deepest piece),
-    /// for reported metrics.
+    /// Exact signed distance to the solid (negative inside: minus the depth in the deepest piece).
     pub fn exact_distance(&self, p: &Vector3<Real>) -> Real {
         self.solid.signed_distance(p)
+    }
+
+    /// [`SceneGeometry::exact_distance`] with its gradient (unit length, outward).
+    pub fn exact_distance_gradient(&self, p: &Vector3<Real>) -> (Real, Vector3<Real>) {
+        self.solid.signed_distance_gradient(p)
     }
 
     /// The placed solid.

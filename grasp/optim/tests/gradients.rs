@@ -131,6 +131,7 @@ fn only(w: &str) -> Weights {
         contact_distance: 0.0,
         contact_alignment: 0.0,
         penetration: 0.0,
+        surface_penetration: 0.0,
         self_penetration: 0.0,
         table: 0.0,
     };
@@ -139,6 +140,7 @@ fn only(w: &str) -> Weights {
         "contact_distance" => x.contact_distance = 1.0,
         "contact_alignment" => x.contact_alignment = 1.0,
         "penetration" => x.penetration = 1.0,
+        "surface_penetration" => x.surface_penetration = 1.0,
         "self_penetration" => x.self_penetration = 1.0,
         "table" => x.table = 1.0,
         _ => unreachable!(),
@@ -146,8 +148,15 @@ fn only(w: &str) -> Weights {
     x
 }
 
-const TERMS: [&str; 6] =
-    ["force_closure", "contact_distance", "contact_alignment", "penetration", "self_penetration", "table"];
+const TERMS: [&str; 7] = [
+    "force_closure",
+    "contact_distance",
+    "contact_alignment",
+    "penetration",
+    "surface_penetration",
+    "self_penetration",
+    "table",
+];
 
 #[test]
 fn single_hand_gradients_match_finite_differences() {
