@@ -179,6 +179,27 @@ print(d['run']['budget'], 'solver_tolerance' in d['sim'], 'iterations' in d['opt
         &[&out],
     );
     assert_eq!(settings, "4 True True True");
+    // Every validated grasp of the run touches the object where MuJoCo sees it: at the grasp
+    // keyframe each hand has two or more bodies within 1 mm of the object's convex pieces (MuJoCo's
+    // geom distance, `hugs sim touches` on the run directory), none deeper than the lift test's
+    // initial limit (1 cm).
+    let touches = Command::new(bin("hugs"))
+        .args(["sim", "touches", "--json", "--in"])
+        .arg(&out)
+        .output()
+        .expect("hugs sim touches runs");
+    assert!(touches.status.success(), "{}", stderr(&touches));
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&touches.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("one JSON object per line"))
+        .collect();
+    assert!(!lines.is_empty(), "the run validated no grasp:\n{text}");
+    for l in &lines {
+        for hand in l["grasp"].as_array().expect("per hand") {
+            assert!(hand["bodies"].as_u64().expect("bodies") >= 2, "a hand does not touch: {l}");
+            assert!(hand["penetration_m"].as_f64().expect("depth") <= 0.01, "too deep: {l}");
+        }
+    }
     // Rerun: nothing to do, nothing rewritten.
     let before: BTreeMap<PathBuf, SystemTime> = shards(&out)
         .into_iter()

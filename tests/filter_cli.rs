@@ -101,7 +101,7 @@ print(con.execute(f"select count(*) filter (where success), count(*) from '{afte
     assert!(!res.status.success() && stderr.contains("has 6 rows"), "{stderr}");
 
     // What MuJoCo sees at the keyframes of each validated grasp: one line per row, every hand
-    // touching the object at the squeeze (it held the object up, so it must).
+    // touching the object (it held the object up, so it must).
     let res = hugs(&["sim", "touches", "--json", "--in"], &[&validated]);
     assert!(res.status.success(), "{}", String::from_utf8_lossy(&res.stderr));
     let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&res.stdout)
@@ -115,9 +115,14 @@ print(con.execute(f"select count(*) filter (where success), count(*) from '{afte
         for phase in ["grasp", "squeeze"] {
             assert_eq!(l[phase].as_array().expect("per hand").len(), 1, "{l}");
         }
+        // The squeeze keyframe is the fingers' targets, pressed into the object by design; the
+        // grasp keyframe is where the fingers meet it.
         let squeeze = &l["squeeze"][0];
-        assert!(squeeze["contacts"].as_u64().expect("contacts") >= 2, "{l}");
-        assert!(squeeze["penetration_m"].as_f64().expect("depth") < 0.02, "{l}");
+        assert!(squeeze["bodies"].as_u64().expect("bodies") >= 2, "{l}");
+        assert!(!l["squeeze_contacts"].as_array().expect("MuJoCo's contacts").is_empty(), "{l}");
+        let grasp = &l["grasp"][0];
+        assert!(grasp["bodies"].as_u64().expect("bodies") >= 2, "{l}");
+        assert!(grasp["penetration_m"].as_f64().expect("depth") <= 0.01, "{l}");
     }
     let res = hugs(&["sim", "touches", "--all", "--in"], &[&validated]);
     let summary = String::from_utf8_lossy(&res.stdout);

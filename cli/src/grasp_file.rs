@@ -13,7 +13,8 @@ use hugs_sim::SimConfig;
 /// The grasp file a simulation command reads, and how to read it.
 #[derive(Args, Debug)]
 pub struct GraspInput {
-    /// Grasp file written by `hugs optimize` (or a factory shard).
+    /// Grasp file written by `hugs optimize` (or a factory shard), or a run directory (every
+    /// shard in its grasps/).
     #[arg(long = "in")]
     pub input: PathBuf,
     /// Scene catalog to look scenes up in when the grasp file's metadata does not describe them.
@@ -53,9 +54,31 @@ pub struct Loaded {
     pub hands: HandSet,
 }
 
+/// The rows and metadata of a grasp file, or of every shard of a run directory (the first
+/// shard's metadata, with every shard's scenes).
+fn read_input(input: &Path) -> anyhow::Result<(Vec<GraspRow>, GraspFileMeta)> {
+    if !input.is_dir() {
+        return read_grasps(input).with_context(|| format!("reading grasp file {}", input.display()));
+    }
+    let run = hugs_dataset::RunDir::new(input);
+    let shards = run.shards().with_context(|| format!("{} is a directory but not a run", input.display()))?;
+    let mut all: Option<(Vec<GraspRow>, GraspFileMeta)> = None;
+    for shard in &shards {
+        let (rows, meta) =
+            read_grasps(shard).with_context(|| format!("reading grasp shard {}", shard.display()))?;
+        match &mut all {
+            None => all = Some((rows, meta)),
+            Some((r, m)) => {
+                r.extend(rows);
+                m.scenes.extend(meta.scenes);
+            }
+        }
+    }
+    all.with_context(|| format!("run {} has no grasp shards in grasps/", input.display()))
+}
+
 fn load(input: &Path, catalog: Option<&Path>) -> anyhow::Result<Loaded> {
-    let (rows, meta) =
-        read_grasps(input).with_context(|| format!("reading grasp file {}", input.display()))?;
+    let (rows, meta) = read_input(input)?;
     let mut scenes: HashMap<String, SceneRow> =
         meta.scenes.iter().map(|s| (s.scene_id.clone(), s.clone())).collect();
     if let Some(c) = catalog {

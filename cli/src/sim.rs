@@ -59,13 +59,15 @@ pub struct TouchesArgs {
     pub json: bool,
 }
 
-/// Runs `hugs sim touches`: for each (validated) row, the hand–object contacts MuJoCo finds with
-/// the hands set at the grasp and at the squeeze keyframe (object at rest in its scene pose), per
-/// hand: how many and the deepest penetration.
+/// Runs `hugs sim touches`: for each (validated) row, what of each hand touches the object by
+/// MuJoCo's geom distance with the hands set at the grasp and at the squeeze keyframe (object at
+/// rest in its scene pose): the bodies within 1 mm and the deepest penetration, and MuJoCo's own
+/// contact list.
 pub fn touches(args: TouchesArgs) -> anyhow::Result<()> {
     let (config, loaded) = args.grasps.load()?;
     let mut scenes: std::collections::HashMap<(String, bool), hugs_sim::LiftScene> = Default::default();
-    let (mut rows, mut touching, mut worst) = (0usize, 0usize, 0.0f64);
+    let (mut rows, mut touching, mut shallow, mut worst) = (0usize, 0usize, 0usize, 0.0f64);
+    let mut depths = Vec::new();
     for row in loaded.rows.iter().filter(|r| args.all || r.success == Some(true)) {
         let key = (row.scene_id.clone(), row.left.is_some() && row.right.is_some());
         if !scenes.contains_key(&key) {
@@ -77,35 +79,52 @@ pub fn touches(args: TouchesArgs) -> anyhow::Result<()> {
         let lift = &scenes[&key];
         let mut data = lift.new_data();
         let mut at = Vec::new();
+        let mut contacts = Vec::new();
         for phase in [1, 2] {
             lift.set_phase(&mut data, row, phase)?;
-            at.push(lift.touches(&data));
+            at.push(lift.touches(&mut data));
+            contacts.push(lift.object_contacts(&data));
         }
         let grasp = &at[0];
-        let ok = grasp.iter().all(|(n, _)| *n >= 2);
-        let deepest = grasp.iter().map(|(_, d)| *d).fold(0.0, f64::max);
+        let deepest = grasp.iter().map(|t| t.penetration).fold(0.0, f64::max);
         rows += 1;
-        touching += usize::from(ok);
+        touching += usize::from(grasp.iter().all(|t| t.bodies >= 2));
+        shallow += usize::from(deepest <= 0.002);
         worst = worst.max(deepest);
+        depths.push(deepest);
         if args.json {
-            let per_hand = |t: &Vec<(usize, f64)>| -> Vec<serde_json::Value> {
-                t.iter().map(|(n, d)| serde_json::json!({"contacts": n, "penetration_m": d})).collect()
+            let per_hand = |t: &Vec<hugs_sim::Touch>| -> Vec<serde_json::Value> {
+                t.iter()
+                    .map(|t| serde_json::json!({"bodies": t.bodies, "penetration_m": t.penetration}))
+                    .collect()
+            };
+            let listed = |c: &Vec<(String, f64)>| -> Vec<serde_json::Value> {
+                c.iter().map(|(body, d)| serde_json::json!({"body": body, "penetration_m": d})).collect()
             };
             println!(
                 "{}",
                 serde_json::json!({
                     "scene_id": row.scene_id, "attempt_index": row.attempt_index, "mode": row.mode.name(),
                     "success": row.success, "grasp": per_hand(&at[0]), "squeeze": per_hand(&at[1]),
+                    "grasp_contacts": listed(&contacts[0]), "squeeze_contacts": listed(&contacts[1]),
                 })
             );
         }
     }
     if !args.json {
+        depths.sort_by(f64::total_cmp);
+        let median = depths.get(depths.len() / 2).copied().unwrap_or(0.0);
+        let mm = hugs_sim::TOUCH_DISTANCE * 1e3;
         println!("rows: {rows}");
         println!(
-            "rows where every hand touches the object at the grasp keyframe (>= 2 contacts): {touching}"
+            "rows where every hand has >= 2 bodies within {mm} mm of the object at the grasp keyframe: {touching}"
         );
-        println!("deepest penetration at the grasp keyframe: {:.2} mm", worst * 1e3);
+        println!("rows whose deepest penetration at the grasp keyframe is <= 2 mm: {shallow}");
+        println!(
+            "deepest penetration at the grasp keyframe: median {:.2} mm, max {:.2} mm",
+            median * 1e3,
+            worst * 1e3
+        );
     }
     Ok(())
 }

@@ -44,7 +44,7 @@ pub use filter::{Filter, row_hands};
 
 pub use hugs_scene::Decomposition as DecompositionParams;
 pub use object::{ConvexPieces, PieceSource, convex_pieces, scene_pieces};
-pub use scene::{LiftScene, SimData, SimOutcome, export_scene};
+pub use scene::{LiftScene, SimData, SimOutcome, TOUCH_DISTANCE, Touch, export_scene};
 
 use serde::{Deserialize, Serialize};
 

@@ -454,7 +454,10 @@ fn the_split_step_is_mj_steps_physics_with_the_solvers_own_warm_start() {
         split.step(&mut own, &mut newton_qacc);
     }
     let gap = plain.qpos().iter().zip(own.qpos()).map(|(p, o)| (p - o).abs()).fold(0.0, f64::max);
-    assert!(gap < 1e-12, "the split step left mj_step's trajectory by {gap}");
+    // Both solve each step to 1e-10, not bitwise alike: over 250 steps of contact that leaves up
+    // to about 1e-7 m (seen on grasps of this box); a missing or reordered stage moves it by far
+    // more.
+    assert!(gap < 1e-6, "the split step left mj_step's trajectory by {gap}");
     assert!(plain.ffi().ncon > 0 && own.time() == plain.time());
 
     // And a whole lift test gives the same verdict and, to the solver tolerance, the same metrics.

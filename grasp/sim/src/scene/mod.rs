@@ -115,6 +115,19 @@ struct ContactSummary {
     object_on_table: bool,
 }
 
+/// How near a hand geom must come to the object to count as touching it, metres: MuJoCo's
+/// contacts need the geoms to overlap, and a grasp's pads rest on the surface.
+pub const TOUCH_DISTANCE: Real = 0.001;
+
+/// What of one hand touches the object ([`LiftScene::touches`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Touch {
+    /// The hand's bodies with a collision geom within [`TOUCH_DISTANCE`] of the object or in it.
+    pub bodies: usize,
+    /// The deepest penetration of a hand geom into the object, metres (0 when none penetrates).
+    pub penetration: Real,
+}
+
 /// Who a body belongs to.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Owner {

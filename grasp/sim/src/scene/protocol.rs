@@ -9,7 +9,7 @@ use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use crate::{Real, SimError};
 
 use super::assembly::side_name;
-use super::{ContactSummary, LiftScene, Owner, Phase, SimData, SimOutcome};
+use super::{ContactSummary, LiftScene, Owner, Phase, SimData, SimOutcome, TOUCH_DISTANCE, Touch};
 
 impl LiftScene {
     /// The hand poses of `row` for this scene's slots, checked: present, of the right length,
@@ -367,25 +367,47 @@ impl LiftScene {
         out
     }
 
-    /// Hand–object contacts of the current state per hand (in the order of the scene's hands):
-    /// how many, and the deepest penetration (0 when none penetrates). MuJoCo counts a contact
-    /// where two geoms are closer than their margin, so these are the geoms that touch.
-    pub fn touches(&self, data: &SimData) -> Vec<(usize, Real)> {
+    /// What touches the object in the current state, per hand (in the order of the scene's
+    /// hands), by MuJoCo's own geom distance (`mj_geomDistance`) between each collision geom of
+    /// the hand and each convex piece: how many of the hand's bodies are within
+    /// [`TOUCH_DISTANCE`] of the object (or in it), and the deepest penetration (0 when none
+    /// penetrates).
+    pub fn touches(&self, data: &mut SimData) -> Vec<Touch> {
         let hands = self
             .geom_owner
             .iter()
             .filter_map(|o| if let Owner::Hand(i) = o { Some(*i + 1) } else { None })
             .max()
             .unwrap_or(0);
-        let mut out = vec![(0usize, 0.0); hands];
-        for c in data.contact() {
-            let (a, b) = (c.geom[0] as usize, c.geom[1] as usize);
-            let hand = match (self.geom_owner[a], self.geom_owner[b]) {
-                (Owner::Hand(i), Owner::Object) | (Owner::Object, Owner::Hand(i)) => i,
-                _ => continue,
-            };
-            out[hand].0 += 1;
-            out[hand].1 = Real::max(out[hand].1, -c.dist);
+        let collides: Vec<bool> = self
+            .model
+            .geom_contype()
+            .iter()
+            .zip(self.model.geom_conaffinity())
+            .map(|(t, a)| *t != 0 || *a != 0)
+            .collect();
+        let object: Vec<usize> = (0..self.geom_owner.len())
+            .filter(|&g| collides[g] && self.geom_owner[g] == Owner::Object)
+            .collect();
+        let mut bodies: Vec<Vec<i32>> = vec![Vec::new(); hands];
+        let mut out = vec![Touch::default(); hands];
+        for (g, (owner, collides)) in self.geom_owner.iter().zip(&collides).enumerate() {
+            let Owner::Hand(h) = *owner else { continue };
+            if !collides {
+                continue;
+            }
+            let d = object
+                .iter()
+                .map(|&o| data.geom_distance(g, o, TOUCH_DISTANCE, None))
+                .fold(TOUCH_DISTANCE, Real::min);
+            if d < TOUCH_DISTANCE {
+                let body = self.model.geom_bodyid()[g];
+                if !bodies[h].contains(&body) {
+                    bodies[h].push(body);
+                    out[h].bodies += 1;
+                }
+                out[h].penetration = out[h].penetration.max(-d);
+            }
         }
         out
     }
