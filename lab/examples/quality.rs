@@ -2,7 +2,7 @@
 //! the MuJoCo lift test, per contact mode and scale, on the built-in objects.
 //!
 //! ```text
-//! cargo run --release -p hugs-lab --example quality -- [--hand shadow|leap] [--objects N]
+//! cargo run --release -p hugs-lab --example quality -- [--hand shadow|leap] [--objects N] [--only mug,torus]
 //!     [--attempts K] [--seed S] [--modes single-two,single-three,single-full,both-full]
 //!     [--squeeze-force N] [--squeeze default|equal|balanced|lift[:N][,...]]
 //!     [--optim-config optimizer.toml] [--sim '<SimConfig TOML>|<SimConfig TOML>|...']
@@ -57,6 +57,15 @@ struct Cell {
     changed: usize,
     /// Thread time of the lift tests, s.
     sim_seconds: f64,
+    /// Successes whose every hand has two or more bodies within 1 mm of the object at the grasp
+    /// keyframe (MuJoCo's geom distance) ...
+    touching: usize,
+    /// ... and those no deeper than 2 mm in it.
+    shallow: usize,
+    /// The deepest penetration of each success at the grasp keyframe, m.
+    depths: Vec<f64>,
+    /// The body of MuJoCo's deepest hand–object contact, for successes deeper than 2 mm.
+    deep_bodies: BTreeMap<String, usize>,
 }
 
 impl Cell {
@@ -65,6 +74,12 @@ impl Cell {
         self.converged += c.converged;
         self.success += c.success;
         self.success_converged += c.success_converged;
+        self.touching += c.touching;
+        self.shallow += c.shallow;
+        self.depths.extend(&c.depths);
+        for (k, v) in &c.deep_bodies {
+            *self.deep_bodies.entry(k.clone()).or_default() += v;
+        }
         for (k, v) in &c.reasons {
             *self.reasons.entry(k).or_default() += v;
         }
@@ -99,11 +114,36 @@ fn row(mode: &str, scale: &str, c: &Cell, bold: bool) -> String {
     )
 }
 
+fn touch_row(mode: &str, c: &Cell) -> String {
+    let mut d = c.depths.clone();
+    d.sort_by(f64::total_cmp);
+    let median = d.get(d.len() / 2).copied().unwrap_or(0.0);
+    let max = d.last().copied().unwrap_or(0.0);
+    let mut deep: Vec<(&String, &usize)> = c.deep_bodies.iter().collect();
+    deep.sort_by(|a, b| b.1.cmp(a.1));
+    let deep: Vec<String> = deep.iter().take(4).map(|(k, v)| format!("{k} {v}")).collect();
+    format!(
+        "| {mode} | {} | {} | {} | {:.1} / {:.1} mm | {} |",
+        c.success,
+        pct(c.touching, c.success),
+        pct(c.shallow, c.success),
+        median * 1e3,
+        max * 1e3,
+        deep.join(", ")
+    )
+}
+
 fn main() {
     hugs_mujoco::route_log_to_tracing();
     let args: Vec<String> = std::env::args().collect();
     let family: String = arg(&args, "--hand", "shadow".to_string());
     let n_objects: usize = arg(&args, "--objects", 48);
+    // Only the built-in objects whose id contains one of these words (e.g. `mug,torus`).
+    let only: Vec<String> = arg(&args, "--only", String::new())
+        .split(',')
+        .filter(|w| !w.is_empty())
+        .map(str::to_string)
+        .collect();
     let attempts: u32 = arg(&args, "--attempts", 2);
     let seed: u64 = arg(&args, "--seed", 0);
     let default_modes = if family == "shadow" {
@@ -161,7 +201,11 @@ fn main() {
         .iter()
         .flat_map(|(sq, o)| sims.iter().map(move |(si, c)| (format!("squeeze {sq}, sim {si}"), o, c)))
         .collect();
-    let objects: Vec<_> = hugs_scene::builtin_objects().into_iter().take(n_objects).collect();
+    let objects: Vec<_> = hugs_scene::builtin_objects()
+        .into_iter()
+        .filter(|o| only.is_empty() || only.iter().any(|w| o.id.contains(w.as_str())))
+        .take(n_objects)
+        .collect();
     let t0 = Instant::now();
 
     // One task per (object, scale): geometry and lift scenes are built once and shared by the
@@ -219,6 +263,20 @@ fn main() {
                         cell.converged += usize::from(a.converged);
                         cell.success += usize::from(outcome.success);
                         cell.success_converged += usize::from(outcome.success && a.converged);
+                        if outcome.success {
+                            lift.set_phase(data, &row, 1).expect("grasp keyframe");
+                            let t = lift.touches(data);
+                            let deepest = t.iter().map(|t| t.penetration).fold(0.0, f64::max);
+                            cell.touching += usize::from(t.iter().all(|t| t.bodies >= 2));
+                            cell.shallow += usize::from(t.iter().all(|t| t.bodies >= 2) && deepest <= 0.002);
+                            cell.depths.push(deepest);
+                            if deepest > 0.002
+                                && let Some((body, _)) =
+                                    lift.object_contacts(data).into_iter().max_by(|a, b| a.1.total_cmp(&b.1))
+                            {
+                                *cell.deep_bodies.entry(body).or_default() += 1;
+                            }
+                        }
                         if let Some(f) = outcome.failure {
                             *cell.reasons.entry(f.name()).or_default() += 1;
                         }
@@ -272,6 +330,15 @@ fn main() {
             all.changed,
             all.attempts
         );
+        println!("At the grasp keyframe of the successes (MuJoCo's geom distance):\n");
+        println!(
+            "| mode | successes | every hand touches (>= 2 bodies within 1 mm) | and <= 2 mm deep | depth median / max | deepest body when > 2 mm |"
+        );
+        println!("| --- | --- | --- | --- | --- | --- |");
+        for (mode, c) in &totals {
+            println!("{}", touch_row(&mode.to_string(), c));
+        }
+        println!("{}\n", touch_row("all", &all));
     }
     println!("{:.0} s wall on {} threads", t0.elapsed().as_secs_f64(), rayon::current_num_threads());
 }
