@@ -66,7 +66,7 @@ pub struct TouchesArgs {
 pub fn touches(args: TouchesArgs) -> anyhow::Result<()> {
     let (config, loaded) = args.grasps.load()?;
     let mut scenes: std::collections::HashMap<(String, bool), hugs_sim::LiftScene> = Default::default();
-    let (mut rows, mut touching, mut shallow, mut worst) = (0usize, 0usize, 0usize, 0.0f64);
+    let (mut rows, mut touching, mut shallow) = (0usize, 0usize, 0usize);
     let mut depths = Vec::new();
     for row in loaded.rows.iter().filter(|r| args.all || r.success == Some(true)) {
         let key = (row.scene_id.clone(), row.left.is_some() && row.right.is_some());
@@ -90,7 +90,6 @@ pub fn touches(args: TouchesArgs) -> anyhow::Result<()> {
         rows += 1;
         touching += usize::from(grasp.iter().all(|t| t.bodies >= 2));
         shallow += usize::from(deepest <= 0.002);
-        worst = worst.max(deepest);
         depths.push(deepest);
         if args.json {
             let per_hand = |t: &Vec<hugs_sim::Touch>| -> Vec<serde_json::Value> {
@@ -114,6 +113,7 @@ pub fn touches(args: TouchesArgs) -> anyhow::Result<()> {
     if !args.json {
         depths.sort_by(f64::total_cmp);
         let median = depths.get(depths.len() / 2).copied().unwrap_or(0.0);
+        let worst = depths.last().copied().unwrap_or(0.0);
         let mm = hugs_sim::TOUCH_DISTANCE * 1e3;
         println!("rows: {rows}");
         println!(
