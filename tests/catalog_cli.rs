@@ -4,15 +4,22 @@ use std::process::Command;
 
 use hugs_e2e::{bin, python};
 
+/// `hugs scenes build --objects <objects> --out <out>`, run to its end.
+fn scenes_build(objects: impl AsRef<std::ffi::OsStr>, out: &std::path::Path) -> std::process::Output {
+    Command::new(bin("hugs"))
+        .args(["scenes", "build", "--objects"])
+        .arg(objects)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .expect("hugs runs")
+}
+
 #[test]
 fn builtin_catalog_builds_and_reads_in_pyarrow_and_duckdb() {
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().join("run/scenes.parquet");
-    let res = Command::new(bin("hugs"))
-        .args(["scenes", "build", "--objects", "builtin", "--out"])
-        .arg(&out)
-        .output()
-        .expect("hugs runs");
+    let res = scenes_build("builtin", &out);
     let stdout = String::from_utf8_lossy(&res.stdout);
     assert!(res.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&res.stderr));
     assert!(stdout.contains("objects: 48\n"), "{stdout}");
@@ -70,13 +77,7 @@ print(n)
 fn bad_object_sources_fail_with_a_message_that_names_them() {
     let dir = tempfile::tempdir().expect("tempdir");
     let missing = dir.path().join("no-such-dir");
-    let res = Command::new(bin("hugs"))
-        .args(["scenes", "build", "--objects"])
-        .arg(&missing)
-        .arg("--out")
-        .arg(dir.path().join("s.parquet"))
-        .output()
-        .expect("hugs runs");
+    let res = scenes_build(&missing, &dir.path().join("s.parquet"));
     assert!(!res.status.success());
     let err = String::from_utf8_lossy(&res.stderr);
     assert!(err.contains("no-such-dir"), "{err}");
@@ -87,13 +88,7 @@ fn bad_object_sources_fail_with_a_message_that_names_them() {
     std::fs::write(meshes.join("empty.obj"), "").expect("write");
     std::fs::write(meshes.join("tri.obj"), "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").expect("write");
     let out = dir.path().join("s.parquet");
-    let res = Command::new(bin("hugs"))
-        .args(["scenes", "build", "--objects"])
-        .arg(&meshes)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .expect("hugs runs");
+    let res = scenes_build(&meshes, &out);
     assert!(!res.status.success());
     let err = String::from_utf8_lossy(&res.stderr);
     assert!(
@@ -109,13 +104,7 @@ fn bad_object_sources_fail_with_a_message_that_names_them() {
                 f 1 3 2\nf 2 3 4\nf 5 6 7\nf 6 8 7\nf 1 2 5\nf 2 6 5\nf 3 7 4\nf 4 7 8\nf 1 5 3\nf 3 5 7\nf 2 4 6\nf 4 8 6\n";
     std::fs::write(meshes.join("cube.obj"), cube).expect("write");
     std::fs::write(meshes.join("readme.txt"), "hello").expect("write");
-    let res = Command::new(bin("hugs"))
-        .args(["scenes", "build", "--objects"])
-        .arg(&meshes)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .expect("hugs runs");
+    let res = scenes_build(&meshes, &out);
     let stdout = String::from_utf8_lossy(&res.stdout);
     assert!(res.status.success(), "{}", String::from_utf8_lossy(&res.stderr));
     assert!(stdout.contains("skipped objects: 2\n"), "{stdout}");
