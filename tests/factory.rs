@@ -180,9 +180,9 @@ print(d['run']['budget'], 'solver_tolerance' in d['sim'], 'iterations' in d['opt
     );
     assert_eq!(settings, "4 True True True");
     // Every validated grasp of the run touches the object where MuJoCo sees it: at the grasp
-    // keyframe each hand has two or more bodies within 1 mm of the object's convex pieces (MuJoCo's
-    // geom distance, `hugs sim touches` on the run directory), none deeper than the lift test's
-    // initial limit (1 cm).
+    // keyframe two or more of each hand's active fingertips (all, when fewer) are within 1 mm of
+    // the object's convex pieces and no hand geom is more than 2 mm inside them (MuJoCo's geom
+    // distance, `hugs sim touches` on the run directory, computed apart from the lift test).
     let touches = Command::new(bin("hugs"))
         .args(["sim", "touches", "--json", "--in"])
         .arg(&out)
@@ -196,8 +196,10 @@ print(d['run']['budget'], 'solver_tolerance' in d['sim'], 'iterations' in d['opt
     assert!(!lines.is_empty(), "the run validated no grasp:\n{text}");
     for l in &lines {
         for hand in l["grasp"].as_array().expect("per hand") {
-            assert!(hand["bodies"].as_u64().expect("bodies") >= 2, "a hand does not touch: {l}");
-            assert!(hand["penetration_m"].as_f64().expect("depth") <= 0.01, "too deep: {l}");
+            let (tips, active) =
+                (hand["tips"].as_u64().expect("tips"), hand["active_tips"].as_u64().expect("n"));
+            assert!(active >= 2 && tips >= 2, "a hand does not touch: {l}");
+            assert!(hand["penetration_m"].as_f64().expect("depth") <= 0.002, "too deep: {l}");
         }
     }
     // Rerun: nothing to do, nothing rewritten.

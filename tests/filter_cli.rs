@@ -52,7 +52,7 @@ import sys, pyarrow.parquet as pq, duckdb
 before, after = sys.argv[1], sys.argv[2]
 a = pq.read_table(before).to_pylist(); b = pq.read_table(after).to_pylist()
 assert len(a) == len(b) == 6
-reasons = {"initial-penetration", "self-collision", "dropped", "slipped", "rotated", "unstable", "invalid-input"}
+reasons = {"initial-penetration", "self-collision", "dropped", "slipped", "rotated", "unstable", "invalid-input", "no-contact"}
 for x, y in zip(a, b):
     assert x["right_grasp_qpos"] == y["right_grasp_qpos"] and x["energy_total"] == y["energy_total"]
     assert y["simulated"] is True and y["success"] in (True, False)
@@ -121,8 +121,8 @@ print(con.execute(f"select count(*) filter (where success), count(*) from '{afte
         assert!(squeeze["bodies"].as_u64().expect("bodies") >= 2, "{l}");
         assert!(!l["squeeze_contacts"].as_array().expect("MuJoCo's contacts").is_empty(), "{l}");
         let grasp = &l["grasp"][0];
-        assert!(grasp["bodies"].as_u64().expect("bodies") >= 2, "{l}");
-        assert!(grasp["penetration_m"].as_f64().expect("depth") <= 0.01, "{l}");
+        assert!(grasp["tips"].as_u64().expect("tips") >= 2, "{l}");
+        assert!(grasp["penetration_m"].as_f64().expect("depth") <= 0.002, "{l}");
     }
     let res = hugs(&["sim", "touches", "--all", "--in"], &[&validated]);
     let summary = String::from_utf8_lossy(&res.stdout);

@@ -82,19 +82,24 @@ pub fn touches(args: TouchesArgs) -> anyhow::Result<()> {
         let mut contacts = Vec::new();
         for phase in [1, 2] {
             lift.set_phase(&mut data, row, phase)?;
-            at.push(lift.touches(&mut data));
+            at.push(lift.touches(&mut data, row.mode));
             contacts.push(lift.object_contacts(&data));
         }
         let grasp = &at[0];
         let deepest = grasp.iter().map(|t| t.penetration).fold(0.0, f64::max);
         rows += 1;
-        touching += usize::from(grasp.iter().all(|t| t.bodies >= 2));
+        touching += usize::from(grasp.iter().all(|t| t.tips >= t.active.min(2)));
         shallow += usize::from(deepest <= 0.002);
         depths.push(deepest);
         if args.json {
             let per_hand = |t: &Vec<hugs_sim::Touch>| -> Vec<serde_json::Value> {
                 t.iter()
-                    .map(|t| serde_json::json!({"bodies": t.bodies, "penetration_m": t.penetration}))
+                    .map(|t| {
+                        serde_json::json!({
+                            "bodies": t.bodies, "tips": t.tips, "active_tips": t.active,
+                            "penetration_m": t.penetration,
+                        })
+                    })
                     .collect()
             };
             let listed = |c: &Vec<(String, f64)>| -> Vec<serde_json::Value> {
@@ -117,7 +122,7 @@ pub fn touches(args: TouchesArgs) -> anyhow::Result<()> {
         let mm = hugs_sim::TOUCH_DISTANCE * 1e3;
         println!("rows: {rows}");
         println!(
-            "rows where every hand has >= 2 bodies within {mm} mm of the object at the grasp keyframe: {touching}"
+            "rows where every hand has >= 2 active fingertips within {mm} mm of the object at the grasp keyframe: {touching}"
         );
         println!("rows whose deepest penetration at the grasp keyframe is <= 2 mm: {shallow}");
         println!(

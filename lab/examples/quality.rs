@@ -57,8 +57,8 @@ struct Cell {
     changed: usize,
     /// Thread time of the lift tests, s.
     sim_seconds: f64,
-    /// Successes whose every hand has two or more bodies within 1 mm of the object at the grasp
-    /// keyframe (MuJoCo's geom distance) ...
+    /// Successes whose every hand has two or more of its active fingertips (all, when fewer)
+    /// within 1 mm of the object at the grasp keyframe (MuJoCo's geom distance) ...
     touching: usize,
     /// ... and those no deeper than 2 mm in it.
     shallow: usize,
@@ -265,10 +265,11 @@ fn main() {
                         cell.success_converged += usize::from(outcome.success && a.converged);
                         if outcome.success {
                             lift.set_phase(data, &row, 1).expect("grasp keyframe");
-                            let t = lift.touches(data);
+                            let t = lift.touches(data, mode);
                             let deepest = t.iter().map(|t| t.penetration).fold(0.0, f64::max);
-                            cell.touching += usize::from(t.iter().all(|t| t.bodies >= 2));
-                            cell.shallow += usize::from(t.iter().all(|t| t.bodies >= 2) && deepest <= 0.002);
+                            cell.touching += usize::from(t.iter().all(|t| t.tips >= t.active.min(2)));
+                            cell.shallow +=
+                                usize::from(t.iter().all(|t| t.tips >= t.active.min(2)) && deepest <= 0.002);
                             cell.depths.push(deepest);
                             if deepest > 0.002
                                 && let Some((body, _)) =
@@ -332,7 +333,7 @@ fn main() {
         );
         println!("At the grasp keyframe of the successes (MuJoCo's geom distance):\n");
         println!(
-            "| mode | successes | every hand touches (>= 2 bodies within 1 mm) | and <= 2 mm deep | depth median / max | deepest body when > 2 mm |"
+            "| mode | successes | every hand touches (>= 2 active fingertips within 1 mm) | and <= 2 mm deep | depth median / max | deepest body when > 2 mm |"
         );
         println!("| --- | --- | --- | --- | --- | --- |");
         for (mode, c) in &totals {

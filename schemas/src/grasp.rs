@@ -14,7 +14,8 @@ use crate::{ContactMode, PriorMethod, Real, SCHEMA_VERSION};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum FailureReason {
-    /// Hand–object or hand–hand penetration over 1 cm at the start.
+    /// Hand–object or hand–hand penetration at the start: over 1 cm at the pregrasp or the grasp,
+    /// or a hand over 2 mm into the object at the grasp keyframe.
     InitialPenetration,
     /// The hand collided with itself at some time.
     SelfCollision,
@@ -28,6 +29,8 @@ pub enum FailureReason {
     Unstable,
     /// The grasp row itself was unusable (non-finite values, wrong joint count).
     InvalidInput,
+    /// At the grasp keyframe fewer than two of a hand's active fingertips touch the object.
+    NoContact,
 }
 
 impl FailureReason {
@@ -41,11 +44,12 @@ impl FailureReason {
             FailureReason::Rotated => "rotated",
             FailureReason::Unstable => "unstable",
             FailureReason::InvalidInput => "invalid-input",
+            FailureReason::NoContact => "no-contact",
         }
     }
 
     /// Every reason.
-    pub const ALL: [FailureReason; 7] = [
+    pub const ALL: [FailureReason; 8] = [
         FailureReason::InitialPenetration,
         FailureReason::SelfCollision,
         FailureReason::Dropped,
@@ -53,6 +57,7 @@ impl FailureReason {
         FailureReason::Rotated,
         FailureReason::Unstable,
         FailureReason::InvalidInput,
+        FailureReason::NoContact,
     ];
 
     /// Parses [`FailureReason::name`].

@@ -193,8 +193,8 @@ impl Stage {
 
 impl OptimConfig {
     /// Keys added after runs began to record their settings, with the value a run recorded
-    /// without them ran with (see `hugs_sim::SimConfig::ADDED_KEYS`): none yet.
-    pub const ADDED_KEYS: &'static [(&'static str, &'static str)] = &[];
+    /// without them ran with (see `hugs_sim::SimConfig::ADDED_KEYS`).
+    pub const ADDED_KEYS: &'static [(&'static str, &'static str)] = &[("settle_depth", "-1.0")];
 }
 
 /// Everything the optimizer can be told.
@@ -251,6 +251,10 @@ pub struct OptimConfig {
     pub squeeze_balance: SqueezeBalance,
     /// The same for a bimanual squeeze, solved over both hands' contacts together.
     pub bimanual_squeeze_balance: SqueezeBalance,
+    /// The grasp keyframe is settled on the surface: each active finger backs off towards its
+    /// pregrasp joints until its collision geoms (MuJoCo's convex shapes) are at most this deep
+    /// in the object's pieces, metres; the squeeze follows from the settled grasp. Negative: off.
+    pub settle_depth: Real,
 }
 
 /// How the squeeze's fingertip forces are chosen.
@@ -298,6 +302,7 @@ impl Default for OptimConfig {
             squeeze_force: 6.0,
             squeeze_balance: SqueezeBalance::Balanced,
             bimanual_squeeze_balance: SqueezeBalance::Lift,
+            settle_depth: 0.0005,
         }
     }
 }

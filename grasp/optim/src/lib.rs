@@ -17,6 +17,7 @@ pub mod fc;
 pub mod geometry;
 pub mod init;
 mod optimizer;
+mod settle;
 
 pub use config::{InitParams, OptimConfig, Rates, SqueezeBalance, Stage, Thresholds, Weights};
 pub use energy::{Energy, Slot, Terms};
@@ -25,6 +26,7 @@ pub use geometry::{GridParams, SceneGeometry, stable_hash};
 pub use optimizer::{
     Attempt, AttemptKey, Quality, measure, optimize_attempt, optimize_attempt_from, squeeze_row,
 };
+pub use settle::hand_overlap;
 
 /// Scalar type.
 pub type Real = f64;

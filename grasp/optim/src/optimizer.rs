@@ -421,6 +421,30 @@ pub fn optimize_attempt_from(
             s.q.clone_from(q);
         }
     }
+    for (s, (b, q)) in slots.iter_mut().zip(&grasp) {
+        s.base = *b;
+        s.q.clone_from(q);
+        s.hand.model().forward(&s.base, &s.q, &mut s.state);
+    }
+    // The grasp settled on the surface as MuJoCo's geoms see it (each active finger alone,
+    // opening towards the pregrasp or closing towards the squeeze).
+    if config.settle_depth >= 0.0 {
+        let pressed = squeezes(&slots, geo, config);
+        for ((s, (_, pq)), sq) in slots.iter_mut().zip(&pregrasp).zip(&pressed) {
+            let settled = crate::settle::settle_hand(
+                s.hand,
+                &s.contacts,
+                &s.base,
+                &s.q,
+                pq,
+                sq,
+                geo,
+                config.settle_depth,
+            );
+            s.q = settled;
+        }
+    }
+    let grasp: Vec<(Isometry3<Real>, Vec<Real>)> = snapshot(&slots);
     // Final energies and exact quality at the grasp.
     energy.reset();
     let terms = energy.evaluate(&mut slots, geo, config, &Stage::new(0.0, 1.0), true);

@@ -11,10 +11,19 @@ fn scene(object: &str, scale: f64) -> SceneGeometry {
 }
 
 fn run(hands: Hands<'_>, mode: ContactMode, geo: &SceneGeometry, attempt: u32) -> Attempt {
-    let cfg = OptimConfig::default();
-    let mut energy = Energy::new(&cfg);
+    run_with(&OptimConfig::default(), hands, mode, geo, attempt)
+}
+
+fn run_with(
+    cfg: &OptimConfig,
+    hands: Hands<'_>,
+    mode: ContactMode,
+    geo: &SceneGeometry,
+    attempt: u32,
+) -> Attempt {
+    let mut energy = Energy::new(cfg);
     let key = AttemptKey { run_seed: 42, scene_id: geo.scene_id.clone(), attempt };
-    optimize_attempt(hands, mode, geo, &cfg, &key, &mut energy).expect("attempt")
+    optimize_attempt(hands, mode, geo, cfg, &key, &mut energy).expect("attempt")
 }
 
 #[test]
@@ -58,7 +67,8 @@ fn scales(mode: ContactMode) -> [f64; 3] {
 /// Optimizes 2 attempts × 8 built-in objects at each of a mode's 3 scales, for Shadow (all
 /// modes) and LEAP (single-hand modes; the scales times LEAP's scale ratio 1.4, as the prior
 /// sees objects in the human hand's units: a 3 cm object is a 2 cm one for LEAP), prints the
-/// share that meets the thresholds (Φ ≤ 0.5, penetration ≤ 1 mm, contact distance ≤ 2 mm) per
+/// share whose optimized grasp (before the settle) meets the thresholds (Φ ≤ 0.5, penetration
+/// ≤ 1 mm, contact distance ≤ 2 mm) per
 /// mode and scale, and asserts that at least half the attempts of every single-hand mode do (a
 /// third of Both-Full).
 /// Deterministic: the same code gives the same table.
@@ -77,6 +87,9 @@ fn most_attempts_converge_per_mode() {
     let sr = Hand::shipped("shadow-right").expect("hand");
     let sl = Hand::shipped("shadow-left").expect("hand");
     let lr = Hand::shipped("leap-right").expect("hand");
+    // The optimizer's own grasp: the settle that follows moves fingers off the thresholds'
+    // sphere and pad measures onto the collision geoms (`settled_grasps_rest_on_the_surface`).
+    let optimized = OptimConfig { settle_depth: -1.0, ..OptimConfig::default() };
     let mut report = String::new();
     let mut failing = Vec::new();
     for (family, right, left) in [("shadow", &sr, &sl), ("leap", &lr, &lr)] {
@@ -95,7 +108,7 @@ fn most_attempts_converge_per_mode() {
                         let geo = scene(object, scale);
                         (0..2)
                             .map(|attempt| {
-                                let a = run(hands, mode, &geo, attempt);
+                                let a = run_with(&optimized, hands, mode, &geo, attempt);
                                 assert!(a.row.energy_total.is_finite(), "{family} {mode}: non-finite energy");
                                 a.converged
                             })
@@ -248,4 +261,49 @@ fn back_off_moves_a_penetrating_open_hand_straight_back_until_it_is_clear() {
         assert_eq!(back_off(&right, &given, open, &geo, 0.0), given);
     }
     assert!(penetrating >= 2, "only {penetrating} of 8 converged wrists penetrate with the hand open");
+}
+
+/// The mode's fingers of a settled grasp rest on the object's convex pieces as MuJoCo's convex
+/// geoms see them (GJK/EPA, `hugs_optim::hand_overlap`): the settle keeps the wrist and the
+/// pregrasp, opens fingers pressed in and closes fingers short of the surface, and brings most
+/// grasps the optimizer left pressed in or floating to between touching and the target depth.
+#[test]
+fn settled_grasps_rest_on_the_surface() {
+    let hand = Hand::shipped("shadow-right").expect("hand");
+    let settled = OptimConfig::default();
+    let unsettled = OptimConfig { settle_depth: -1.0, ..OptimConfig::default() };
+    let target = settled.settle_depth;
+    let (mut off, mut fixed) = (0, 0);
+    let mut report = String::new();
+    for (object, scale) in [("box_90x60x30mm", 0.05), ("cylinder_r30_h100mm", 0.08), ("sphere_r30mm", 0.04)] {
+        let geo = scene(object, scale);
+        for mode in [ContactMode::SingleThree, ContactMode::SingleFull] {
+            for attempt in 0..3 {
+                let key = AttemptKey { run_seed: 42, scene_id: geo.scene_id.clone(), attempt };
+                let go = |cfg: &OptimConfig| {
+                    let mut energy = Energy::new(cfg);
+                    optimize_attempt(Hands::Single(&hand), mode, &geo, cfg, &key, &mut energy)
+                        .expect("attempt")
+                };
+                let (a, b) = (go(&unsettled), go(&settled));
+                let (pa, pb) = (a.row.right.expect("right"), b.row.right.expect("right"));
+                assert_eq!(pa.grasp_wrist, pb.grasp_wrist, "the settle keeps the wrist");
+                assert_eq!(pa.pregrasp_qpos, pb.pregrasp_qpos, "and the pregrasp");
+                let base = pose_from_xyzq(&pa.grasp_wrist);
+                let before = hugs_optim::hand_overlap(&hand, &base, &pa.grasp_qpos, &geo);
+                let after = hugs_optim::hand_overlap(&hand, &base, &pb.grasp_qpos, &geo);
+                report +=
+                    &format!("{object} {mode} #{attempt}: {:.2} mm -> {:.2} mm\n", before * 1e3, after * 1e3);
+                assert!(after <= before.max(target) + 1e-9, "the settle pressed a grasp in:\n{report}");
+                let on_surface = |o: f64| (-1e-4..=target + 1e-4).contains(&o);
+                if !on_surface(before) {
+                    off += 1;
+                    fixed += usize::from(on_surface(after));
+                }
+            }
+        }
+    }
+    println!("{report}");
+    assert!(off >= 3, "too few grasps off the surface to judge the settle:\n{report}");
+    assert!(fixed * 4 >= off * 3, "{fixed} of {off} grasps off the surface settled:\n{report}");
 }

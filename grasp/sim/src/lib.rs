@@ -162,6 +162,15 @@ pub struct SimConfig {
     pub lift_height: Real,
     /// Initial hand–object or hand–hand penetration that rejects a grasp, m.
     pub max_initial_penetration: Real,
+    /// Check the grasp keyframe itself before the test: no hand geom deeper than
+    /// `max_grasp_penetration` in the object and at least `min_grasp_tips` of each hand's active
+    /// fingertips (all of them when fewer) within 1 mm of it, as a validated grasp must be.
+    pub grasp_check: bool,
+    /// Deepest hand geom in the object at the grasp keyframe, m (with `grasp_check`).
+    pub max_grasp_penetration: Real,
+    /// Active fingertips per hand that must touch the object at the grasp keyframe (with
+    /// `grasp_check`).
+    pub min_grasp_tips: u32,
     /// Penetration between two links of one hand that counts as self collision, m.
     pub self_collision_depth: Real,
     /// Largest position change of the object relative to the palm, m.
@@ -192,7 +201,8 @@ impl SimConfig {
     /// Keys added after runs began to record their settings, each with the value (TOML) that a
     /// run recorded without it ran with: the recorded settings of such a run are completed with
     /// these, not with the defaults, when it resumes.
-    pub const ADDED_KEYS: &'static [(&'static str, &'static str)] = &[("solver_own_warm_start", "false")];
+    pub const ADDED_KEYS: &'static [(&'static str, &'static str)] =
+        &[("solver_own_warm_start", "false"), ("grasp_check", "false")];
 }
 
 impl Default for SimConfig {
@@ -215,6 +225,9 @@ impl Default for SimConfig {
             hold_s: 0.5,
             lift_height: 0.1,
             max_initial_penetration: 0.01,
+            grasp_check: true,
+            max_grasp_penetration: 0.002,
+            min_grasp_tips: 2,
             self_collision_depth: 0.001,
             max_position_deviation: 0.05,
             max_rotation_deviation_deg: 15.0,

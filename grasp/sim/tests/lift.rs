@@ -36,13 +36,18 @@ fn an_optimized_box_grasp_lifts_and_fails_with_the_hand_opened() {
     for q in [&mut pose.pregrasp_qpos, &mut pose.grasp_qpos, &mut pose.squeeze_qpos] {
         q.copy_from_slice(r.open_qpos());
     }
+    // An open hand does not touch the box at its grasp keyframe: refused before the test runs.
     let o = lift.run(&mut data, &opened);
+    assert_eq!((o.success, o.failure, o.steps), (false, Some(FailureReason::NoContact), 0), "{o:?}");
+    // Without that check the test runs, and the box stays on the table.
+    let c = SimConfig { grasp_check: false, ..SimConfig::default() };
+    let unchecked = LiftScene::build(Hands::Single(&r), &f.scene, &f.pieces, &c).expect("lift scene");
+    let o = unchecked.run(&mut unchecked.new_data(), &opened);
     assert!(!o.success, "an open hand lifted the box: {o:?}");
     assert_eq!(o.failure, Some(FailureReason::Dropped), "{o:?}");
 
     // The test ended once the box had rested on the table, untouched, for `drop_exit_s` of the
     // lift; run to its end, it gives the same verdict.
-    let c = SimConfig::default();
     let whole = ((c.close_s + c.squeeze_s + c.lift_s + c.hold_s) / c.timestep).round() as u32;
     let before_lift = ((c.close_s + c.squeeze_s) / c.timestep).round() as u32;
     assert!(o.steps < whole && o.steps > before_lift, "{} steps of {whole}", o.steps);
@@ -50,7 +55,7 @@ fn an_optimized_box_grasp_lifts_and_fails_with_the_hand_opened() {
         Hands::Single(&r),
         &f.scene,
         &f.pieces,
-        &SimConfig { drop_exit_s: 0.0, ..SimConfig::default() },
+        &SimConfig { drop_exit_s: 0.0, ..c.clone() },
     )
     .expect("lift scene");
     let e = to_end.run(&mut to_end.new_data(), &opened);
@@ -77,7 +82,7 @@ fn the_same_grasp_filtered_twice_gives_the_same_outcome() {
 }
 
 #[test]
-fn an_open_hand_beside_the_object_drops_it() {
+fn an_open_hand_beside_the_object_touches_nothing_and_drops_it() {
     let (r, _) = shadow();
     let (f, row) = box_grasp(&r);
     let mut beside = row.clone();
@@ -90,6 +95,10 @@ fn an_open_hand_beside_the_object_drops_it() {
     }
     let lift = f.lift(Hands::Single(&r));
     let o = lift.run(&mut lift.new_data(), &beside);
+    assert_eq!(o.failure, Some(FailureReason::NoContact), "{o:?}");
+    let c = SimConfig { grasp_check: false, ..SimConfig::default() };
+    let unchecked = LiftScene::build(Hands::Single(&r), &f.scene, &f.pieces, &c).expect("lift scene");
+    let o = unchecked.run(&mut unchecked.new_data(), &beside);
     assert_eq!(o.failure, Some(FailureReason::Dropped), "{o:?}");
     assert!(o.lift_height_m.expect("lift").abs() < 0.005, "the untouched box moved: {o:?}");
     assert!(o.initial_penetration_m.expect("penetration") < 1e-3, "{o:?}");
@@ -119,6 +128,27 @@ fn a_hand_pushed_2cm_into_the_object_is_rejected() {
     assert_eq!(o.failure, Some(FailureReason::InitialPenetration), "{o:?}");
     let depth = o.initial_penetration_m.expect("depth");
     assert!(depth > 0.01, "penetration {depth} m");
+
+    // 4 mm in is within the 1 cm allowed at the start of the test, but a grasp keyframe that deep
+    // in the object is not a grasp: the grasp check refuses it (MuJoCo's geom distance).
+    let mut pushed = row.clone();
+    let pose = pushed.right.as_mut().expect("right");
+    for k in 0..3 {
+        pose.grasp_wrist[k] += towards[k] * 0.2;
+    }
+    let o = lift.run(&mut data, &pushed);
+    assert_eq!(o.failure, Some(FailureReason::InitialPenetration), "{o:?}");
+    let depth = o.initial_penetration_m.expect("depth");
+    assert!((0.002..0.01).contains(&depth), "penetration {depth} m");
+    let unchecked = LiftScene::build(
+        Hands::Single(&r),
+        &f.scene,
+        &f.pieces,
+        &SimConfig { grasp_check: false, ..SimConfig::default() },
+    )
+    .expect("lift scene");
+    let o = unchecked.run(&mut unchecked.new_data(), &pushed);
+    assert_ne!(o.failure, Some(FailureReason::InitialPenetration), "{o:?}");
 }
 
 #[test]
@@ -227,7 +257,9 @@ fn bimanual_and_leap_scenes_run() {
     for (row, _) in &rows {
         let o = lift.run(&mut data, row);
         assert!(o.failure != Some(FailureReason::InvalidInput), "{o:?}");
-        assert!(o.steps > 0 || o.failure == Some(FailureReason::InitialPenetration), "{o:?}");
+        // A test that ran, or a grasp keyframe refused before it.
+        let refused = matches!(o.failure, Some(FailureReason::InitialPenetration | FailureReason::NoContact));
+        assert!(o.steps > 0 || refused, "{o:?}");
     }
     let leap = Hand::shipped("leap-right").expect("hand");
     let f = fixture("box_90x60x30mm", 0, 0.08);
@@ -415,11 +447,11 @@ fn optimized_leap_box_grasps_lift() {
     let leap = Hand::shipped("leap-right").expect("hand");
     let f = fixture("box_90x60x30mm", 0, 0.06);
     let lift = f.lift(Hands::Single(&leap));
-    let rows = f.optimize(Hands::Single(&leap), ContactMode::SingleTwo, 0, 4);
+    let rows = f.optimize(Hands::Single(&leap), ContactMode::SingleTwo, 0, 8);
     let mut data = lift.new_data();
     let outcomes: Vec<_> = rows.iter().map(|(row, _)| lift.run(&mut data, row)).collect();
     let lifted = outcomes.iter().filter(|o| o.success).count();
-    assert!(lifted >= 2, "{lifted} of 4 LEAP Single-Two grasps lift: {outcomes:?}");
+    assert!(lifted >= 3, "{lifted} of 8 LEAP Single-Two grasps lift: {outcomes:?}");
 }
 
 #[test]
@@ -480,7 +512,7 @@ fn a_settings_file_without_the_warm_start_key_means_the_default() {
     assert_eq!(partial, SimConfig::default(), "a missing key means its default");
     // A run recorded before the key existed ran with `mj_step`: that is what its recorded
     // settings are completed with when it resumes.
-    assert_eq!(SimConfig::ADDED_KEYS, &[("solver_own_warm_start", "false")]);
+    assert_eq!(SimConfig::ADDED_KEYS, &[("solver_own_warm_start", "false"), ("grasp_check", "false")]);
 }
 
 #[test]

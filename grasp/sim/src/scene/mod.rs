@@ -6,7 +6,7 @@ use std::sync::Arc;
 
 use hugs_hand::{Hands, Side};
 use hugs_mujoco::mujoco_rs::prelude::*;
-use hugs_schemas::{FailureReason, GraspRow, SceneRow};
+use hugs_schemas::{ContactMode, FailureReason, GraspRow, SceneRow};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 
 use crate::object::ConvexPieces;
@@ -94,6 +94,8 @@ struct Slot {
     palm: usize,
     /// Hand joint count (the joint vector's length).
     dof: usize,
+    /// Per contact mode (`ContactMode as usize`): the bodies of the hand's active fingertips.
+    tips: Vec<Vec<i32>>,
     /// Pose of the root body in the base (wrist) frame: the description's own offset, which the
     /// base joints follow.
     root_offset: Isometry3<Real>,
@@ -124,6 +126,10 @@ pub const TOUCH_DISTANCE: Real = 0.001;
 pub struct Touch {
     /// The hand's bodies with a collision geom within [`TOUCH_DISTANCE`] of the object or in it.
     pub bodies: usize,
+    /// Of those, the bodies of the mode's active fingertips.
+    pub tips: usize,
+    /// The mode's active fingertips of this hand.
+    pub active: usize,
     /// The deepest penetration of a hand geom into the object, metres (0 when none penetrates).
     pub penetration: Real,
 }
@@ -196,6 +202,19 @@ impl LiftScene {
             let palm_name = format!("{prefix}{}", hand.config().palm_link);
             let palm =
                 id(MjtObjBase::mjOBJ_BODY, &palm_name).ok_or_else(|| missing(format!("body {palm_name}")))?;
+            let mut tips = Vec::new();
+            for mode in ContactMode::ALL {
+                let mut bodies = Vec::new();
+                for &k in hand.mode_contacts(mode) {
+                    let link = &hand.model().links()[hand.fingertips()[k].link].name;
+                    let name = format!("{prefix}{link}");
+                    bodies.push(
+                        id(MjtObjBase::mjOBJ_BODY, &name).ok_or_else(|| missing(format!("body {name}")))?
+                            as i32,
+                    );
+                }
+                tips.push(bodies);
+            }
             let root = hand.model().links().iter().position(|l| l.parent.is_none()).unwrap_or(0);
             slots.push(Slot {
                 root_offset: hand.model().links()[root].offset,
@@ -206,6 +225,7 @@ impl LiftScene {
                 joint_ctrl,
                 palm,
                 dof: hand.model().dof(),
+                tips,
             });
         }
         let object_body =

@@ -3,7 +3,7 @@
 
 use hugs_hand::Side;
 use hugs_mujoco::mujoco_rs::prelude::*;
-use hugs_schemas::{FailureReason, GraspRow, HandPose};
+use hugs_schemas::{ContactMode, FailureReason, GraspRow, HandPose};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 
 use crate::{Real, SimError};
@@ -153,7 +153,10 @@ impl LiftScene {
     /// 1. invalid input (missing hand, wrong joint count, non-finite values) → `invalid-input`;
     /// 2. at the grasp and at the pregrasp configuration, hand–object or hand–hand penetration
     ///    over `max_initial_penetration` → `initial-penetration`; links of one hand penetrating
-    ///    each other over `self_collision_depth` → `self-collision`;
+    ///    each other over `self_collision_depth` → `self-collision`; with `grasp_check`, at the
+    ///    grasp a hand geom deeper than `max_grasp_penetration` in the object (MuJoCo's geom
+    ///    distance) → `initial-penetration`, and fewer than `min_grasp_tips` of a hand's active
+    ///    fingertips within [`TOUCH_DISTANCE`] of it ([`LiftScene::touches`]) → `no-contact`;
     /// 3. from the pregrasp state the position targets move to the grasp (`close_s`), to the
     ///    squeeze (`squeeze_s`), then the bases rise by `lift_height` (`lift_s`) and hold
     ///    (`hold_s`); self collision at any step ends the test (`self-collision`), and a non-finite
@@ -222,6 +225,7 @@ impl LiftScene {
         // Initial checks at the grasp, then at the pregrasp configuration.
         self.set_state(data, &grasp_w, &grasp_q, Some(&pre_base));
         let (cross_g, own_g) = self.penetrations(data);
+        let touches = if c.grasp_check { self.touches(data, row.mode) } else { Vec::new() };
         let palm0 = self.pose_of(data, self.slots[0].palm);
         let object0 = self.pose_of(data, self.object_body);
         let relative0 = palm0.inverse() * object0;
@@ -235,6 +239,15 @@ impl LiftScene {
         }
         if own_g.max(own_p) > c.self_collision_depth {
             outcome.failure = Some(FailureReason::SelfCollision);
+            return outcome;
+        }
+        let deepest = touches.iter().map(|t| t.penetration).fold(0.0, Real::max);
+        if deepest > c.max_grasp_penetration {
+            outcome.initial_penetration_m = Some(initial.max(deepest));
+            return outcome;
+        }
+        if touches.iter().any(|t| t.tips < (c.min_grasp_tips as usize).min(t.active)) {
+            outcome.failure = Some(FailureReason::NoContact);
             return outcome;
         }
         let z0 = data.xpos()[self.object_body][2];
@@ -370,15 +383,9 @@ impl LiftScene {
     /// What touches the object in the current state, per hand (in the order of the scene's
     /// hands), by MuJoCo's own geom distance (`mj_geomDistance`) between each collision geom of
     /// the hand and each convex piece: how many of the hand's bodies are within
-    /// [`TOUCH_DISTANCE`] of the object (or in it), and the deepest penetration (0 when none
-    /// penetrates).
-    pub fn touches(&self, data: &mut SimData) -> Vec<Touch> {
-        let hands = self
-            .geom_owner
-            .iter()
-            .filter_map(|o| if let Owner::Hand(i) = o { Some(*i + 1) } else { None })
-            .max()
-            .unwrap_or(0);
+    /// [`TOUCH_DISTANCE`] of the object (or in it), how many of those are the bodies of `mode`'s
+    /// active fingertips, and the deepest penetration (0 when none penetrates).
+    pub fn touches(&self, data: &mut SimData, mode: ContactMode) -> Vec<Touch> {
         let collides: Vec<bool> = self
             .model
             .geom_contype()
@@ -389,8 +396,12 @@ impl LiftScene {
         let object: Vec<usize> = (0..self.geom_owner.len())
             .filter(|&g| collides[g] && self.geom_owner[g] == Owner::Object)
             .collect();
-        let mut bodies: Vec<Vec<i32>> = vec![Vec::new(); hands];
-        let mut out = vec![Touch::default(); hands];
+        let mut bodies: Vec<Vec<i32>> = vec![Vec::new(); self.slots.len()];
+        let mut out: Vec<Touch> = self
+            .slots
+            .iter()
+            .map(|s| Touch { active: s.tips[mode as usize].len(), ..Touch::default() })
+            .collect();
         for (g, (owner, collides)) in self.geom_owner.iter().zip(&collides).enumerate() {
             let Owner::Hand(h) = *owner else { continue };
             if !collides {
@@ -405,6 +416,7 @@ impl LiftScene {
                 if !bodies[h].contains(&body) {
                     bodies[h].push(body);
                     out[h].bodies += 1;
+                    out[h].tips += usize::from(self.slots[h].tips[mode as usize].contains(&body));
                 }
                 out[h].penetration = out[h].penetration.max(-d);
             }
