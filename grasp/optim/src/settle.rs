@@ -1,5 +1,6 @@
-//! Settling the grasp keyframe on the surface: each active finger backs off along its path to the
-//! pregrasp until its collision geoms are no deeper in the object's convex pieces than a target.
+//! Settling the grasp keyframe on the surface: each active finger opens along its line to the
+//! pregrasp until its collision geoms are no deeper in the object's convex pieces than a target,
+//! or, short of the surface, closes along its line to the squeeze until they touch.
 //!
 //! The optimizer measures penetration with sphere proxies inscribed in the links, and its last
 //! stage presses the pads onto the surface; the collision geoms MuJoCo uses (convex meshes, boxes,
