@@ -88,8 +88,8 @@ pub fn touches(args: TouchesArgs) -> anyhow::Result<()> {
         let grasp = &at[0];
         let deepest = grasp.iter().map(|t| t.penetration).fold(0.0, f64::max);
         rows += 1;
-        touching += usize::from(grasp.iter().all(|t| t.tips >= t.active.min(2)));
-        shallow += usize::from(deepest <= 0.002);
+        touching += usize::from(grasp.iter().all(|t| t.fingertips_touch(config.min_grasp_tips)));
+        shallow += usize::from(deepest <= config.max_grasp_penetration);
         depths.push(deepest);
         if args.json {
             let per_hand = |t: &Vec<hugs_sim::Touch>| -> Vec<serde_json::Value> {
@@ -120,11 +120,12 @@ pub fn touches(args: TouchesArgs) -> anyhow::Result<()> {
         let median = depths.get(depths.len() / 2).copied().unwrap_or(0.0);
         let worst = depths.last().copied().unwrap_or(0.0);
         let mm = hugs_sim::TOUCH_DISTANCE * 1e3;
+        let (tips, deep) = (config.min_grasp_tips, config.max_grasp_penetration * 1e3);
         println!("rows: {rows}");
         println!(
-            "rows where every hand has >= 2 active fingertips within {mm} mm of the object at the grasp keyframe: {touching}"
+            "rows where every hand has >= {tips} active fingertips within {mm} mm of the object at the grasp keyframe: {touching}"
         );
-        println!("rows whose deepest penetration at the grasp keyframe is <= 2 mm: {shallow}");
+        println!("rows whose deepest penetration at the grasp keyframe is <= {deep} mm: {shallow}");
         println!(
             "deepest penetration at the grasp keyframe: median {:.2} mm, max {:.2} mm",
             median * 1e3,

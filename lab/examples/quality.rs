@@ -206,6 +206,8 @@ fn main() {
         .filter(|o| only.is_empty() || only.iter().any(|w| o.id.contains(w.as_str())))
         .take(n_objects)
         .collect();
+    // What the touch table counts: the default grasp check's fingertips and depth.
+    let check = SimConfig::default();
     let t0 = Instant::now();
 
     // One task per (object, scale): geometry and lift scenes are built once and shared by the
@@ -267,11 +269,12 @@ fn main() {
                             lift.set_phase(data, &row, 1).expect("grasp keyframe");
                             let t = lift.touches(data, mode);
                             let deepest = t.iter().map(|t| t.penetration).fold(0.0, f64::max);
-                            cell.touching += usize::from(t.iter().all(|t| t.tips >= t.active.min(2)));
-                            cell.shallow +=
-                                usize::from(t.iter().all(|t| t.tips >= t.active.min(2)) && deepest <= 0.002);
+                            let touching = t.iter().all(|t| t.fingertips_touch(check.min_grasp_tips));
+                            let shallow = deepest <= check.max_grasp_penetration;
+                            cell.touching += usize::from(touching);
+                            cell.shallow += usize::from(touching && shallow);
                             cell.depths.push(deepest);
-                            if deepest > 0.002
+                            if !shallow
                                 && let Some((body, _)) =
                                     lift.object_contacts(data).into_iter().max_by(|a, b| a.1.total_cmp(&b.1))
                             {

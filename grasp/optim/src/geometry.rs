@@ -29,6 +29,8 @@ pub struct SceneGeometry {
     pub points: Vec<Vector3<Real>>,
     sdf: SdfGrid,
     solid: Solid,
+    /// The solid's pieces as convex shapes for GJK/EPA (the settle), made at first use.
+    convex: std::sync::OnceLock<crate::settle::PieceShapes>,
 }
 
 /// SDF grid settings.
@@ -81,6 +83,7 @@ impl SceneGeometry {
             points,
             sdf,
             solid: world,
+            convex: std::sync::OnceLock::new(),
         })
     }
 
@@ -128,6 +131,11 @@ impl SceneGeometry {
     /// The placed solid.
     pub fn solid(&self) -> &Solid {
         &self.solid
+    }
+
+    /// The pieces as convex shapes, made once per scene.
+    pub(crate) fn convex_pieces(&self) -> &crate::settle::PieceShapes {
+        self.convex.get_or_init(|| crate::settle::PieceShapes::of(self))
     }
 
     /// The SDF grid.

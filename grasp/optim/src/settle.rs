@@ -44,6 +44,7 @@ impl HandShapes {
 }
 
 /// The object's convex pieces with their bounding spheres, world frame.
+#[derive(Debug, Clone)]
 pub(crate) struct PieceShapes {
     pieces: Vec<(ConvexPolyhedron, Vector3<Real>, Real)>,
 }
@@ -181,7 +182,7 @@ pub(crate) fn settle_hand(
     target: Real,
 ) -> Vec<Real> {
     let shapes = HandShapes::of(hand);
-    let pieces = PieceShapes::of(geo);
+    let pieces = geo.convex_pieces();
     let model = hand.model();
     let mut state = model.new_state();
     let mut q = grasp.to_vec();
@@ -197,7 +198,7 @@ pub(crate) fn settle_hand(
             let mut feasible = q.clone();
             hand.project_feasible(&mut feasible);
             model.forward(base, &feasible, &mut state);
-            overlap(&state, &finger.links, &shapes, &pieces)
+            overlap(&state, &finger.links, &shapes, pieces)
         };
         let now = at(grasp, 0.0, &mut q);
         // The line, and whether it opens (a share must leave the finger no deeper than the
@@ -234,9 +235,9 @@ pub(crate) fn settle_hand(
 /// deepest penetration, m, or minus the gap when nothing penetrates (at most 2 cm is looked at).
 pub fn hand_overlap(hand: &Hand, base: &Isometry3<Real>, q: &[Real], geo: &SceneGeometry) -> Real {
     let shapes = HandShapes::of(hand);
-    let pieces = PieceShapes::of(geo);
+    let pieces = geo.convex_pieces();
     let mut state = hand.model().new_state();
     hand.model().forward(base, q, &mut state);
     let links: Vec<usize> = (0..hand.model().links().len()).collect();
-    overlap(&state, &links, &shapes, &pieces)
+    overlap(&state, &links, &shapes, pieces)
 }

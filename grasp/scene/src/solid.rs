@@ -141,11 +141,7 @@ impl Solid {
 
     /// Signed distance of `p` (negative inside; see the module documentation).
     pub fn signed_distance(&self, p: &Vector3<Real>) -> Real {
-        if let Some((d, _)) = self.inside_distance_gradient(p) {
-            return d;
-        }
-        let q = parry3d_f64::math::Vector::new(p.x, p.y, p.z);
-        (q - self.surface.project_local_point(q, false).point).length()
+        self.signed_distance_gradient(p).0
     }
 
     /// Inside the solid: [`Solid::signed_distance`] (minus the depth in the deepest piece) with

@@ -158,7 +158,7 @@ impl KinematicModel {
     ) -> Option<(Real, Vector3<Real>)> {
         let pose = &state.poses[link];
         let local = pose.inverse_transform_point(p);
-        self.surface.link_distance(link, &local).map(|(d, g, _)| (d, pose.rotation * g))
+        self.link_signed_distance(link, &local).map(|(d, g)| (d, pose.rotation * g))
     }
 
     /// Signed distance of `p` (in `link`'s frame) to the link's collision geometry (negative

@@ -134,6 +134,14 @@ pub struct Touch {
     pub penetration: Real,
 }
 
+impl Touch {
+    /// At least `min_tips` of the hand's active fingertips touch (all of them, when the mode has
+    /// fewer): the grasp check's test ([`SimConfig::min_grasp_tips`]).
+    pub fn fingertips_touch(&self, min_tips: u32) -> bool {
+        self.tips >= (min_tips as usize).min(self.active)
+    }
+}
+
 /// Who a body belongs to.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Owner {

@@ -246,7 +246,7 @@ impl LiftScene {
             outcome.initial_penetration_m = Some(initial.max(deepest));
             return outcome;
         }
-        if touches.iter().any(|t| t.tips < (c.min_grasp_tips as usize).min(t.active)) {
+        if !touches.iter().all(|t| t.fingertips_touch(c.min_grasp_tips)) {
             outcome.failure = Some(FailureReason::NoContact);
             return outcome;
         }
