@@ -21,11 +21,12 @@ use std::time::{Duration, Instant};
 use hugs_e2e::{Proc, bin, python_check};
 
 const RUN: &str = "net";
-/// 30 scenes of 4 attempts, one job each: enough jobs that every fault lands mid-run.
+/// 30 scenes of 12 attempts, one job each: enough jobs, and long enough, that every fault lands
+/// mid-run.
 const RUN_SETTINGS: &[&str] =
-    &["--run-id", RUN, "--max-scenes", "30", "--budget", "4", "--job-size", "1", "--lease-s", "4"];
+    &["--run-id", RUN, "--max-scenes", "30", "--budget", "12", "--job-size", "1", "--lease-s", "4"];
 const JOBS: usize = 30;
-const ROWS: usize = 120;
+const ROWS: usize = 360;
 /// Zenoh on plain TCP with a 2 s session lease (10 s by default), so that a cut of a few seconds
 /// outlasts it.
 const ZENOH: &str = r#"{ mode: "peer", scouting: { multicast: { enabled: false }, gossip: { enabled: false } },

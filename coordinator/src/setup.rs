@@ -447,9 +447,21 @@ fn read_settings<T: serde::de::DeserializeOwned>(
 ) -> Result<T, toml::de::Error> {
     let mut table: toml::Table = toml::from_str(text)?;
     for (key, value) in added {
-        if !table.contains_key(*key) {
+        // A dotted key names a key inside a table (`fc.solver`).
+        let mut path: Vec<&str> = key.split('.').collect();
+        let Some(last) = path.pop() else { continue };
+        let mut at = &mut table;
+        for part in path {
+            let entry = at.entry(part.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+            match entry {
+                toml::Value::Table(t) => at = t,
+                // Not a table: deserializing says what is wrong with it.
+                _ => return T::deserialize(table),
+            }
+        }
+        if !at.contains_key(last) {
             let value: toml::Table = toml::from_str(&format!("v = {value}"))?;
-            table.insert((*key).to_string(), value["v"].clone());
+            at.insert(last.to_string(), value["v"].clone());
         }
     }
     T::deserialize(table)

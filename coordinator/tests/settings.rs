@@ -120,10 +120,15 @@ fn a_run_recorded_before_a_key_existed_resumes_with_what_it_ran_and_a_file_witho
     let optim = fresh.info.optim_config.clone().expect("optimizer settings");
     let full = fresh.info.sim_config.clone().expect("lift-test settings");
     drop(fresh);
-    // The ledger of a build before `solver_own_warm_start`: every other field recorded.
+    // The ledger of a build before `solver_own_warm_start` and `fc.solver` (a key inside the
+    // optimizer's `[fc]` table): every other field recorded.
     let legacy: String =
         full.lines().filter(|l| !l.starts_with("solver_own_warm_start")).map(|l| format!("{l}\n")).collect();
     assert_ne!(legacy, full);
+    let full_optim = optim;
+    let optim: String =
+        full_optim.lines().filter(|l| !l.starts_with("solver = ")).map(|l| format!("{l}\n")).collect();
+    assert_ne!(optim, full_optim);
     std::fs::remove_dir_all(&s.out).expect("clear");
     std::fs::create_dir_all(&s.out).expect("mkdir");
     let hash = hugs_coordinator::setup::config_hash(&s, &jobs, &optim, &legacy, None, None).expect("hash");
@@ -142,6 +147,11 @@ fn a_run_recorded_before_a_key_existed_resumes_with_what_it_ran_and_a_file_witho
     assert!(!sim.solver_own_warm_start, "it ran with mj_step and keeps it");
     assert_eq!(sim, SimConfig { solver_own_warm_start: false, ..SimConfig::default() });
     assert!(resumed.notes.iter().any(|n| n.contains("solver_own_warm_start")), "{:?}", resumed.notes);
+    let optim_sent: hugs_optim::OptimConfig =
+        toml::from_str(resumed.info.optim_config.as_deref().expect("optimizer settings sent"))
+            .expect("parses");
+    assert_eq!(optim_sent.fc.solver, hugs_optim::FcSolver::Clarabel, "it solved with clarabel and keeps it");
+    assert!(resumed.notes.iter().any(|n| n.contains("solver")), "{:?}", resumed.notes);
     drop(resumed);
     let recorded = Ledger::recorded_settings(&s.out.join("ledger.sqlite")).expect("read").expect("a ledger");
     assert_eq!(recorded.get("sim"), Some(&legacy), "the ledger keeps what it recorded");

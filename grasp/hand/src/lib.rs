@@ -45,8 +45,8 @@ pub use hand::{
 };
 pub use mjcf::{MujocoKinematics, check_mujoco_version, load_mjcf, simulation_spec};
 pub use model::{
-    CollisionGeom, Coupling, Joint, JointKind, KinematicModel, KinematicState, Link, SelfCollision,
-    SelfContact, Shape, Site, Sphere,
+    CollisionGeom, ConvexGeom, Coupling, Joint, JointKind, KinematicModel, KinematicState, Link,
+    SelfCollision, SelfContact, Shape, Site, Sphere,
 };
 pub use pose::{pose_from_xyzq, pose_to_xyzq};
 pub use surface::SurfacePoint;

@@ -193,8 +193,10 @@ impl Stage {
 
 impl OptimConfig {
     /// Keys added after runs began to record their settings, with the value a run recorded
-    /// without them ran with (see `hugs_sim::SimConfig::ADDED_KEYS`).
-    pub const ADDED_KEYS: &'static [(&'static str, &'static str)] = &[("settle_depth", "-1.0")];
+    /// without them ran with (see `hugs_sim::SimConfig::ADDED_KEYS`; dotted for a key inside a
+    /// table).
+    pub const ADDED_KEYS: &'static [(&'static str, &'static str)] =
+        &[("settle_depth", "-1.0"), ("fc.solver", "\"clarabel\"")];
 }
 
 /// Everything the optimizer can be told.

@@ -130,8 +130,9 @@ pub struct Energy {
     /// Cached QP solutions per force-closure group (bimanual: global, right, left), with the
     /// contacts they were solved for.
     cache: Vec<Option<(FcEval, Vec<FcContact>)>>,
-    /// Wall time spent per part, seconds: [QP, SDF+contacts, FK, collisions].
-    pub profile: [f64; 4],
+    /// Wall time spent per part, seconds: [QP, SDF+contacts, FK, collisions: spheres, surface
+    /// points, hand overlap].
+    pub profile: [f64; 6],
     /// Scratch for the surface self contacts of one hand.
     self_contacts: Vec<hugs_hand::SelfContact>,
 }
@@ -174,9 +175,14 @@ impl Energy {
         Energy {
             fc: ForceClosure::new(config.fc, pure_forces()),
             cache: Vec::new(),
-            profile: [0.0; 4],
+            profile: [0.0; 6],
             self_contacts: Vec::new(),
         }
+    }
+
+    /// The force-closure solver (its counters; recording the programs it is given).
+    pub fn force_closure_mut(&mut self) -> &mut ForceClosure {
+        &mut self.fc
     }
 
     /// QP solves so far.
@@ -231,9 +237,13 @@ impl Energy {
             }
         }
         sphere_terms(slots, geo, config, &mut terms);
+        let t4 = Instant::now();
         surface_terms(slots, geo, config, &mut terms);
+        let t5 = Instant::now();
         self.hand_overlap(slots, config, &mut terms);
-        self.profile[3] += t3.elapsed().as_secs_f64();
+        self.profile[3] += (t4 - t3).as_secs_f64();
+        self.profile[4] += (t5 - t4).as_secs_f64();
+        self.profile[5] += t5.elapsed().as_secs_f64();
         terms
     }
 

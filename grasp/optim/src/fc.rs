@@ -1,6 +1,10 @@
 //! Force-closure energy Φ = Σ_j Φ_j (docs/design.md §6), each Φ_j the optimum of a second-order cone
-//! program solved with clarabel, and its gradient with respect to the contact positions and
-//! normals by the envelope theorem (the derivative of the Lagrangian at the optimum).
+//! program, and its gradient with respect to the contact positions and normals by the envelope
+//! theorem (the derivative of the Lagrangian at the optimum). Each program is solved by a
+//! semismooth Newton method on its 6-d dual ([`crate::fc_newton`]), warm-started from the last
+//! optimum of the same disturbance; clarabel solves where that method does not apply (no friction,
+//! no regularization or normals that are not unit vectors: the dual needs ε > 0 and cones with an
+//! interior) or does not converge, and is the reference the tests hold the fast path to.
 //!
 //! For disturbance wrench w_j = β t_j and contacts i with position p_i (relative to the centre of
 //! mass, divided by the half-diagonal) and inward unit normal n_i:
@@ -22,6 +26,7 @@ use clarabel::solver::{
 use nalgebra::{Vector3, Vector6};
 
 use crate::Real;
+use crate::fc_newton::{DualNewton, Outcome};
 
 /// Parameters of the force-closure QP.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -37,13 +42,27 @@ pub struct FcParams {
     /// (without it the optimum can carry large cancelling forces, which makes Φ jump as soon as
     /// the contacts move between two solves).
     pub regularization: Real,
+    /// Which solver solves each program (clarabel is the reference, and what runs recorded
+    /// before the Newton method solved with).
+    pub solver: FcSolver,
+}
+
+/// The solver of the force-closure programs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FcSolver {
+    /// Semismooth Newton on the dual, warm-started; clarabel where it does not apply or fails.
+    #[default]
+    Newton,
+    /// clarabel's interior-point method for every program.
+    Clarabel,
 }
 
 impl Default for FcParams {
     fn default() -> Self {
         // μ a little below the simulator's sliding friction (0.8), so an optimized grasp keeps a
         // margin in MuJoCo; β = γ = 1 as in BODex.
-        FcParams { mu: 0.6, gamma: 1.0, beta: 1.0, regularization: 1e-3 }
+        FcParams { mu: 0.6, gamma: 1.0, beta: 1.0, regularization: 1e-3, solver: FcSolver::Newton }
     }
 }
 
@@ -67,6 +86,12 @@ pub struct FcContact {
     pub p: Vector3<Real>,
     /// Unit normal pointing into the object (the direction fingers push).
     pub n: Vector3<Real>,
+}
+
+/// The wrench G_i f = (f, p × f) of force `f` at contact `c`.
+fn lift(c: &FcContact, f: &Vector3<Real>) -> Vector6<Real> {
+    let t = c.p.cross(f);
+    Vector6::new(f.x, f.y, f.z, t.x, t.y, t.z)
 }
 
 /// Optimal forces and duals of one disturbance, kept to evaluate the surrogate between solves.
@@ -100,8 +125,13 @@ pub struct FcEval {
 pub struct ForceClosure {
     params: FcParams,
     disturbances: Vec<Vector6<Real>>,
+    newton: DualNewton,
     /// Solves run so far (for profiling).
     pub solves: u64,
+    /// Of those, the ones the Newton method handed to clarabel (it did not converge).
+    pub fallbacks: u64,
+    /// The contact sets solved while recording ([`ForceClosure::record`]).
+    recorded: Option<Vec<Vec<FcContact>>>,
 }
 
 fn settings() -> DefaultSettings<Real> {
@@ -116,21 +146,18 @@ fn settings() -> DefaultSettings<Real> {
         .expect("static clarabel settings are valid")
 }
 
-impl ForceClosure {
-    /// A solver for `params` and the disturbance wrenches (unit directions, scaled by β).
-    pub fn new(params: FcParams, disturbances: Vec<Vector6<Real>>) -> Self {
-        ForceClosure { params, disturbances, solves: 0 }
-    }
+/// One contact group's program in clarabel's form; the disturbances change only q.
+struct ClarabelQp {
+    g: Vec<[Real; 6]>,
+    p: CscMatrix<Real>,
+    a: CscMatrix<Real>,
+    b: Vec<Real>,
+    cones: Vec<SupportedConeT<Real>>,
+    solver: Option<DefaultSolver<Real>>,
+}
 
-    /// The parameters.
-    pub fn params(&self) -> &FcParams {
-        &self.params
-    }
-
-    /// Solves every disturbance's QP for `contacts` and returns Φ with its exact gradients.
-    /// `previous` (same contact count) supplies the solution kept for a disturbance whose solve
-    /// fails.
-    pub fn solve(&mut self, contacts: &[FcContact], previous: Option<&FcEval>) -> FcEval {
+impl ClarabelQp {
+    fn new(params: &FcParams, contacts: &[FcContact]) -> Self {
         let k = contacts.len();
         let nv = 3 * k;
         // G (6 × 3k) and P = 2 GᵀG, upper triangle in CSC.
@@ -151,12 +178,12 @@ impl ForceClosure {
         for col in 0..nv {
             for row in 0..=col {
                 rowval.push(row);
-                let reg = if row == col { self.params.regularization } else { 0.0 };
+                let reg = if row == col { params.regularization } else { 0.0 };
                 nzval.push(2.0 * (dot6(&g[row], &g[col]) + reg));
             }
             colptr.push(rowval.len());
         }
-        let p_mat = CscMatrix::new(nv, nv, colptr, rowval, nzval);
+        let p = CscMatrix::new(nv, nv, colptr, rowval, nzval);
         // A: row 0 the summed normal force, then 4 rows per contact.
         let m = 1 + 4 * k;
         let mut colptr = Vec::with_capacity(nv + 1);
@@ -169,7 +196,7 @@ impl ForceClosure {
                 rowval.push(0);
                 nzval.push(-n[a]);
                 rowval.push(1 + 4 * i);
-                nzval.push(-self.params.mu * n[a]);
+                nzval.push(-params.mu * n[a]);
                 for r in 0..3 {
                     let proj = if r == a { 1.0 } else { 0.0 } - n[r] * n[a];
                     rowval.push(2 + 4 * i + r);
@@ -178,12 +205,113 @@ impl ForceClosure {
                 colptr.push(rowval.len());
             }
         }
-        let a_mat = CscMatrix::new(m, nv, colptr, rowval, nzval);
+        let a = CscMatrix::new(m, nv, colptr, rowval, nzval);
         let mut b = vec![0.0; m];
-        b[0] = -self.params.gamma;
+        b[0] = -params.gamma;
         let mut cones = vec![SupportedConeT::NonnegativeConeT(1)];
         cones.extend((0..k).map(|_| SupportedConeT::SecondOrderConeT(4)));
+        ClarabelQp { g, p, a, b, cones, solver: None }
+    }
 
+    /// Solves for disturbance `w` (re-using the last solver with a new q, else a fresh one);
+    /// `None` when neither reaches `Solved`/`AlmostSolved`.
+    fn solve(&mut self, w: &Vector6<Real>, solves: &mut u64) -> Option<FcSolution> {
+        let q: Vec<Real> =
+            self.g.iter().map(|col| -2.0 * (0..6).map(|r| col[r] * w[r]).sum::<Real>()).collect();
+        let solved = |s: &DefaultSolver<Real>| {
+            matches!(s.solution.status, SolverStatus::Solved | SolverStatus::AlmostSolved)
+        };
+        let mut ok = false;
+        if let Some(s) = self.solver.as_mut()
+            && s.update_q(&q).is_ok()
+        {
+            s.solve();
+            *solves += 1;
+            ok = solved(s);
+        }
+        if !ok {
+            self.solver = DefaultSolver::new(&self.p, &q, &self.a, &self.b, &self.cones, settings()).ok();
+            if let Some(s) = self.solver.as_mut() {
+                s.solve();
+                *solves += 1;
+                ok = solved(s);
+            }
+        }
+        let s = self.solver.as_ref().filter(|_| ok)?;
+        let (x, z) = (&s.solution.x, &s.solution.z);
+        let k = self.g.len() / 3;
+        Some(FcSolution {
+            forces: (0..k).map(|i| Vector3::new(x[3 * i], x[3 * i + 1], x[3 * i + 2])).collect(),
+            cone_duals: (0..k)
+                .map(|i| {
+                    let o = 1 + 4 * i;
+                    (z[o], Vector3::new(z[o + 1], z[o + 2], z[o + 3]))
+                })
+                .collect(),
+            sum_dual: z[0],
+        })
+    }
+}
+
+impl ForceClosure {
+    /// A solver for `params` and the disturbance wrenches (unit directions, scaled by β).
+    pub fn new(params: FcParams, disturbances: Vec<Vector6<Real>>) -> Self {
+        ForceClosure {
+            params,
+            disturbances,
+            newton: DualNewton::default(),
+            solves: 0,
+            fallbacks: 0,
+            recorded: None,
+        }
+    }
+
+    /// The parameters.
+    pub fn params(&self) -> &FcParams {
+        &self.params
+    }
+
+    /// From now on keeps every contact set [`ForceClosure::solve`] is given (the programs real
+    /// optimizations pose, for the solver tests and benchmark).
+    pub fn record(&mut self) {
+        self.recorded.get_or_insert_with(Vec::new);
+    }
+
+    /// The contact sets recorded so far; recording goes on.
+    pub fn take_recorded(&mut self) -> Vec<Vec<FcContact>> {
+        self.recorded.as_mut().map(std::mem::take).unwrap_or_default()
+    }
+
+    /// Newton iterations run so far (for profiling).
+    pub fn newton_iterations(&self) -> u64 {
+        self.newton.iterations
+    }
+
+    /// Whether the Newton method solves these contacts' programs: it needs friction, the
+    /// regularization, at least one contact and unit normals (clarabel's rows are defined for any
+    /// n, which the finite-difference tests use).
+    fn newton_applies(&self, contacts: &[FcContact]) -> bool {
+        self.params.solver == FcSolver::Newton
+            && self.params.mu > 0.0
+            && self.params.regularization > 0.0
+            && !contacts.is_empty()
+            && contacts.iter().all(|c| (c.n.norm_squared() - 1.0).abs() <= 1e-9)
+    }
+
+    /// Solves every disturbance's QP for `contacts` and returns Φ with its exact gradients.
+    /// `previous` (same contact count) warm-starts the Newton method and supplies the solution
+    /// kept for a disturbance whose solve fails.
+    pub fn solve(&mut self, contacts: &[FcContact], previous: Option<&FcEval>) -> FcEval {
+        let k = contacts.len();
+        let p = self.params;
+        if let Some(r) = self.recorded.as_mut() {
+            r.push(contacts.to_vec());
+        }
+        let newton = self.newton_applies(contacts);
+        if newton {
+            self.newton.prepare(contacts, p.mu, p.gamma, p.regularization);
+        }
+        let mut clarabel: Option<ClarabelQp> = None;
         let mut out = FcEval {
             value: 0.0,
             grad_p: vec![Vector3::zeros(); k],
@@ -191,59 +319,43 @@ impl ForceClosure {
             solutions: Vec::with_capacity(self.disturbances.len()),
             failed: 0,
         };
-        let mut solver: Option<DefaultSolver<Real>> = None;
-        for (j, t) in self.disturbances.iter().enumerate() {
-            let w = t * self.params.beta;
-            let q: Vec<Real> =
-                g.iter().map(|col| -2.0 * (0..6).map(|r| col[r] * w[r]).sum::<Real>()).collect();
-            let fresh = |q: &[Real]| DefaultSolver::new(&p_mat, q, &a_mat, &b, &cones, settings()).ok();
-            let solved = |s: &DefaultSolver<Real>| {
-                matches!(s.solution.status, SolverStatus::Solved | SolverStatus::AlmostSolved)
-            };
-            let mut ok = false;
-            if let Some(s) = solver.as_mut()
-                && s.update_q(&q).is_ok()
-            {
-                s.solve();
+        let previous = |j: usize| previous.and_then(|p| p.solutions.get(j)).filter(|s| s.forces.len() == k);
+        for j in 0..self.disturbances.len() {
+            let w = self.disturbances[j] * p.beta;
+            let mut sol = None;
+            if newton {
+                // The dual optimum is the residual w − Gf: start from the best of zero (a grasp
+                // in force closure), the residual of an even press at a few scales, and that of
+                // this disturbance's last forces at the new contacts.
+                let mut even = w;
+                contacts.iter().for_each(|c| even -= lift(c, &(c.n * (p.gamma / k as Real))));
+                let mut starts =
+                    [Vector6::zeros(), even, even * 0.1, even * 0.01, even * 0.001, Vector6::zeros()];
+                let mut n = 5;
+                if let Some(prev) = previous(j) {
+                    starts[5] = w;
+                    contacts.iter().zip(&prev.forces).for_each(|(c, f)| starts[5] -= lift(c, f));
+                    n = 6;
+                }
+                let mut s = FcSolution::default();
                 self.solves += 1;
-                ok = solved(s);
-            }
-            if !ok {
-                solver = fresh(&q);
-                if let Some(s) = solver.as_mut() {
-                    s.solve();
-                    self.solves += 1;
-                    ok = solved(s);
+                match self.newton.solve(&w, &starts[..n], &mut s) {
+                    Outcome::Solved(_) => sol = Some(s),
+                    Outcome::Failed => self.fallbacks += 1,
                 }
             }
-            let sol = match (&solver, ok) {
-                (Some(s), true) => {
-                    let x = &s.solution.x;
-                    let z = &s.solution.z;
-                    FcSolution {
-                        forces: (0..k).map(|i| Vector3::new(x[3 * i], x[3 * i + 1], x[3 * i + 2])).collect(),
-                        cone_duals: (0..k)
-                            .map(|i| {
-                                let o = 1 + 4 * i;
-                                (z[o], Vector3::new(z[o + 1], z[o + 2], z[o + 3]))
-                            })
-                            .collect(),
-                        sum_dual: z[0],
-                    }
-                }
-                _ => {
-                    out.failed += 1;
-                    previous
-                        .and_then(|p| p.solutions.get(j))
-                        .filter(|s| s.forces.len() == k)
-                        .cloned()
-                        .unwrap_or_else(|| FcSolution {
-                            forces: contacts.iter().map(|c| c.n * (self.params.gamma / k as Real)).collect(),
-                            cone_duals: vec![(0.0, Vector3::zeros()); k],
-                            sum_dual: 0.0,
-                        })
-                }
-            };
+            if sol.is_none() {
+                sol =
+                    clarabel.get_or_insert_with(|| ClarabelQp::new(&p, contacts)).solve(&w, &mut self.solves);
+            }
+            let sol = sol.unwrap_or_else(|| {
+                out.failed += 1;
+                previous(j).cloned().unwrap_or_else(|| FcSolution {
+                    forces: contacts.iter().map(|c| c.n * (p.gamma / k as Real)).collect(),
+                    cone_duals: vec![(0.0, Vector3::zeros()); k],
+                    sum_dual: 0.0,
+                })
+            });
             self.accumulate(contacts, &w, &sol, &mut out);
             out.solutions.push(sol);
         }
@@ -292,17 +404,17 @@ impl ForceClosure {
 }
 
 /// The squeeze forces (N) of `contacts` (positions normalized as for Φ): the friction-cone forces
-/// (μ) with summed normal force at least `total_normal` whose net wrench on the object best
-/// matches lifting its weight (`weight` N upward through the centre of mass; 0 for a pure grip),
-/// the smallest such forces (the ε‖f‖² term). `None` when the solve fails.
+/// (`params.mu`) with summed normal force at least `total_normal` whose net wrench on the object
+/// best matches lifting its weight (`weight` N upward through the centre of mass; 0 for a pure
+/// grip), the smallest such forces (the ε‖f‖² term, `params.regularization`). `None` when the
+/// solve fails.
 pub fn squeeze_forces(
     contacts: &[FcContact],
-    mu: Real,
-    regularization: Real,
+    params: &FcParams,
     total_normal: Real,
     weight: Real,
 ) -> Option<Vec<Vector3<Real>>> {
-    let params = FcParams { mu, gamma: total_normal, beta: 1.0, regularization };
+    let params = FcParams { gamma: total_normal, beta: 1.0, ..*params };
     let mut w = Vector6::zeros();
     w[2] = weight;
     let eval = ForceClosure::new(params, vec![w]).solve(contacts, None);

@@ -7,13 +7,14 @@
 //! distance.
 //!
 //! The outer loop is Adam on the wrist pose(s) and finger joints; the force-closure energy Φ is
-//! the optimum of small second-order cone programs solved by clarabel ([`fc`]), differentiated by
-//! the envelope theorem; the feasibility terms use the object's SDF grid and the hand's sphere
+//! the optimum of small second-order cone programs ([`fc`]; a semismooth Newton method on their
+//! 6-d duals, clarabel as reference and fallback), differentiated by the envelope theorem; the feasibility terms use the object's SDF grid and the hand's sphere
 //! proxies; all gradients are chained through the hand Jacobians analytically.
 
 pub mod config;
 mod energy;
 pub mod fc;
+mod fc_newton;
 pub mod geometry;
 pub mod init;
 mod optimizer;
@@ -21,7 +22,7 @@ mod settle;
 
 pub use config::{InitParams, OptimConfig, Rates, SqueezeBalance, Stage, Thresholds, Weights};
 pub use energy::{Energy, Slot, Terms};
-pub use fc::{FcContact, FcEval, FcParams, ForceClosure, pure_forces};
+pub use fc::{FcContact, FcEval, FcParams, FcSolver, ForceClosure, pure_forces};
 pub use geometry::{GridParams, SceneGeometry, stable_hash};
 pub use optimizer::{
     Attempt, AttemptKey, Quality, measure, optimize_attempt, optimize_attempt_from, squeeze_row,

@@ -228,7 +228,7 @@ fn squeezes(slots: &[Slot<'_>], geo: &SceneGeometry, config: &OptimConfig) -> Ve
                 .collect();
             let total = force * fcc.len() as Real;
             let weight = geo.mass * GRAVITY;
-            match crate::fc::squeeze_forces(&fcc, config.fc.mu, config.fc.regularization, total, weight) {
+            match crate::fc::squeeze_forces(&fcc, &config.fc, total, weight) {
                 Some(f) if balance == SqueezeBalance::Lift => f,
                 Some(f) => {
                     f.iter().zip(&fcc).zip(&pads).map(|((f, c), pad)| pad * c.n.dot(f).max(0.0)).collect()

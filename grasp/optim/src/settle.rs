@@ -10,38 +10,16 @@
 //! joints move (a joint shared with another fingertip, such as a wrist joint, stays), so the
 //! contact set and the wrist are those the optimizer chose.
 
-use hugs_hand::{Hand, KinematicState, Shape};
+use hugs_hand::{ConvexGeom, Hand, KinematicState};
 use nalgebra::{Isometry3, Vector3};
 use parry3d_f64::math::{Pose, Rot3, Vector as PVector};
-use parry3d_f64::shape::{ConvexPolyhedron, SharedShape};
+use parry3d_f64::shape::ConvexPolyhedron;
 
 use crate::Real;
 use crate::geometry::SceneGeometry;
 
 /// Bisection steps along a finger's path (the depth is then within 1/2⁸ of the path's change).
 const STEPS: usize = 8;
-
-/// Points on an ellipsoid geom's surface for its convex stand-in.
-const ELLIPSOID_POINTS: usize = 96;
-
-/// A hand's collision geoms as convex shapes, per link.
-pub(crate) struct HandShapes {
-    /// Per link: (geom pose in the link frame, shape, bounding radius about the geom origin).
-    links: Vec<Vec<(Isometry3<Real>, SharedShape, Real)>>,
-}
-
-impl HandShapes {
-    pub(crate) fn of(hand: &Hand) -> HandShapes {
-        let model = hand.model();
-        let mut links: Vec<Vec<(Isometry3<Real>, SharedShape, Real)>> = vec![Vec::new(); model.links().len()];
-        for geom in model.geoms() {
-            if let Some((shape, radius)) = convex_shape(&geom.shape) {
-                links[geom.link].push((geom.pose, shape, radius));
-            }
-        }
-        HandShapes { links }
-    }
-}
 
 /// The object's convex pieces with their bounding spheres, world frame.
 #[derive(Debug, Clone)]
@@ -69,44 +47,6 @@ impl PieceShapes {
 }
 
 /// MuJoCo's convex view of a geom (meshes are their hulls) and its bounding radius.
-fn convex_shape(shape: &Shape) -> Option<(SharedShape, Real)> {
-    Some(match shape {
-        Shape::Sphere { radius } => (SharedShape::ball(*radius), *radius),
-        Shape::Capsule { radius, half_length } => {
-            (SharedShape::capsule_z(*half_length, *radius), half_length + radius)
-        }
-        Shape::Cylinder { radius, half_length } => {
-            // parry's cylinders lie along y, MuJoCo's along z.
-            let points: Vec<PVector> = (0..48)
-                .flat_map(|k| {
-                    let a = k as Real * std::f64::consts::TAU / 48.0;
-                    let (x, y) = (radius * a.cos(), radius * a.sin());
-                    [PVector::new(x, y, -half_length), PVector::new(x, y, *half_length)]
-                })
-                .collect();
-            (SharedShape::convex_hull(&points)?, radius.hypot(*half_length))
-        }
-        Shape::Box { half_extents: h } => (SharedShape::cuboid(h.x, h.y, h.z), h.norm()),
-        Shape::Ellipsoid { radii } => {
-            let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
-            let points: Vec<PVector> = (0..ELLIPSOID_POINTS)
-                .map(|k| {
-                    let z = 1.0 - 2.0 * (k as Real + 0.5) / ELLIPSOID_POINTS as Real;
-                    let r = (1.0 - z * z).sqrt();
-                    let a = golden * k as Real;
-                    PVector::new(radii.x * r * a.cos(), radii.y * r * a.sin(), radii.z * z)
-                })
-                .collect();
-            (SharedShape::convex_hull(&points)?, radii.max())
-        }
-        Shape::ConvexHull { points } => {
-            let p: Vec<PVector> = points.iter().map(|p| PVector::new(p.x, p.y, p.z)).collect();
-            let radius = points.iter().map(|p| p.coords.norm()).fold(0.0, Real::max);
-            (SharedShape::convex_hull(&p)?, radius)
-        }
-    })
-}
-
 fn pose(iso: &Isometry3<Real>) -> Pose {
     let t = iso.translation.vector;
     let q = iso.rotation.quaternion();
@@ -119,11 +59,11 @@ const REACH: Real = 0.02;
 /// The largest overlap of the collision geoms of `links` with the pieces at the link poses of
 /// `state`: the penetration depth (m) when a geom is inside, minus the gap to the nearest piece
 /// when none is (−[`REACH`] when every geom is farther than that).
-fn overlap(state: &KinematicState, links: &[usize], hand: &HandShapes, pieces: &PieceShapes) -> Real {
+fn overlap(state: &KinematicState, links: &[usize], hand: &[Vec<ConvexGeom>], pieces: &PieceShapes) -> Real {
     let mut deepest: Real = -REACH;
     for &link in links {
         let link_pose = state.link_pose(link);
-        for (geom_pose, shape, radius) in &hand.links[link] {
+        for ConvexGeom { pose: geom_pose, shape, radius } in &hand[link] {
             let world = link_pose * geom_pose;
             let centre = world.translation.vector;
             let g = pose(&world);
@@ -181,7 +121,7 @@ pub(crate) fn settle_hand(
     geo: &SceneGeometry,
     target: Real,
 ) -> Vec<Real> {
-    let shapes = HandShapes::of(hand);
+    let shapes = hand.model().convex_geoms();
     let pieces = geo.convex_pieces();
     let model = hand.model();
     let mut state = model.new_state();
@@ -198,7 +138,7 @@ pub(crate) fn settle_hand(
             let mut feasible = q.clone();
             hand.project_feasible(&mut feasible);
             model.forward(base, &feasible, &mut state);
-            overlap(&state, &finger.links, &shapes, pieces)
+            overlap(&state, &finger.links, shapes, pieces)
         };
         let now = at(grasp, 0.0, &mut q);
         // The line, and whether it opens (a share must leave the finger no deeper than the
@@ -234,10 +174,10 @@ pub(crate) fn settle_hand(
 /// The largest overlap of all of a hand's collision geoms with the object at `base`, `q`: the
 /// deepest penetration, m, or minus the gap when nothing penetrates (at most 2 cm is looked at).
 pub fn hand_overlap(hand: &Hand, base: &Isometry3<Real>, q: &[Real], geo: &SceneGeometry) -> Real {
-    let shapes = HandShapes::of(hand);
+    let shapes = hand.model().convex_geoms();
     let pieces = geo.convex_pieces();
     let mut state = hand.model().new_state();
     hand.model().forward(base, q, &mut state);
     let links: Vec<usize> = (0..hand.model().links().len()).collect();
-    overlap(&state, &links, &shapes, pieces)
+    overlap(&state, &links, shapes, pieces)
 }

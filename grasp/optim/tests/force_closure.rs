@@ -243,7 +243,8 @@ fn squeeze_forces_cancel_a_thumb_against_two_fingers_and_carry_the_weight() {
         c([-0.5, -0.3, 0.0], [1.0, 0.0, 0.0]),
     ];
     for weight in [0.0, 3.0] {
-        let f = hugs_optim::fc::squeeze_forces(&contacts, 0.6, 1e-3, 18.0, weight).expect("solved");
+        let f =
+            hugs_optim::fc::squeeze_forces(&contacts, &FcParams::default(), 18.0, weight).expect("solved");
         let net: Vector3<f64> = f.iter().sum();
         assert!(
             (net - Vector3::new(0.0, 0.0, weight)).norm() < 1e-2,
@@ -262,6 +263,6 @@ fn squeeze_forces_cancel_a_thumb_against_two_fingers_and_carry_the_weight() {
     // Two contacts on the same side cannot carry anything: the solve still answers, with a net
     // force it could not cancel.
     let same = [c([0.5, 0.0, 0.0], [-1.0, 0.0, 0.0]), c([0.5, 0.2, 0.0], [-1.0, 0.0, 0.0])];
-    let f = hugs_optim::fc::squeeze_forces(&same, 0.6, 1e-3, 12.0, 0.0).expect("solved");
+    let f = hugs_optim::fc::squeeze_forces(&same, &FcParams::default(), 12.0, 0.0).expect("solved");
     assert!(f.iter().sum::<Vector3<f64>>().norm() > 10.0);
 }

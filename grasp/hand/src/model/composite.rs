@@ -140,6 +140,7 @@ impl KinematicModel {
             surface: Surface::default(),
             surface_pairs: Vec::new(),
             excluded: Vec::new(),
+            convex: std::sync::OnceLock::new(),
         }
     }
 

@@ -13,7 +13,10 @@ use crate::surface::Surface;
 
 mod collision;
 mod composite;
+mod convex;
 mod pairs;
+
+pub use convex::ConvexGeom;
 
 /// Kind of a one-degree-of-freedom joint.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -170,6 +173,8 @@ pub struct KinematicModel {
     pub(crate) surface_pairs: Vec<(u32, u32)>,
     /// Link pairs the description file excludes from collision (MJCF `<contact><exclude>`).
     pub(crate) excluded: Vec<(usize, usize)>,
+    /// The geoms as convex shapes ([`KinematicModel::convex_geoms`]), made on first use.
+    pub(crate) convex: std::sync::OnceLock<Vec<Vec<ConvexGeom>>>,
 }
 
 /// A pair of links whose sphere pairs are `self_pairs[range]`.
@@ -302,6 +307,7 @@ impl KinematicModel {
             surface,
             surface_pairs: Vec::new(),
             excluded: Vec::new(),
+            convex: std::sync::OnceLock::new(),
         })
     }
 
