@@ -94,14 +94,35 @@ fn shard(run: &Path, job: &Job, lease_id: LeaseId) -> CommitRequest {
 
 /// As [`shard`], by `worker`.
 fn shard_by(run: &Path, job: &Job, lease_id: LeaseId, worker: &str) -> CommitRequest {
+    shard_made(run, job, lease_id, worker, &|_| {}, None)
+}
+
+/// As [`shard_by`], each row changed by `edit`, and with `sink_cpu_s` in the footer as a worker's
+/// sink writes it.
+fn shard_made(
+    run: &Path,
+    job: &Job,
+    lease_id: LeaseId,
+    worker: &str,
+    edit: &dyn Fn(&mut GraspRow),
+    sink_cpu_s: Option<f64>,
+) -> CommitRequest {
     let rows: Vec<GraspRow> = job
         .scene_ids
         .iter()
         .flat_map(|s| (0..job.budget_per_scene).map(move |a| (s, a)))
-        .map(|(s, a)| row(job, s, a, worker))
+        .map(|(s, a)| {
+            let mut r = row(job, s, a, worker);
+            edit(&mut r);
+            r
+        })
         .collect();
     let rel = RunDir::staging_rel(&job.job_id, &lease_id);
-    write_grasps(&run.join(&rel), &rows, &GraspFileMeta::default()).expect("shard written");
+    match sink_cpu_s {
+        Some(v) => hugs_dataset::write_shard(&run.join(&rel), &rows, &GraspFileMeta::default(), || v),
+        None => write_grasps(&run.join(&rel), &rows, &GraspFileMeta::default()),
+    }
+    .expect("shard written");
     CommitRequest {
         worker_id: worker.into(),
         job_id: job.job_id.clone(),
@@ -220,6 +241,25 @@ fn the_coordinator_serves_checks_commits_refuses_garbage_and_resumes() {
         match c.commit(bad).expect("reply") {
             CommitReply::Refused { reason } => assert!(reason.contains(needle), "{what}: {reason}"),
             CommitReply::Committed => panic!("{what}: a bad commit was recorded"),
+        }
+    }
+    // What the stages cost is the worker's word, but only as a plausible number of CPU seconds:
+    // a row's NaN or negative seconds, or a sink's, would corrupt the run's statistics.
+    let nan: &dyn Fn(&mut GraspRow) = &|r| r.optimize_cpu_s = f64::NAN;
+    let negative: &dyn Fn(&mut GraspRow) = &|r| r.filter_cpu_s = -1.0;
+    let keep: &dyn Fn(&mut GraspRow) = &|_| {};
+    for (what, edit, sink, needle) in [
+        ("NaN optimizer seconds", nan, Some(0.1), "optimize_cpu_s = NaN"),
+        ("negative lift-test seconds", negative, Some(0.1), "filter_cpu_s = -1"),
+        ("negative sink seconds", keep, Some(-5.0), "hugs.sink_cpu_s"),
+        ("infinite sink seconds", keep, Some(f64::INFINITY), "hugs.sink_cpu_s"),
+    ] {
+        let bad = shard_made(&run, &j1, l1, "w1", edit, sink);
+        match c.commit(bad).expect("reply") {
+            CommitReply::Refused { reason } => {
+                assert!(reason.contains(needle) && reason.contains("CPU seconds"), "{what}: {reason}")
+            }
+            CommitReply::Committed => panic!("{what}: a shard with implausible CPU seconds was recorded"),
         }
     }
     // Garbage and another version on every key: refused, and the coordinator keeps serving.

@@ -164,11 +164,26 @@ stats = duckdb.sql(f"""
 assert recount == stats, (recount, stats)
 jobs = duckdb.sql(f"select sum(attempts), sum(validated) from read_parquet('{d}/stats/jobs.parquet')").fetchall()[0]
 assert jobs == (24, sum(r[3] for r in recount)), jobs
+# CPU seconds: every attempt's optimization and lift test cost some; the statistics are the rows'
+# sums per mode, and every shard's sink cost is in them.
+cpu = duckdb.sql(f"""
+  select min(optimize_cpu_s), min(filter_cpu_s), min(prior_cpu_s), max(optimize_cpu_s) from {g}""").fetchall()[0]
+assert cpu[0] > 0 and cpu[1] > 0 and cpu[2] >= 0 and cpu[3] < 600, cpu
+rows = duckdb.sql(f"select mode, sum(prior_cpu_s), sum(optimize_cpu_s), sum(filter_cpu_s) from {g} group by all order by all").fetchall()
+summed = duckdb.sql(f"""
+  select mode, sum(prior_cpu_s), sum(optimize_cpu_s), sum(filter_cpu_s) from read_parquet('{d}/stats/summary.parquet')
+  group by all order by all""").fetchall()
+assert all(a[0] == b[0] and all(abs(x - y) < 1e-9 for x, y in zip(a[1:], b[1:])) for a, b in zip(rows, summed)), (rows, summed)
+sink = duckdb.sql(f"select min(sink_cpu_s), sum(sink_cpu_s) from read_parquet('{d}/stats/jobs.parquet')").fetchall()[0]
+assert sink[0] > 0 and sink[1] < 60, sink
 print('ok')
 "#,
         &[&out],
     );
     assert_eq!(check, "ok");
+    let report = std::fs::read_to_string(out.join("report.md")).expect("report.md");
+    assert!(report.contains("per grasp") && report.contains("core-hours"), "{report}");
+    assert!(text.contains("CPU: ") && text.contains("per validated grasp"), "{text}");
     // run.toml reads in Python and writes out every optimizer and lift-test setting the run used.
     let settings = python_check(
         r#"

@@ -36,12 +36,14 @@ pub fn python_check(script: &str, args: &[&std::path::Path]) -> String {
 }
 
 /// Compares two runs' datasets with pyarrow: the same rows with the same values, except the
-/// columns that say where and how fast a row was made (`worker_id`, `optimize_time_s`). Prints
+/// columns that say where and how fast a row was made (`worker_id`, `optimize_time_s` and the CPU
+/// seconds per stage). Prints
 /// `same <rows>`, or `differ …` with the columns that differ.
 const SAME_DATASET: &str = r#"
 import sys, pyarrow.parquet as pq
 def load(d):
-    t = pq.read_table(d + '/grasps').drop_columns(['worker_id', 'optimize_time_s'])
+    t = pq.read_table(d + '/grasps').drop_columns(
+        ['worker_id', 'optimize_time_s', 'prior_cpu_s', 'optimize_cpu_s', 'filter_cpu_s'])
     return t.sort_by([('scene_id', 'ascending'), ('attempt_index', 'ascending')])
 a, b = load(sys.argv[1]), load(sys.argv[2])
 if a.equals(b):

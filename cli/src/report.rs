@@ -78,10 +78,13 @@ pub fn finish(
     write_stats(&out.join("stats/jobs.parquet"), jobs)?;
     write_stats(&out.join("stats/summary.parquet"), &summary)?;
     let table = table(&summary);
+    let cpu = cpu_table(&summary);
     std::fs::write(
         out.join("report.md"),
         format!(
-            "# Run {run_id}\n\nLift-test success per contact mode and half-diagonal (from `stats/summary.parquet`).\n\n```\n{table}```\n"
+            "# Run {run_id}\n\nLift-test success per contact mode and half-diagonal (from `stats/summary.parquet`).\n\n```\n{table}```\n\n\
+             CPU seconds per attempt in each stage and per validated grasp (the stages' own threads, from the \
+             same file).\n\n```\n{cpu}```\n"
         ),
     )?;
     let place = match bucket {
@@ -96,6 +99,16 @@ pub fn finish(
         }
     };
     print!("{table}");
+    let (att, val) =
+        (summary.iter().map(|r| r.attempts).sum::<u64>(), summary.iter().map(|r| r.validated).sum::<u64>());
+    let cpu_s: f64 = summary.iter().map(StatsRow::cpu_s).sum();
+    if att > 0 {
+        println!(
+            "CPU: {:.3} s per attempt, {} per validated grasp (report.md: per stage and mode)",
+            cpu_s / att as f64,
+            if val > 0 { format!("{:.3} s", cpu_s / val as f64) } else { "-".into() }
+        );
+    }
     println!("grasps: {place}/grasps/part-*.parquet, statistics: {place}/stats/, settings: {place}/run.toml");
     Ok(())
 }
@@ -159,5 +172,61 @@ pub fn table(summary: &[StatsRow]) -> String {
         val,
         100.0 * val as f64 / att.max(1) as f64
     );
+    s
+}
+
+/// The paper's dataset: 157,000 scenes with 40 attempts each.
+const PAPER_ATTEMPTS: f64 = 157_000.0 * 40.0;
+
+/// The per-mode CPU table: seconds per attempt in each stage (prior, optimizer, lift test, sink)
+/// and in all, seconds per validated grasp, and what the paper's 157K scenes × 40 attempts would
+/// cost at this run's rate.
+pub fn cpu_table(summary: &[StatsRow]) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{:<14}{:>10}{:>11}{:>9}{:>10}{:>9}{:>9}{:>9}{:>13}",
+        "mode", "attempts", "validated", "prior", "optimize", "filter", "sink", "all", "per grasp"
+    );
+    let mut line = |name: &str, rows: &[&StatsRow]| {
+        let att: u64 = rows.iter().map(|r| r.attempts).sum();
+        let val: u64 = rows.iter().map(|r| r.validated).sum();
+        if att == 0 {
+            return;
+        }
+        let per = |f: fn(&StatsRow) -> f64| rows.iter().map(|r| f(r)).sum::<f64>() / att as f64;
+        let all = per(StatsRow::cpu_s);
+        let grasp = if val > 0 { format!("{:.3}", all * att as f64 / val as f64) } else { "-".into() };
+        let _ = writeln!(
+            s,
+            "{:<14}{:>10}{:>11}{:>9.4}{:>10.3}{:>9.3}{:>9.4}{:>9.3}{:>13}",
+            name,
+            att,
+            val,
+            per(|r| r.prior_cpu_s),
+            per(|r| r.optimize_cpu_s),
+            per(|r| r.filter_cpu_s),
+            per(|r| r.sink_cpu_s),
+            all,
+            grasp
+        );
+    };
+    for mode in ContactMode::ALL {
+        let rows: Vec<&StatsRow> = summary.iter().filter(|r| r.mode == mode).collect();
+        line(mode.name(), &rows);
+    }
+    let all: Vec<&StatsRow> = summary.iter().collect();
+    line("all", &all);
+    let att: u64 = summary.iter().map(|r| r.attempts).sum();
+    let cpu: f64 = summary.iter().map(StatsRow::cpu_s).sum();
+    if att > 0 {
+        let _ = writeln!(
+            s,
+            "\nAt this run's {:.3} CPU-s per attempt (its mix of modes and scales), the paper's 157,000 scenes \
+             × 40 attempts would take {:.0} core-hours.",
+            cpu / att as f64,
+            PAPER_ATTEMPTS * cpu / att as f64 / 3600.0
+        );
+    }
     s
 }

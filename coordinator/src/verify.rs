@@ -1,7 +1,9 @@
 //! What the coordinator checks before a commit reaches the ledger: the shard is a file inside the
 //! run directory with the bytes the commit names, and every row of it is one of the job's attempts,
-//! each exactly once. The job's statistics are computed here, from the rows just checked; a
-//! worker's word is never taken for them.
+//! each exactly once. The job's statistics are computed here, from the rows just checked; the only
+//! word of the worker's in them is what its stages cost in CPU seconds (the rows' CPU columns, the
+//! shard's `hugs.sink_cpu_s`), which nothing can check, and which is refused when it is not a
+//! plausible number of seconds.
 //!
 //! Refusals name the shard by the relative path the commit gave, never by the host's path.
 
@@ -21,6 +23,13 @@ const O_NONBLOCK: i32 = 0o4000;
 
 /// The largest shard the check reads (a job's rows are a few KiB each).
 pub const MAX_SHARD_BYTES: u64 = 512 << 20;
+
+/// The most CPU seconds a stage may say it spent on one attempt or one shard (eleven days).
+pub const MAX_CPU_S: Real = 1e6;
+
+fn plausible_cpu_s(v: Real) -> bool {
+    v.is_finite() && (0.0..=MAX_CPU_S).contains(&v)
+}
 
 /// Why a commit's shard is refused.
 #[derive(Debug, thiserror::Error)]
@@ -257,8 +266,26 @@ impl ShardCheck {
         if sha != req.shard_sha256 {
             return Err(ShardRefusal::Sha256 { shard, found: sha, named: req.shard_sha256.clone() });
         }
-        let rows = hugs_dataset::read_attempts(bytes, rel)
-            .map_err(|e| ShardRefusal::Unreadable { shard: shard.clone(), cause: e.cause() })?;
+        let hugs_dataset::ShardAttempts { attempts: rows, sink_cpu_s } =
+            hugs_dataset::read_attempts(bytes, rel)
+                .map_err(|e| ShardRefusal::Unreadable { shard: shard.clone(), cause: e.cause() })?;
+        // What a worker says its stages cost only feeds the statistics, but a value that is not a
+        // plausible number of seconds would corrupt every sum it joins.
+        let sink_cpu_s = match sink_cpu_s {
+            None => 0.0,
+            Some(text) => match text.parse::<f64>() {
+                Ok(v) if plausible_cpu_s(v) => v,
+                _ => {
+                    return Err(ShardRefusal::Unreadable {
+                        shard,
+                        cause: format!(
+                            "footer `hugs.sink_cpu_s` is `{}`, not a number of CPU seconds in [0, {MAX_CPU_S}]",
+                            short(&text)
+                        ),
+                    });
+                }
+            },
+        };
         let budget = u64::from(job.budget_per_scene);
         let expected = job.scene_ids.len() as u64 * budget;
         if rows.len() as u64 != req.rows || req.rows != expected {
@@ -287,6 +314,11 @@ impl ShardCheck {
                 format!("is of mode {}, which run `{}` does not synthesize", r.mode.name(), job.run_id)
             } else if !seen.insert((r.scene_id.as_str(), r.attempt_index)) {
                 format!("repeats attempt {} of scene `{}`", r.attempt_index, r.scene_id)
+            } else if let Some((k, v)) = r.cpu_s.iter().enumerate().find(|(_, v)| !plausible_cpu_s(**v)) {
+                format!(
+                    "has {} = {v}, not a number of CPU seconds in [0, {MAX_CPU_S}]",
+                    hugs_schemas::CPU_COLUMNS[k]
+                )
             } else {
                 continue;
             };
@@ -296,6 +328,7 @@ impl ShardCheck {
             &job.run_id,
             Some(&job.job_id),
             &rows,
+            sink_cpu_s,
             |s| self.scale.get(s).copied(),
             |r| self.thresholds.met(r.fc_residual, r.max_penetration_m, r.max_contact_distance_m),
         );

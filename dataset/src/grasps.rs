@@ -7,6 +7,7 @@
 //! | `joint_names_right`, `joint_names_left` | JSON array of the hand's joint names (qpos order) |
 //! | `hugs.hands` | JSON object `{"right": <hand>, "left": <hand>}`: a shipped hand name or a config path |
 //! | `hugs.scenes` | JSON array of the scene rows the grasps refer to (mesh path, pose, scale, mass) |
+//! | `hugs.sink_cpu_s` | the CPU seconds the worker's sink spent making the shard (shards only, v7) |
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -16,7 +17,7 @@ use std::sync::Arc;
 use arrow::array::{
     Array, BooleanArray, FixedSizeListArray, Float64Array, ListArray, StringArray, UInt32Array,
 };
-use hugs_schemas::{ContactMode, GraspRow, GraspSchemaError, Real, SceneRow, grasp_schema};
+use hugs_schemas::{CPU_COLUMNS, ContactMode, GraspRow, GraspSchemaError, Real, SceneRow, grasp_schema};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::file::reader::ChunkReader;
 
@@ -35,6 +36,15 @@ pub struct GraspFileMeta {
 
 /// Writes `rows` with `meta` to `path` atomically.
 pub fn write_grasps(path: &Path, rows: &[GraspRow], meta: &GraspFileMeta) -> Result<(), FileError> {
+    write_grasps_then(path, rows, meta, Vec::new)
+}
+
+fn write_grasps_then(
+    path: &Path,
+    rows: &[GraspRow],
+    meta: &GraspFileMeta,
+    footer: impl FnOnce() -> Vec<(String, String)>,
+) -> Result<(), FileError> {
     let mut schema = grasp_schema();
     for (side, names) in &meta.joint_names {
         schema.metadata.insert(format!("joint_names_{side}"), json(names));
@@ -47,7 +57,21 @@ pub fn write_grasps(path: &Path, rows: &[GraspRow], meta: &GraspFileMeta) -> Res
             .with_schema(schema.clone())
             .map_err(|e| FileError::Schema { path: path.to_owned(), message: e.to_string() })
     });
-    crate::write_parquet(path, schema.clone(), batches)
+    crate::write_parquet_then(path, schema.clone(), batches, footer)
+}
+
+/// The footer key of a shard's sink CPU seconds.
+const SINK_CPU: &str = "hugs.sink_cpu_s";
+
+/// Writes a worker's shard as [`write_grasps`] does, with the CPU seconds the sink spent on it:
+/// `cost`, read once the rows are encoded, in the footer (`hugs.sink_cpu_s`).
+pub fn write_shard(
+    path: &Path,
+    rows: &[GraspRow],
+    meta: &GraspFileMeta,
+    cost: impl FnOnce() -> Real,
+) -> Result<(), FileError> {
+    write_grasps_then(path, rows, meta, || vec![(SINK_CPU.to_string(), format!("{}", cost()))])
 }
 
 fn parquet_err(path: &Path) -> impl Fn(parquet::errors::ParquetError) -> FileError + '_ {
@@ -149,6 +173,19 @@ pub struct Attempt {
     pub max_contact_distance_m: Real,
     /// Per hand used (right, then left), the grasp wrist pose and the grasp joints.
     pub pose: Vec<Real>,
+    /// CPU seconds of the attempt in the prior, the optimizer and the lift test (0 in files
+    /// written before schema v7).
+    pub cpu_s: [Real; 3],
+}
+
+/// A shard's attempts and what its sink spent on it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ShardAttempts {
+    /// Every row's [`Attempt`].
+    pub attempts: Vec<Attempt>,
+    /// The footer's `hugs.sink_cpu_s`: `Some(text)` as written (the coordinator checks it), None
+    /// when the shard has none (written before schema v7).
+    pub sink_cpu_s: Option<String>,
 }
 
 impl From<&GraspRow> for Attempt {
@@ -171,6 +208,7 @@ impl From<&GraspRow> for Attempt {
             max_penetration_m: r.max_penetration_m,
             max_contact_distance_m: r.max_contact_distance_m,
             pose,
+            cpu_s: [r.prior_cpu_s, r.optimize_cpu_s, r.filter_cpu_s],
         }
     }
 }
@@ -195,15 +233,18 @@ const ATTEMPT_COLUMNS: [&str; 15] = [
 ];
 
 /// The [`Attempt`] of every row of a grasp file's bytes, in memory (`path` names the file in
-/// errors): the file is checked as [`inspect_grasps`] checks it (every column of the grasp
-/// schema, with its type), and only the attempts' columns are decoded.
-pub fn read_attempts(bytes: Vec<u8>, path: &Path) -> Result<Vec<Attempt>, FileError> {
+/// errors), and its sink's cost: the file is checked as [`inspect_grasps`] checks it (every column
+/// of the grasp schema, with its type), and only the attempts' columns are decoded.
+pub fn read_attempts(bytes: Vec<u8>, path: &Path) -> Result<ShardAttempts, FileError> {
     let parquet = parquet_err(path);
     let schema_err = |message: String| FileError::Schema { path: path.to_owned(), message };
     let builder = open_grasps(bytes::Bytes::from(bytes), path)?;
     check_columns(&builder, path)?;
+    let sink_cpu_s = builder.schema().metadata().get(SINK_CPU).cloned();
+    let with_cpu = CPU_COLUMNS.iter().all(|c| builder.schema().index_of(c).is_ok());
     let indices: Vec<usize> = ATTEMPT_COLUMNS
         .iter()
+        .chain(if with_cpu { &CPU_COLUMNS[..] } else { &[] })
         .map(|c| builder.schema().index_of(c).map_err(|e| schema_err(e.to_string())))
         .collect::<Result<_, _>>()?;
     let mask = parquet::arrow::ProjectionMask::roots(builder.parquet_schema(), indices);
@@ -241,6 +282,11 @@ pub fn read_attempts(bytes: Vec<u8>, path: &Path) -> Result<Vec<Attempt>, FileEr
         let success: &BooleanArray = typed(col("success")?, "success").map_err(schema_err)?;
         let (fc, pen, dist) =
             (float("fc_residual")?, float("max_penetration_m")?, float("max_contact_distance_m")?);
+        let cpu: Vec<&Float64Array> = if with_cpu {
+            CPU_COLUMNS.iter().map(|c| float(c)).collect::<Result<_, _>>()?
+        } else {
+            Vec::new()
+        };
         let mut hands = Vec::new();
         for side in ["right", "left"] {
             let wrist: &FixedSizeListArray =
@@ -266,6 +312,13 @@ pub fn read_attempts(bytes: Vec<u8>, path: &Path) -> Result<Vec<Attempt>, FileEr
             if attempt.is_null(i) || fc.is_null(i) || pen.is_null(i) || dist.is_null(i) {
                 return Err(bad("attempt_index / fc_residual / max_*", "null".into()));
             }
+            let mut cpu_s = [0.0; 3];
+            for (k, a) in cpu.iter().enumerate() {
+                if a.is_null(i) {
+                    return Err(bad(CPU_COLUMNS[k], "null".into()));
+                }
+                cpu_s[k] = a.value(i);
+            }
             out.push(Attempt {
                 run_id: run_id.value(i).into(),
                 job_id: job_id.value(i).into(),
@@ -280,10 +333,11 @@ pub fn read_attempts(bytes: Vec<u8>, path: &Path) -> Result<Vec<Attempt>, FileEr
                 max_penetration_m: pen.value(i),
                 max_contact_distance_m: dist.value(i),
                 pose,
+                cpu_s,
             });
         }
     }
-    Ok(out)
+    Ok(ShardAttempts { attempts: out, sink_cpu_s })
 }
 
 /// Checks that a grasp file was written with a schema version and has every column of the grasp
@@ -297,7 +351,13 @@ fn check_columns<R: ChunkReader + 'static>(
         return Err(schema_err(format!("not written with grasp schema v{}", hugs_schemas::SCHEMA_VERSION)));
     }
     let expected = grasp_schema();
+    // Files before schema v7 have no CPU columns.
+    let version = builder.schema().metadata().get("hugs.schema_version").and_then(|v| v.parse::<u32>().ok());
+    let before_cpu = version.is_some_and(|v| v < 7);
     for field in expected.fields() {
+        if before_cpu && CPU_COLUMNS.contains(&field.name().as_str()) {
+            continue;
+        }
         match builder.schema().field_with_name(field.name()) {
             Ok(f) if f.data_type() == field.data_type() => {}
             _ => return Err(schema_err(format!("column `{}` is missing or has another type", field.name()))),

@@ -28,7 +28,8 @@ pub mod store;
 
 pub use catalog::{read_catalog, read_catalog_skipped, write_catalog, write_catalog_noting};
 pub use grasps::{
-    Attempt, GraspFileMeta, ShardSummary, inspect_grasps, read_attempts, read_grasps, write_grasps,
+    Attempt, GraspFileMeta, ShardAttempts, ShardSummary, inspect_grasps, read_attempts, read_grasps,
+    write_grasps, write_shard,
 };
 pub use stats::{aggregate, first_component_ratio, job_stats, write_stats};
 pub use store::{Location, Store, StoreError};
@@ -226,6 +227,17 @@ pub(crate) fn write_parquet(
     schema: std::sync::Arc<arrow::datatypes::Schema>,
     batches: impl IntoIterator<Item = Result<arrow::record_batch::RecordBatch, FileError>>,
 ) -> Result<(), FileError> {
+    write_parquet_then(path, schema, batches, Vec::new)
+}
+
+/// [`write_parquet`], with footer metadata `footer` computes once every batch is written (what the
+/// writing cost, say).
+pub(crate) fn write_parquet_then(
+    path: &Path,
+    schema: std::sync::Arc<arrow::datatypes::Schema>,
+    batches: impl IntoIterator<Item = Result<arrow::record_batch::RecordBatch, FileError>>,
+    footer: impl FnOnce() -> Vec<(String, String)>,
+) -> Result<(), FileError> {
     use parquet::arrow::ArrowWriter;
     use parquet::basic::{Compression, ZstdLevel};
     use parquet::file::properties::WriterProperties;
@@ -246,6 +258,9 @@ pub(crate) fn write_parquet(
     let mut w = ArrowWriter::try_new(file, schema, Some(props)).map_err(parquet)?;
     for batch in batches {
         w.write(&batch?).map_err(parquet)?;
+    }
+    for (key, value) in footer() {
+        w.append_key_value_metadata(parquet::file::metadata::KeyValue::new(key, value));
     }
     w.into_inner().map_err(parquet)?.sync_all().map_err(write)?;
     std::fs::rename(&tmp, path).map_err(write)?;
@@ -320,7 +335,8 @@ mod tests {
         let (back, _) = read_grasps(&shard).expect("read");
         assert_eq!(back, rows);
         // The attempts' columns alone decode to what the full rows say.
-        let attempts = read_attempts(std::fs::read(&shard).expect("bytes"), &shard).expect("attempts");
+        let attempts =
+            read_attempts(std::fs::read(&shard).expect("bytes"), &shard).expect("attempts").attempts;
         assert_eq!(attempts, rows.iter().map(Attempt::from).collect::<Vec<_>>());
         assert_eq!(attempts[1].pose, [0.1, 0.2, 0.3, 1.0, 0.0, 0.0, 0.0, 0.5, 0.6]);
         // A file that is not a grasp shard says so, naming the file.

@@ -40,14 +40,17 @@ pub fn first_component_ratio(vectors: &[Vec<Real>]) -> Option<Real> {
 /// its half-diagonal (rows of scenes it does not know are counted in bin 0), `converged` says
 /// whether a row met the optimizer's convergence thresholds. The diversity measure takes each
 /// validated row's [`Attempt::pose`]: per hand used, the grasp wrist pose (position and
-/// quaternion) and the grasp joints.
+/// quaternion) and the grasp joints. The CPU seconds are the rows' sums, the sink's
+/// (`sink_cpu_s`, the whole shard's) shared by the rows.
 pub fn job_stats(
     run_id: &str,
     job_id: Option<&str>,
     rows: &[Attempt],
+    sink_cpu_s: Real,
     scale_of: impl Fn(&str) -> Option<Real>,
     converged: impl Fn(&Attempt) -> bool,
 ) -> Vec<StatsRow> {
+    let sink_per_row = sink_cpu_s / rows.len().max(1) as Real;
     // (hand, mode, bin in µm) → rows
     let mut cells: BTreeMap<(String, ContactMode, i64), Vec<&Attempt>> = BTreeMap::new();
     for r in rows {
@@ -64,6 +67,7 @@ pub fn job_stats(
                 by_scene.entry(r.scene_id.as_str()).or_default().push(r.pose.clone());
             }
             let ratios: Vec<Real> = by_scene.values().filter_map(|v| first_component_ratio(v)).collect();
+            let cpu = |k: usize| members.iter().map(|r| r.cpu_s[k]).sum::<Real>();
             StatsRow {
                 run_id: run_id.to_string(),
                 job_id: job_id.map(str::to_string),
@@ -78,6 +82,10 @@ pub fn job_stats(
                 pose_diversity: (!ratios.is_empty())
                     .then(|| ratios.iter().sum::<Real>() / ratios.len() as Real),
                 pose_diversity_scenes: ratios.len() as u64,
+                prior_cpu_s: cpu(0),
+                optimize_cpu_s: cpu(1),
+                filter_cpu_s: cpu(2),
+                sink_cpu_s: sink_per_row * attempts as Real,
             }
         })
         .collect()
@@ -103,12 +111,20 @@ pub fn aggregate<'a>(run_id: &str, rows: impl IntoIterator<Item = &'a StatsRow>)
             success_rate: 0.0,
             pose_diversity: None,
             pose_diversity_scenes: 0,
+            prior_cpu_s: 0.0,
+            optimize_cpu_s: 0.0,
+            filter_cpu_s: 0.0,
+            sink_cpu_s: 0.0,
         });
         c.budget += r.budget;
         c.attempts += r.attempts;
         c.converged += r.converged;
         c.validated += r.validated;
         c.pose_diversity_scenes += r.pose_diversity_scenes;
+        c.prior_cpu_s += r.prior_cpu_s;
+        c.optimize_cpu_s += r.optimize_cpu_s;
+        c.filter_cpu_s += r.filter_cpu_s;
+        c.sink_cpu_s += r.sink_cpu_s;
         if let Some(d) = r.pose_diversity {
             *div_sum.entry(k).or_default() += d * r.pose_diversity_scenes as Real;
         }
@@ -151,6 +167,9 @@ mod tests {
         r.simulated = true;
         r.success = Some(ok);
         r.fc_residual = if ok { 0.1 } else { 2.0 };
+        r.prior_cpu_s = 0.001;
+        r.optimize_cpu_s = 0.1;
+        r.filter_cpu_s = if mode.is_bimanual() { 0.4 } else { 0.2 };
         Attempt::from(&r)
     }
 
@@ -164,10 +183,15 @@ mod tests {
             row("b", 1, ContactMode::BothFull, false, 0.0),
         ];
         let scale = |s: &str| Some(if s == "a" { 0.06 } else { 0.02 });
-        let st = job_stats("r", Some("j"), &rows, scale, |r| r.fc_residual <= 0.5);
+        let st = job_stats("r", Some("j"), &rows, 0.05, scale, |r| r.fc_residual <= 0.5);
         assert_eq!(st.len(), 3);
         let a = st.iter().find(|s| s.scale_bin_m == 0.06).expect("bin 0.06");
         assert_eq!((a.attempts, a.validated, a.converged), (3, 2, 2));
+        // CPU seconds: the rows' sums, the shard's sink cost shared by its five rows.
+        let close = |x: Real, y: Real| (x - y).abs() < 1e-12;
+        assert!(close(a.prior_cpu_s, 0.003) && close(a.optimize_cpu_s, 0.3) && close(a.filter_cpu_s, 0.6));
+        assert!(close(a.sink_cpu_s, 0.03) && close(a.cpu_s(), 0.933));
+        assert!(close(st.iter().map(|s| s.sink_cpu_s).sum::<Real>(), 0.05));
         assert_eq!(a.pose_diversity_scenes, 1);
         // Two points: all variance on one component.
         assert!((a.pose_diversity.expect("diversity") - 1.0).abs() < 1e-12);
@@ -175,6 +199,7 @@ mod tests {
         assert_eq!(agg.len(), 3);
         let a2 = agg.iter().find(|s| s.scale_bin_m == 0.06).expect("bin");
         assert_eq!((a2.attempts, a2.validated, a2.pose_diversity_scenes), (6, 4, 2));
+        assert!(close(a2.filter_cpu_s, 1.2) && close(a2.sink_cpu_s, 0.06));
         assert!((a2.success_rate - 4.0 / 6.0).abs() < 1e-12);
     }
 

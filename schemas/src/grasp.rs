@@ -156,6 +156,13 @@ pub struct GraspRow {
     pub iterations: u32,
     /// Optimization wall time, seconds.
     pub optimize_time_s: Real,
+    /// CPU seconds of the prior stage for this attempt: its scene's budget allocation and
+    /// initialization, shared evenly by the scene's attempts (0 where no prior stage ran).
+    pub prior_cpu_s: Real,
+    /// CPU seconds of the optimization (the thread's own, whatever else the machine ran).
+    pub optimize_cpu_s: Real,
+    /// CPU seconds of the lift test (0 where it did not run).
+    pub filter_cpu_s: Real,
     /// Whether the lift test ran.
     pub simulated: bool,
     /// Lift-test outcome (None until simulated).
@@ -175,6 +182,9 @@ pub struct GraspRow {
 }
 
 const PHASES: [&str; 3] = ["pregrasp", "grasp", "squeeze"];
+
+/// The CPU-seconds columns (schema v7; read as 0 from files written before).
+pub const CPU_COLUMNS: [&str; 3] = ["prior_cpu_s", "optimize_cpu_s", "filter_cpu_s"];
 
 /// The non-null float columns of the optimizer's energies and quality, in schema order.
 const ENERGY_COLUMNS: [&str; 10] = [
@@ -226,6 +236,9 @@ pub fn grasp_schema() -> Schema {
     }
     fields.push(Field::new("iterations", DataType::UInt32, false));
     fields.push(Field::new("optimize_time_s", DataType::Float64, false));
+    for name in CPU_COLUMNS {
+        fields.push(Field::new(name, DataType::Float64, false));
+    }
     fields.push(Field::new("simulated", DataType::Boolean, false));
     fields.push(Field::new("success", DataType::Boolean, true));
     fields.push(Field::new("failure_reason", DataType::Utf8, true));
@@ -284,6 +297,9 @@ impl GraspRow {
             max_contact_distance_m: 0.0,
             iterations: 0,
             optimize_time_s: 0.0,
+            prior_cpu_s: 0.0,
+            optimize_cpu_s: 0.0,
+            filter_cpu_s: 0.0,
             simulated: false,
             success: None,
             failure_reason: None,
@@ -366,6 +382,7 @@ impl GraspRow {
         ]);
         cols.push(Arc::new(UInt32Array::from_iter_values(rows.iter().map(|r| r.iterations))));
         cols.push(x(&|r| r.optimize_time_s));
+        cols.extend([x(&|r| r.prior_cpu_s), x(&|r| r.optimize_cpu_s), x(&|r| r.filter_cpu_s)]);
         cols.push(Arc::new(BooleanArray::from_iter(rows.iter().map(|r| Some(r.simulated)))));
         cols.push(Arc::new(BooleanArray::from_iter(rows.iter().map(|r| r.success))));
         cols.push(Arc::new(
@@ -435,6 +452,20 @@ impl GraspRow {
             required(a, name)?;
             e.push(a);
         }
+        // Absent from files written before schema v7.
+        let mut cpu = Vec::new();
+        for name in CPU_COLUMNS {
+            let a = match batch.column_by_name(name) {
+                None => None,
+                Some(_) => {
+                    let a = float(name)?;
+                    required(a, name)?;
+                    Some(a)
+                }
+            };
+            cpu.push(a);
+        }
+        let cpu_at = |k: usize, i: usize| cpu[k].map_or(0.0, |a| a.value(i));
         let sims = [
             "lift_height_m",
             "position_deviation_m",
@@ -554,6 +585,9 @@ impl GraspRow {
                 max_contact_distance_m: e[9].value(i),
                 iterations: iterations.value(i),
                 optimize_time_s: e[10].value(i),
+                prior_cpu_s: cpu_at(0, i),
+                optimize_cpu_s: cpu_at(1, i),
+                filter_cpu_s: cpu_at(2, i),
                 simulated: simulated.value(i),
                 success: (!success.is_null(i)).then(|| success.value(i)),
                 failure_reason,
@@ -610,6 +644,9 @@ mod tests {
             max_contact_distance_m: 0.001,
             iterations: 300,
             optimize_time_s: 0.1,
+            prior_cpu_s: 0.001,
+            optimize_cpu_s: 0.09,
+            filter_cpu_s: 0.0,
             simulated: false,
             success: None,
             failure_reason: None,
@@ -651,6 +688,17 @@ mod tests {
         assert!(reason.is_null(0));
         assert_eq!(reason.value(1), "slipped");
         let back = GraspRow::from_batch(&batch).expect("rows read back");
-        assert_eq!(back, vec![base, bimanual]);
+        assert_eq!(back, vec![base.clone(), bimanual]);
+        // A file written before schema v7 has no CPU columns: they read as 0.
+        let mut schema = (*batch.schema()).clone();
+        let keep: Vec<usize> = (0..schema.fields().len())
+            .filter(|&i| !CPU_COLUMNS.contains(&schema.field(i).name().as_str()))
+            .collect();
+        schema = schema.project(&keep).expect("projection");
+        let older =
+            RecordBatch::try_new(Arc::new(schema), keep.iter().map(|&i| batch.column(i).clone()).collect())
+                .expect("batch");
+        let back = GraspRow::from_batch(&older).expect("rows of an older file read back");
+        assert_eq!(back[0], GraspRow { prior_cpu_s: 0.0, optimize_cpu_s: 0.0, filter_cpu_s: 0.0, ..base });
     }
 }

@@ -18,7 +18,7 @@ pub use control::{
     ReleaseReply, ReleaseRequest, Request, RunInfo, StatusReply, WorkerStatus, check_id, decode_envelope,
     decode_request,
 };
-pub use grasp::{FailureReason, GraspRow, GraspSchemaError, HandPose, grasp_schema};
+pub use grasp::{CPU_COLUMNS, FailureReason, GraspRow, GraspSchemaError, HandPose, grasp_schema};
 pub use mode::{ContactMode, PriorMethod};
 pub use scene::{
     SCALE_HALF_DIAGONALS, SceneRow, SceneSchemaError, SolidInfo, scene_schema, scenes_from_batch,
@@ -32,14 +32,15 @@ pub use stats::{StatsRow, stats_schema, stats_to_batch};
 
 /// Version of every file layout and wire message defined here. Bump it on any incompatible change;
 /// peers with another version are refused with both versions named.
-pub const SCHEMA_VERSION: u32 = 6;
+pub const SCHEMA_VERSION: u32 = 7;
 
 /// Versions whose files (grasps, scene catalogs) this build reads: the file layouts did not
 /// change from v2 to v5, and v6 only added columns that readers take as empty when missing (v3 added the learned prior to the control plane's `RunInfo`; v4 made
 /// lease ids random and left the statistics out of commits; v5 added the run's progress to the
 /// status reply and lets a catalog name its meshes relative to its own folder; v6 added the object's
-/// solid to the catalog: its convex pieces' source, count, volume ratio and Hausdorff distance).
-pub const READABLE_FILE_VERSIONS: [u32; 5] = [2, 3, 4, 5, 6];
+/// solid to the catalog: its convex pieces' source, count, volume ratio and Hausdorff distance; v7
+/// added each attempt's CPU seconds per stage to the grasp rows and the statistics, 0 when missing).
+pub const READABLE_FILE_VERSIONS: [u32; 6] = [2, 3, 4, 5, 6, 7];
 
 /// Checks the value of the `hugs.schema_version` key of a file's Arrow metadata, if it has one,
 /// against [`READABLE_FILE_VERSIONS`]; the error says both versions.
@@ -62,6 +63,14 @@ pub struct FileVersionError {
 
 /// Floating-point type of all geometry, poses and energies.
 pub type Real = f64;
+
+/// CPU seconds the calling thread has run so far (`CLOCK_THREAD_CPUTIME_ID`): the clock each stage
+/// reads the CPU cost it records in a grasp row from (`prior_cpu_s`, `optimize_cpu_s`,
+/// `filter_cpu_s`) and the sink the cost of a shard.
+pub fn thread_cpu_seconds() -> Real {
+    let t = rustix::time::clock_gettime(rustix::time::ClockId::ThreadCPUTime);
+    t.tv_sec as Real + t.tv_nsec as Real * 1e-9
+}
 
 /// Renders an Arrow schema as stable text, one field per line (used by the snapshot tests and
 /// handy for humans comparing files).

@@ -38,6 +38,8 @@ pub struct AttemptSeed {
     pub seed: u64,
     /// Initial wrist poses `[x y z qw qx qy qz]`, right then left.
     pub wrist: [[Real; 7]; 2],
+    /// CPU seconds the prior spent on this attempt (its scene's share).
+    pub prior_cpu_s: Real,
 }
 
 /// Optimizer → filter → sink: one optimized (and later simulated) grasp.
@@ -67,6 +69,8 @@ pub struct GraspPayload {
     pub sim_mask: u32,
     /// Optimization wall time, seconds.
     pub optimize_time_s: Real,
+    /// CPU seconds of the optimization and of the lift test.
+    pub cpu_s: [Real; 2],
 }
 
 /// A fixed-size batch of payloads with a fill count.
@@ -353,8 +357,8 @@ pub enum PayloadError {
 }
 
 // The layouts are part of the protocol between stage processes: pin their sizes.
-const _: () = assert!(std::mem::size_of::<AttemptSeed>() == 136);
-const _: () = assert!(std::mem::size_of::<GraspPayload>() == 136 + 16 + 336 + 1536 + 80 + 40 + 8 + 8);
+const _: () = assert!(std::mem::size_of::<AttemptSeed>() == 144);
+const _: () = assert!(std::mem::size_of::<GraspPayload>() == 144 + 16 + 336 + 1536 + 80 + 40 + 8 + 8 + 16);
 
 const SIM_METRICS: usize = 5;
 
@@ -393,6 +397,7 @@ impl GraspPayload {
             iterations: row.iterations,
             sim_mask: 0,
             optimize_time_s: row.optimize_time_s,
+            cpu_s: [row.optimize_cpu_s, row.filter_cpu_s],
         };
         p.attempt.mode_id = row.mode.id();
         p.attempt.prior_id = row.prior_method.id();
@@ -496,6 +501,8 @@ impl GraspPayload {
         row.max_contact_distance_m = e[9];
         row.iterations = self.iterations;
         row.optimize_time_s = self.optimize_time_s;
+        row.prior_cpu_s = a.prior_cpu_s;
+        [row.optimize_cpu_s, row.filter_cpu_s] = self.cpu_s;
         match self.outcome {
             0 => {}
             1 => {
@@ -555,6 +562,8 @@ mod tests {
         row.max_contact_distance_m = 0.003;
         row.iterations = 300;
         row.optimize_time_s = 0.25;
+        row.prior_cpu_s = 0.004;
+        row.optimize_cpu_s = 0.24;
         let seed = AttemptSeed {
             scene_index: 12,
             attempt_index: 7,
@@ -564,6 +573,7 @@ mod tests {
             _pad: [0; 5],
             seed: 99,
             wrist: [[0.0; 7]; 2],
+            prior_cpu_s: 0.004,
         };
         let p = GraspPayload::from_row(&row, seed).expect("pack");
         assert_eq!(p.to_row("r", "job-000001", "w", "s", "shadow").expect("unpack"), row);
@@ -573,6 +583,7 @@ mod tests {
         row.lift_height_m = Some(0.09);
         row.rotation_deviation_deg = Some(17.0);
         row.sim_time_s = Some(3.5);
+        row.filter_cpu_s = 0.12;
         row.left = None;
         let p = GraspPayload::from_row(&row, seed).expect("pack");
         assert_eq!(p.to_row("r", "job-000001", "w", "s", "shadow").expect("unpack"), row);

@@ -36,6 +36,26 @@ pub struct StatsRow {
     /// Scenes that `pose_diversity` averages over (those with two or more validated grasps), so
     /// that cells can be merged.
     pub pose_diversity_scenes: u64,
+    /// CPU seconds of the cell's attempts in the prior stage (summed over them; 0 in statistics
+    /// recorded before schema v7, as are the three below).
+    #[serde(default)]
+    pub prior_cpu_s: Real,
+    /// ... in the optimizer.
+    #[serde(default)]
+    pub optimize_cpu_s: Real,
+    /// ... in the lift test.
+    #[serde(default)]
+    pub filter_cpu_s: Real,
+    /// ... in the sink (each shard's cost shared by its rows).
+    #[serde(default)]
+    pub sink_cpu_s: Real,
+}
+
+impl StatsRow {
+    /// The cell's CPU seconds over all four stages.
+    pub fn cpu_s(&self) -> Real {
+        self.prior_cpu_s + self.optimize_cpu_s + self.filter_cpu_s + self.sink_cpu_s
+    }
 }
 
 /// Arrow schema of `stats/*.parquet`.
@@ -53,6 +73,10 @@ pub fn stats_schema() -> Schema {
         Field::new("success_rate", DataType::Float64, false),
         Field::new("pose_diversity", DataType::Float64, true),
         Field::new("pose_diversity_scenes", DataType::UInt64, false),
+        Field::new("prior_cpu_s", DataType::Float64, false),
+        Field::new("optimize_cpu_s", DataType::Float64, false),
+        Field::new("filter_cpu_s", DataType::Float64, false),
+        Field::new("sink_cpu_s", DataType::Float64, false),
     ])
     .with_metadata(HashMap::from([
         ("hugs.schema_version".to_string(), SCHEMA_VERSION.to_string()),
@@ -77,5 +101,14 @@ pub fn stats_to_batch(rows: &[StatsRow]) -> Result<RecordBatch, arrow::error::Ar
         Arc::new(rows.iter().map(|r| r.pose_diversity).collect::<Float64Array>()),
         u(|r| r.pose_diversity_scenes),
     ];
+    let x =
+        |f: fn(&StatsRow) -> Real| Arc::new(Float64Array::from_iter_values(rows.iter().map(f))) as ArrayRef;
+    let mut columns = columns;
+    columns.extend([
+        x(|r| r.prior_cpu_s),
+        x(|r| r.optimize_cpu_s),
+        x(|r| r.filter_cpu_s),
+        x(|r| r.sink_cpu_s),
+    ]);
     RecordBatch::try_new(Arc::new(stats_schema()), columns)
 }

@@ -32,6 +32,7 @@ fn batch(i: u64) -> Batch {
         _pad: [0; 5],
         seed: i,
         wrist: [[0.5; 7]; 2],
+        prior_cpu_s: 0.0,
     };
     let p = GraspPayload {
         attempt: seed,
@@ -45,6 +46,7 @@ fn batch(i: u64) -> Batch {
         iterations: 300,
         sim_mask: 0,
         optimize_time_s: 0.1,
+        cpu_s: [0.1, 0.0],
     };
     ShmBatch { job_seq: i, len: 8, last: 0, items: [p; 8] }
 }

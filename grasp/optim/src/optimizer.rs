@@ -326,6 +326,7 @@ pub fn optimize_attempt_from(
     initial: Option<&[Isometry3<Real>]>,
 ) -> Result<Attempt, OptimError> {
     let start = Instant::now();
+    let cpu_start = hugs_schemas::thread_cpu_seconds();
     let list = hands.list();
     if mode.is_bimanual() != (list.len() == 2) {
         return Err(OptimError::HandCount { mode, given: list.len() });
@@ -488,6 +489,7 @@ pub fn optimize_attempt_from(
         max_contact_distance_m: quality.max_contact_distance,
         iterations,
         optimize_time_s: start.elapsed().as_secs_f64(),
+        optimize_cpu_s: hugs_schemas::thread_cpu_seconds() - cpu_start,
         ..GraspRow::new("", "", "", &key.scene_id, key.attempt, seed, &family, mode, PriorMethod::HeurFix)
     };
     Ok(Attempt { row, quality, converged, qp_solves: energy.qp_solves() - solves0, initial_energy })

@@ -37,9 +37,11 @@ fn the_same_attempt_is_bit_identical_twice() {
     ] {
         let mut a = run(hands, mode, &geo, 3).row;
         let mut b = run(hands, mode, &geo, 3).row;
-        // Wall time is the only field allowed to differ.
-        a.optimize_time_s = 0.0;
-        b.optimize_time_s = 0.0;
+        // Wall and CPU time are the only fields allowed to differ.
+        for r in [&mut a, &mut b] {
+            r.optimize_time_s = 0.0;
+            r.optimize_cpu_s = 0.0;
+        }
         let ja = exact_text(&a);
         let jb = exact_text(&b);
         assert_eq!(ja, jb, "{mode}: two runs of one attempt differ");

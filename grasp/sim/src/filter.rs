@@ -88,9 +88,11 @@ impl<'a> Filter<'a> {
 
     /// Fills `row`'s simulation columns: its lift test's outcome or, when the test cannot be set
     /// up, a failed test with reason `invalid-input` (so that the dataset still holds one row per
-    /// attempt). Returns why it could not be set up, for the log.
+    /// attempt), and the test's CPU seconds (`filter_cpu_s`). Returns why it could not be set up,
+    /// for the log.
     pub fn apply(&mut self, scene: &SceneRow, row: &mut GraspRow) -> Option<SimError> {
-        match self.test(scene, row) {
+        let cpu = hugs_schemas::thread_cpu_seconds();
+        let error = match self.test(scene, row) {
             Ok(outcome) => {
                 outcome.apply(row);
                 None
@@ -101,7 +103,9 @@ impl<'a> Filter<'a> {
                 row.failure_reason = Some(FailureReason::InvalidInput);
                 Some(e)
             }
-        }
+        };
+        row.filter_cpu_s = hugs_schemas::thread_cpu_seconds() - cpu;
+        error
     }
 }
 

@@ -24,11 +24,12 @@ pub fn plan_attempts(ctx: &RunContext, t: &JobTicket) -> anyhow::Result<Vec<Atte
     let prior = ticket_prior(ctx, t)?;
     let mut out = Vec::with_capacity(t.attempts() as usize);
     for &si in t.scenes() {
+        let cpu = hugs_schemas::thread_cpu_seconds();
         let scene = scene_of(ctx, si)?;
         // The heuristic priors give each selected mode an equal share of the whole budget: no cap.
         let split =
             ctx.baseline.budget(scene.half_diagonal, &t.modes(), t.budget_per_scene, t.budget_per_scene)?;
-        push_attempts(ctx, &mut out, si, prior, unguided(&split));
+        push_attempts(ctx, &mut out, si, prior, cpu, unguided(&split));
     }
     Ok(out)
 }
@@ -61,16 +62,20 @@ fn scene_of(ctx: &RunContext, si: u32) -> anyhow::Result<&SceneRow> {
 }
 
 /// Appends a scene's attempts, numbered from 0 in the order given; `Some(bases)` are the given
-/// initial base poses.
+/// initial base poses. The thread's CPU time since `cpu_start` (the scene's planning) is shared
+/// evenly by the attempts.
 fn push_attempts(
     ctx: &RunContext,
     out: &mut Vec<AttemptSeed>,
     si: u32,
     prior: PriorMethod,
+    cpu_start: Real,
     attempts: impl Iterator<Item = (ContactMode, Option<Vec<Isometry3<Real>>>)>,
 ) {
     let scene_id = &ctx.scenes[si as usize].scene_id;
-    for (attempt, (mode, bases)) in attempts.enumerate() {
+    let attempts: Vec<_> = attempts.collect();
+    let cpu = (hugs_schemas::thread_cpu_seconds() - cpu_start).max(0.0) / attempts.len().max(1) as Real;
+    for (attempt, (mode, bases)) in attempts.into_iter().enumerate() {
         let key =
             AttemptKey { run_seed: ctx.info.run_seed, scene_id: scene_id.clone(), attempt: attempt as u32 };
         let mut wrist = [[0.0; 7]; 2];
@@ -88,6 +93,7 @@ fn push_attempts(
             _pad: [0; 5],
             seed: key.seed(),
             wrist,
+            prior_cpu_s: cpu,
         });
     }
 }
@@ -128,6 +134,7 @@ impl Planner {
         let modes = t.modes();
         let mut out = Vec::with_capacity(t.attempts() as usize);
         for &si in t.scenes() {
+            let cpu = hugs_schemas::thread_cpu_seconds();
             let scene = scene_of(ctx, si)?;
             let mesh = self
                 .meshes
@@ -145,7 +152,7 @@ impl Planner {
                     // records the scene's failure on each (invalid-input).
                     tracing::warn!(scene = scene.scene_id, "the prior cannot read the mesh: {e}");
                     let per = allocate(&modes.iter().map(|&m| (m, 1.0)).collect::<Vec<_>>(), budget, budget);
-                    push_attempts(ctx, &mut out, si, prior, unguided(&per));
+                    push_attempts(ctx, &mut out, si, prior, cpu, unguided(&per));
                     continue;
                 }
             };
@@ -176,6 +183,7 @@ impl Planner {
                 &mut out,
                 si,
                 prior,
+                cpu,
                 plan.attempts.into_iter().map(|a| (a.mode, (!a.bases.is_empty()).then_some(a.bases))),
             );
         }

@@ -103,8 +103,10 @@ pub(super) fn run(stage: Stage<'_>) -> anyhow::Result<()> {
 }
 
 /// Writes a complete job's rows, in (scene, attempt) order, to its shard: a temporary name,
-/// fsync, rename, fsync of the directory. Returns the rows written.
+/// fsync, rename, fsync of the directory; with the CPU seconds it took to make the rows and encode
+/// them in the footer. Returns the rows written.
 fn write_shard(ctx: &RunContext, job: &SinkJob) -> anyhow::Result<u64> {
+    let cpu = hugs_schemas::thread_cpu_seconds();
     let job_id = job.ticket.job_id();
     let family = ctx.hand_family();
     let order: HashMap<u32, usize> = job.ticket.scenes().iter().enumerate().map(|(i, &s)| (s, i)).collect();
@@ -125,7 +127,9 @@ fn write_shard(ctx: &RunContext, job: &SinkJob) -> anyhow::Result<u64> {
     let scenes = job.ticket.scenes().iter().filter_map(|&s| ctx.scenes.get(s as usize).cloned()).collect();
     let lease = hugs_schemas::LeaseId(job.ticket.lease);
     let path = ctx.out_dir.join(hugs_dataset::RunDir::staging_rel(&job_id, &lease));
-    hugs_dataset::write_grasps(&path, &rows, &ctx.shard_meta(scenes))
-        .with_context(|| format!("writing {}", path.display()))?;
+    hugs_dataset::write_shard(&path, &rows, &ctx.shard_meta(scenes), || {
+        hugs_schemas::thread_cpu_seconds() - cpu
+    })
+    .with_context(|| format!("writing {}", path.display()))?;
     Ok(rows.len() as u64)
 }
