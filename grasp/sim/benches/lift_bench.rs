@@ -2,7 +2,7 @@
 //! MuJoCo's raw `mj_step` rate on the same models and rows held still at the squeeze, with the
 //! main solver's iterations per held step under `mj_step` and under the protocol's own warm start
 //! (`SimConfig::solver_own_warm_start`; `LIFT_BENCH_SIM='solver_own_warm_start = false'` runs
-//! the protocol with `mj_step`, to compare).
+//! the protocol with `mj_step`, to compare); then where a test's time goes, phase by phase.
 //!
 //! `cargo bench -p hugs-sim --bench lift_bench` (add `-- quick` for fewer repetitions).
 //! `LIFT_BENCH_SIM='<SimConfig fields as TOML>'` changes the lift settings of every case and
@@ -151,6 +151,49 @@ fn main() {
             raw_steps / raw_secs.max(1e-9),
             raw_iterations as f64 / raw_steps,
             own_iterations as f64 / raw_steps,
+        );
+    }
+    phases(&cases, rounds);
+}
+
+/// Where a lift test's time goes: per phase (the close with the scene's set-up and the initial
+/// checks before it), milliseconds per test and the share of the test, over every row of a case;
+/// a test that ends early (dropped, self collision) stops the clock in its phase.
+fn phases(cases: &[Case], rounds: usize) {
+    println!("\nper phase, ms per test (share): set-up and close / squeeze / lift / hold");
+    println!("| case | close | squeeze | lift | hold | tests that end early |");
+    println!("| --- | --- | --- | --- | --- | --- |");
+    for c in cases {
+        let mut data = c.lift.new_data();
+        let mut per = [0.0f64; 4];
+        let mut steps = Vec::new();
+        for _ in 0..rounds {
+            for r in &c.rows {
+                let mut last = Instant::now();
+                let outcome = c.lift.run_observed(&mut data, r, &mut |phase, _| {
+                    let now = Instant::now();
+                    per[phase.min(3)] += (now - last).as_secs_f64();
+                    last = now;
+                });
+                steps.push(outcome.steps);
+            }
+        }
+        // The whole protocol's steps are the most any test took.
+        let full = steps.iter().copied().max().unwrap_or(0);
+        let early = steps.iter().filter(|&&n| n < full).count();
+        let tests = (rounds * c.rows.len()) as f64;
+        let total: f64 = per.iter().sum();
+        let cell =
+            |k: usize| format!("{:.1} ({:.0} %)", 1e3 * per[k] / tests, 100.0 * per[k] / total.max(1e-12));
+        println!(
+            "| {} | {} | {} | {} | {} | {} of {} |",
+            c.name,
+            cell(0),
+            cell(1),
+            cell(2),
+            cell(3),
+            early,
+            tests as usize
         );
     }
 }

@@ -156,7 +156,8 @@ pub struct SimConfig {
     pub squeeze_s: Real,
     /// Duration of the lift, s.
     pub lift_s: Real,
-    /// Holding time after the lift, before the verdict, s.
+    /// Holding time after the lift, before the verdict, s (0.25: the same verdicts as 0.5 on all but
+    /// 3 of the 1,536 grasps of the quality set, for 9 % less simulation; docs/results.md).
     pub hold_s: Real,
     /// How far the base(s) rise, m.
     pub lift_height: Real,
@@ -222,7 +223,7 @@ impl Default for SimConfig {
             close_s: 1.0,
             squeeze_s: 0.5,
             lift_s: 1.0,
-            hold_s: 0.5,
+            hold_s: 0.25,
             lift_height: 0.1,
             max_initial_penetration: 0.01,
             grasp_check: true,
