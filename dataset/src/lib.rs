@@ -259,6 +259,8 @@ pub(crate) fn write_parquet_then(
     for batch in batches {
         w.write(&batch?).map_err(parquet)?;
     }
+    // The last row group encoded first (as closing would), so that the footer's figures see it.
+    w.flush().map_err(parquet)?;
     for (key, value) in footer() {
         w.append_key_value_metadata(parquet::file::metadata::KeyValue::new(key, value));
     }

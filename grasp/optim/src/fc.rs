@@ -26,7 +26,7 @@ use clarabel::solver::{
 use nalgebra::{Vector3, Vector6};
 
 use crate::Real;
-use crate::fc_newton::{DualNewton, Outcome};
+use crate::fc_newton::{DualNewton, Outcome, lift};
 
 /// Parameters of the force-closure QP.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -86,12 +86,6 @@ pub struct FcContact {
     pub p: Vector3<Real>,
     /// Unit normal pointing into the object (the direction fingers push).
     pub n: Vector3<Real>,
-}
-
-/// The wrench G_i f = (f, p × f) of force `f` at contact `c`.
-fn lift(c: &FcContact, f: &Vector3<Real>) -> Vector6<Real> {
-    let t = c.p.cross(f);
-    Vector6::new(f.x, f.y, f.z, t.x, t.y, t.z)
 }
 
 /// Optimal forces and duals of one disturbance, kept to evaluate the surrogate between solves.
@@ -328,13 +322,13 @@ impl ForceClosure {
                 // in force closure), the residual of an even press at a few scales, and that of
                 // this disturbance's last forces at the new contacts.
                 let mut even = w;
-                contacts.iter().for_each(|c| even -= lift(c, &(c.n * (p.gamma / k as Real))));
+                contacts.iter().for_each(|c| even -= lift(&c.p, &(c.n * (p.gamma / k as Real))));
                 let mut starts =
                     [Vector6::zeros(), even, even * 0.1, even * 0.01, even * 0.001, Vector6::zeros()];
                 let mut n = 5;
                 if let Some(prev) = previous(j) {
                     starts[5] = w;
-                    contacts.iter().zip(&prev.forces).for_each(|(c, f)| starts[5] -= lift(c, f));
+                    contacts.iter().zip(&prev.forces).for_each(|(c, f)| starts[5] -= lift(&c.p, f));
                     n = 6;
                 }
                 let mut s = FcSolution::default();

@@ -92,7 +92,8 @@ pub(crate) struct DualNewton {
     pub iterations: u64,
 }
 
-fn cross_matrix_apply(p: &Vector3<Real>) -> nalgebra::Matrix6x3<Real> {
+/// G_i = [I; [p]×], the wrench of a force at `p`.
+fn wrench_matrix(p: &Vector3<Real>) -> nalgebra::Matrix6x3<Real> {
     let mut g = nalgebra::Matrix6x3::zeros();
     for a in 0..3 {
         let mut e = Vector3::zeros();
@@ -106,8 +107,8 @@ fn cross_matrix_apply(p: &Vector3<Real>) -> nalgebra::Matrix6x3<Real> {
     g
 }
 
-/// G_i x = (x, p × x).
-fn lift(p: &Vector3<Real>, x: &Vector3<Real>) -> Vector6<Real> {
+/// G_i x = (x, p × x): the wrench of force `x` at `p`.
+pub(crate) fn lift(p: &Vector3<Real>, x: &Vector3<Real>) -> Vector6<Real> {
     let t = p.cross(x);
     Vector6::new(x.x, x.y, x.z, t.x, t.y, t.z)
 }
@@ -121,7 +122,7 @@ impl DualNewton {
         self.eps = eps;
         self.contacts.clear();
         self.contacts.extend(contacts.iter().map(|c| {
-            let g = cross_matrix_apply(&c.p);
+            let g = wrench_matrix(&c.p);
             Contact { p: c.p, n: c.n, ggt: g * g.transpose() }
         }));
     }
