@@ -21,8 +21,9 @@
 //! of the piecewise-linear, nondecreasing total normal force (found by walking its breakpoints).
 //! Its generalized Jacobian J (a 3 × 3 block per contact and a rank-one term while Σ nᵀf = γ
 //! binds) gives the Newton matrix H = I + G J Gᵀ / ε, 6 × 6 and positive definite whatever the
-//! contact count; the step is damped by an Armijo search on d. No allocation per solve once the
-//! workspace has seen the contact count.
+//! contact count; the step is damped by a search on d's slope along it (d itself carries the
+//! rounding of terms of the size of ‖Gᵀy‖²/ε). No allocation per solve once the workspace has seen
+//! the contact count.
 //!
 //! The cone duals clarabel would return follow from the projection's own optimality: with
 //! f = Π_K(u), u − f = −ζ and ζ_i in the dual cone, so the primal multipliers are 2εζ_i for the
@@ -127,7 +128,7 @@ impl DualNewton {
         }));
     }
 
-    /// The projection of v_i = G_iᵀ y / ε onto C into `out`; returns λ.
+    /// The projection of v_i = G_iᵀ y / ε onto C, into `trial` or `proj`; returns λ.
     fn project(&mut self, y: &Vector6<Real>, into_trial: bool) -> Real {
         let (mu, eps, gamma) = (self.mu, self.eps, self.gamma);
         let yf = Vector3::new(y[0], y[1], y[2]);
