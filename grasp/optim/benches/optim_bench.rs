@@ -196,7 +196,7 @@ fn solvers(geos: &[SceneGeometry], cfg: &OptimConfig, n: u32, right: &Hand, left
         programs.push((mode, energy.force_closure_mut().take_recorded()));
     }
     println!(
-        "  per program (6 disturbances), 1 thread: clarabel / newton cold / newton warm from a 1 mm step"
+        "  per program (6 disturbances), 1 thread: clarabel / newton cold / newton warm from contacts 2 % of the half-diagonal away"
     );
     for (mode, progs) in &programs {
         let time = |solver, warm: bool| {
@@ -207,7 +207,7 @@ fn solvers(geos: &[SceneGeometry], cfg: &OptimConfig, n: u32, right: &Hand, left
                 .map(|c| {
                     let nudged: Vec<FcContact> = c
                         .iter()
-                        .map(|c| FcContact { p: c.p + nalgebra::Vector3::repeat(0.001 / 0.05), n: c.n })
+                        .map(|c| FcContact { p: c.p + nalgebra::Vector3::repeat(0.02), n: c.n })
                         .collect();
                     warm.then(|| pre.solve(&nudged, None))
                 })
