@@ -99,9 +99,7 @@ pub fn finish(
         }
     };
     print!("{table}");
-    let (att, val) =
-        (summary.iter().map(|r| r.attempts).sum::<u64>(), summary.iter().map(|r| r.validated).sum::<u64>());
-    let cpu_s: f64 = summary.iter().map(StatsRow::cpu_s).sum();
+    let (att, val, cpu_s) = cpu_totals(summary.iter());
     if att > 0 {
         println!(
             "CPU: {:.3} s per attempt, {} per validated grasp (report.md: per stage and mode)",
@@ -175,6 +173,11 @@ pub fn table(summary: &[StatsRow]) -> String {
     s
 }
 
+/// Attempts, validated grasps and CPU seconds over all stages of `rows`.
+fn cpu_totals<'a>(rows: impl Iterator<Item = &'a StatsRow>) -> (u64, u64, f64) {
+    rows.fold((0, 0, 0.0), |(a, v, c), r| (a + r.attempts, v + r.validated, c + r.cpu_s()))
+}
+
 /// The paper's dataset: 157,000 scenes with 40 attempts each.
 const PAPER_ATTEMPTS: f64 = 157_000.0 * 40.0;
 
@@ -189,14 +192,13 @@ pub fn cpu_table(summary: &[StatsRow]) -> String {
         "mode", "attempts", "validated", "prior", "optimize", "filter", "sink", "all", "per grasp"
     );
     let mut line = |name: &str, rows: &[&StatsRow]| {
-        let att: u64 = rows.iter().map(|r| r.attempts).sum();
-        let val: u64 = rows.iter().map(|r| r.validated).sum();
+        let (att, val, cpu) = cpu_totals(rows.iter().copied());
         if att == 0 {
             return;
         }
         let per = |f: fn(&StatsRow) -> f64| rows.iter().map(|r| f(r)).sum::<f64>() / att as f64;
-        let all = per(StatsRow::cpu_s);
-        let grasp = if val > 0 { format!("{:.3}", all * att as f64 / val as f64) } else { "-".into() };
+        let all = cpu / att as f64;
+        let grasp = if val > 0 { format!("{:.3}", cpu / val as f64) } else { "-".into() };
         let _ = writeln!(
             s,
             "{:<14}{:>10}{:>11}{:>9.4}{:>10.3}{:>9.3}{:>9.4}{:>9.3}{:>13}",
@@ -217,8 +219,7 @@ pub fn cpu_table(summary: &[StatsRow]) -> String {
     }
     let all: Vec<&StatsRow> = summary.iter().collect();
     line("all", &all);
-    let att: u64 = summary.iter().map(|r| r.attempts).sum();
-    let cpu: f64 = summary.iter().map(StatsRow::cpu_s).sum();
+    let (att, _, cpu) = cpu_totals(summary.iter());
     if att > 0 {
         let _ = writeln!(
             s,
