@@ -54,6 +54,9 @@ enum Command {
     /// A run's progress, asked of its coordinator: jobs, attempts and validated grasps per mode,
     /// rate, ETA and workers.
     Status(status::StatusArgs),
+    /// A run's figures (the paper's Fig. 3, outcomes, convergence, throughput) as plots in an
+    /// HTML page, with their numbers as tables; several runs side by side with --compare.
+    Report(report::page::ReportArgs),
     /// Priors: fit scale rules, train the learned prior, sample a prior for a scene, evaluate
     /// mode prediction on held-out objects.
     #[command(subcommand)]
@@ -106,6 +109,7 @@ fn main() -> ExitCode {
         Command::Coordinator(args) => coordinator::run(args),
         Command::Run(args) => run::run(args),
         Command::Status(args) => status::run(args),
+        Command::Report(args) => report::page::run(args),
         Command::Prior(cmd) => prior::run(cmd),
         Command::Sim(SimCommand::Export(args)) => sim::export(args),
         Command::Sim(SimCommand::Touches(args)) => sim::touches(args),

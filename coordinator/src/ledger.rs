@@ -53,6 +53,14 @@ pub enum LedgerError {
         /// The cause.
         source: rusqlite::Error,
     },
+    /// There is no run's ledger at the path ([`Ledger::open_existing`]).
+    #[error("ledger {path}: {why}")]
+    NotARun {
+        /// The path.
+        path: PathBuf,
+        /// What is there instead.
+        why: &'static str,
+    },
     /// The ledger belongs to another run or another configuration.
     #[error(
         "ledger {path} belongs to run `{found_run}` (config {found_hash}), not `{run}` (config {hash}); use another output directory or the same configuration"
@@ -215,6 +223,9 @@ pub struct CommittedJob {
     pub job_id: String,
     /// The record.
     pub record: CommitRecord,
+    /// When the commit was recorded, milliseconds since the Unix epoch by this host's clock (None
+    /// in ledgers written before commit times were recorded).
+    pub committed_ms: Option<u64>,
 }
 
 /// Maps SQLite errors to [`LedgerError::Sqlite`] for the ledger at `path` (owning the path, so
@@ -247,7 +258,8 @@ CREATE TABLE IF NOT EXISTS jobs (
     shard TEXT,
     sha256 TEXT,
     rows INTEGER,
-    stats TEXT
+    stats TEXT,
+    committed_ms INTEGER
 );
 CREATE INDEX IF NOT EXISTS jobs_state ON jobs (state, ord);
 ";
@@ -276,6 +288,7 @@ impl Ledger {
         conn.pragma_update(None, "synchronous", "FULL").map_err(&err)?;
         conn.busy_timeout(std::time::Duration::from_secs(10)).map_err(&err)?;
         conn.execute_batch(SCHEMA).map_err(&err)?;
+        add_commit_times(&conn).map_err(&err)?;
         let mut ledger = Ledger { conn, path: path.to_owned(), max_leases: DEFAULT_MAX_LEASES };
         let opened = ledger.init(run_id, config_hash, jobs, settings)?;
         Ok((ledger, opened))
@@ -383,6 +396,11 @@ impl Ledger {
                 tx.execute("INSERT INTO meta (key, value) VALUES ('run_id', ?1)", [run_id]).map_err(&err)?;
                 tx.execute("INSERT INTO meta (key, value) VALUES ('config_hash', ?1)", [config_hash])
                     .map_err(&err)?;
+                tx.execute(
+                    "INSERT INTO meta (key, value) VALUES ('created_ms', ?1)",
+                    [wall_ms().to_string()],
+                )
+                .map_err(&err)?;
                 for (name, text) in settings {
                     tx.execute(
                         "INSERT INTO meta (key, value) VALUES (?1 || ?2, ?3)",
@@ -551,6 +569,7 @@ impl Ledger {
     ) -> Result<Vec<std::result::Result<Committed, CommitRefused>>> {
         let err = sqlite_err(self.path.clone());
         let tx = self.conn.transaction_with_behavior(TransactionBehavior::Immediate).map_err(&err)?;
+        let now_ms = wall_ms() as i64;
         let mut answers = Vec::with_capacity(commits.len());
         for &(worker, job_id, lease_id, record) in commits {
             let row: Option<StateRow> = tx
@@ -592,10 +611,17 @@ impl Ledger {
             let stats = serde_json::to_string(&record.stats).expect("stats serialize");
             tx.prepare_cached(
                 "UPDATE jobs SET state = 'committed', worker = NULL, lease_id = NULL, deadline_ms = NULL,
-                     shard = ?2, sha256 = ?3, rows = ?4, stats = ?5 WHERE job_id = ?1",
+                     shard = ?2, sha256 = ?3, rows = ?4, stats = ?5, committed_ms = ?6 WHERE job_id = ?1",
             )
             .and_then(|mut s| {
-                s.execute(params![job_id, record.shard_path, record.shard_sha256, record.rows as i64, stats])
+                s.execute(params![
+                    job_id,
+                    record.shard_path,
+                    record.shard_sha256,
+                    record.rows as i64,
+                    stats,
+                    now_ms
+                ])
             })
             .map_err(&err)?;
             answers.push(Ok(Committed::Recorded));
@@ -609,7 +635,8 @@ impl Ledger {
         let n = self
             .conn
             .execute(
-                "UPDATE jobs SET state = 'pending', shard = NULL, sha256 = NULL, rows = NULL, stats = NULL
+                "UPDATE jobs SET state = 'pending', shard = NULL, sha256 = NULL, rows = NULL, stats = NULL,
+                     committed_ms = NULL
                  WHERE job_id = ?1 AND state = 'committed'",
                 [job_id],
             )
@@ -678,7 +705,8 @@ impl Ledger {
         let mut q = self
             .conn
             .prepare(
-                "SELECT job_id, shard, sha256, rows, stats FROM jobs WHERE state = 'committed' ORDER BY ord",
+                "SELECT job_id, shard, sha256, rows, stats, committed_ms FROM jobs
+                 WHERE state = 'committed' ORDER BY ord",
             )
             .map_err(self.err())?;
         let rows = q
@@ -689,19 +717,89 @@ impl Ledger {
                     r.get::<_, String>(2)?,
                     r.get::<_, u64>(3)?,
                     r.get::<_, String>(4)?,
+                    r.get::<_, Option<u64>>(5)?,
                 ))
             })
             .map_err(self.err())?;
         let mut out = Vec::new();
         for row in rows {
-            let (job_id, shard_path, shard_sha256, rows, stats) = row.map_err(self.err())?;
+            let (job_id, shard_path, shard_sha256, rows, stats, committed_ms) = row.map_err(self.err())?;
             let stats = serde_json::from_str(&stats).map_err(|e| LedgerError::Corrupt {
                 path: self.path.clone(),
                 job: job_id.clone(),
                 message: format!("stored statistics do not decode: {e}"),
             })?;
-            out.push(CommittedJob { job_id, record: CommitRecord { shard_path, shard_sha256, rows, stats } });
+            out.push(CommittedJob {
+                job_id,
+                record: CommitRecord { shard_path, shard_sha256, rows, stats },
+                committed_ms,
+            });
         }
         Ok(out)
     }
+
+    /// The run's id.
+    pub fn run_id(&self) -> Result<String> {
+        Ok(self.meta("run_id")?.unwrap_or_default())
+    }
+
+    /// When the run was created, milliseconds since the Unix epoch (None in ledgers written before
+    /// it was recorded).
+    pub fn created_ms(&self) -> Result<Option<u64>> {
+        Ok(self.meta("created_ms")?.and_then(|t| t.parse().ok()))
+    }
+
+    fn meta(&self, key: &str) -> Result<Option<String>> {
+        self.conn
+            .query_row("SELECT value FROM meta WHERE key = ?1", [key], |r| r.get(0))
+            .optional()
+            .map_err(self.err())
+    }
+
+    /// Opens the ledger of an existing run at `path` to read it (`hugs report`), whatever its run
+    /// id and configuration: refuses a file that is not a run's ledger. Changes no job.
+    pub fn open_existing(path: &Path) -> Result<Ledger> {
+        let err = sqlite_err(path.to_owned());
+        if !path.is_file() {
+            return Err(LedgerError::NotARun { path: path.to_owned(), why: "no such file" });
+        }
+        let conn = Connection::open_with_flags(path, OpenFlags::SQLITE_OPEN_READ_WRITE).map_err(&err)?;
+        conn.busy_timeout(std::time::Duration::from_secs(10)).map_err(&err)?;
+        let is_run: bool = conn
+            .query_row(
+                "SELECT COUNT(*) = 2 FROM sqlite_master WHERE type = 'table' AND name IN ('meta', 'jobs')",
+                [],
+                |r| r.get(0),
+            )
+            .map_err(&err)?;
+        if !is_run {
+            return Err(LedgerError::NotARun {
+                path: path.to_owned(),
+                why: "no `meta` and `jobs` tables in it",
+            });
+        }
+        add_commit_times(&conn).map_err(&err)?;
+        Ok(Ledger { conn, path: path.to_owned(), max_leases: DEFAULT_MAX_LEASES })
+    }
+}
+
+/// Adds the `committed_ms` column to a ledger written before commit times were recorded.
+fn add_commit_times(conn: &Connection) -> rusqlite::Result<()> {
+    let has: bool = conn.query_row(
+        "SELECT COUNT(*) > 0 FROM pragma_table_info('jobs') WHERE name = 'committed_ms'",
+        [],
+        |r| r.get(0),
+    )?;
+    if !has {
+        conn.execute_batch("ALTER TABLE jobs ADD COLUMN committed_ms INTEGER")?;
+    }
+    Ok(())
+}
+
+/// This host's clock, milliseconds since the Unix epoch.
+fn wall_ms() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_millis() as u64)
+        .unwrap_or(0)
 }

@@ -301,3 +301,55 @@ fn a_killed_process_loses_no_commit() {
     assert_eq!(counts.total(), 200);
     assert_eq!(counts.leased, 0, "leases of the dead process are back in the queue");
 }
+
+#[test]
+fn commits_are_timed_and_a_ledger_of_an_older_version_opens_for_a_report() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("ledger.sqlite");
+    let wall = || {
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).expect("clock").as_millis() as u64
+    };
+    let before = wall();
+    let (mut l, _) = Ledger::open(&path, "run", "h", &jobs(2)).expect("open");
+    let (a, la) = lease(&mut l, "w1", 0);
+    l.commit("w1", &a, &la, &record(&a)).expect("commit").expect("recorded");
+    let after = wall();
+    let created = l.created_ms().expect("created").expect("a new ledger records its creation");
+    let at = l.committed().expect("committed")[0].committed_ms.expect("a commit records its time");
+    assert!(before <= created && created <= at && at <= after, "{before} ≤ {created} ≤ {at} ≤ {after}");
+    assert!(l.reopen(&a).expect("reopen"));
+    drop(l);
+
+    // A ledger written before commit times: no column, no creation time.
+    let conn = rusqlite::Connection::open(&path).expect("sqlite");
+    conn.execute_batch(
+        "ALTER TABLE jobs DROP COLUMN committed_ms; DELETE FROM meta WHERE key = 'created_ms';",
+    )
+    .expect("make it old");
+    drop(conn);
+    let l = Ledger::open_existing(&path).expect("an older ledger opens");
+    assert_eq!(l.run_id().expect("run id"), "run");
+    assert_eq!(l.created_ms().expect("created"), None);
+    assert!(l.committed().expect("committed").is_empty());
+    drop(l);
+    let (mut l, _) = Ledger::open(&path, "run", "h", &jobs(2)).expect("resume the older ledger");
+    let (b, lb) = lease(&mut l, "w1", 0);
+    l.commit("w1", &b, &lb, &record(&b)).expect("commit").expect("recorded");
+    assert!(l.committed().expect("committed")[0].committed_ms.is_some());
+
+    for (bad, why) in
+        [(dir.path().join("none.sqlite"), "no such file"), (dir.path().join("plain.sqlite"), "no `meta`")]
+    {
+        if why != "no such file" {
+            rusqlite::Connection::open(&bad)
+                .expect("sqlite")
+                .execute_batch("CREATE TABLE t (x)")
+                .expect("table");
+        }
+        match Ledger::open_existing(&bad) {
+            Err(e @ LedgerError::NotARun { .. }) => assert!(e.to_string().contains(why), "{e}"),
+            Err(e) => panic!("{}: {e}", bad.display()),
+            Ok(_) => panic!("{} is not a run's ledger", bad.display()),
+        }
+    }
+}

@@ -9,6 +9,9 @@ use hugs_coordinator::setup::PreparedRun;
 use hugs_dataset::{RunDir, Store, aggregate, write_stats};
 use hugs_schemas::{ContactMode, StatsRow};
 
+pub mod page;
+mod plots;
+
 /// Reports how a run was opened.
 pub fn report_opened(run: &PreparedRun, run_id: &str, job_size: usize) {
     match run.opened {
@@ -108,6 +111,9 @@ pub fn finish(
         );
     }
     println!("grasps: {place}/grasps/part-*.parquet, statistics: {place}/stats/, settings: {place}/run.toml");
+    if bucket.is_none() {
+        println!("plots: hugs report {place} --out {place}/report");
+    }
     Ok(())
 }
 
