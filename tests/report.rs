@@ -240,6 +240,81 @@ fn the_report_page_loads_in_a_browser_with_plots_and_the_summary_numbers() {
         "{err}"
     );
 
+    // The run moves: its shards name their meshes relative to themselves, say which joints the
+    // lift test removes, and `hugs filter` replays a moved shard with the same verdicts.
+    let moved = tmp.path().join("moved");
+    std::fs::rename(&a, &moved).expect("move the run");
+    let shard = moved.join("grasps/part-job-000000.parquet");
+    let meta = python_check(
+        r#"
+import sys, json, pyarrow.parquet as pq
+md = pq.read_schema(sys.argv[1]).metadata
+print(json.dumps({'meshes': sorted({s['mesh_path'] for s in json.loads(md[b'hugs.scenes'])}),
+                  'locked': json.loads(md[b'hugs.locked_joints'])}))
+"#,
+        &[&shard],
+    );
+    let meta: serde_json::Value = serde_json::from_str(&meta).expect("metadata json");
+    for mesh in meta["meshes"].as_array().expect("meshes") {
+        let mesh = mesh.as_str().expect("path");
+        assert!(mesh.starts_with("../objects/") && moved.join("grasps").join(mesh).is_file(), "{mesh}");
+        let pieces =
+            moved.join("objects").join(Path::new(mesh).file_stem().expect("stem")).with_extension("pieces");
+        assert!(pieces.is_dir(), "the convex pieces beside {mesh}");
+    }
+    assert_eq!(meta["locked"]["right"], serde_json::json!(["rh_WRJ2", "rh_WRJ1"]), "{meta}");
+    let replayed = tmp.path().join("replayed.parquet");
+    let o = Command::new(bin("hugs"))
+        .args(["filter", "--in"])
+        .arg(&shard)
+        .arg("--out")
+        .arg(&replayed)
+        .output()
+        .expect("hugs filter");
+    assert!(
+        o.status.success(),
+        "hugs filter of the moved shard failed:\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let same = python_check(
+        "import sys, pyarrow.parquet as pq\n\
+         a, b = (pq.read_table(p).column('success').to_pylist() for p in sys.argv[1:])\n\
+         print(a == b, len(a))",
+        &[&shard, &replayed],
+    );
+    assert!(same.starts_with("True "), "verdicts of the moved shard: {same}");
+    std::fs::rename(&moved, &a).expect("move it back");
+
+    // The Python example reads the run and rebuilds a validated grasp's scene in MuJoCo's bindings.
+    let example = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../examples/python/explore_run.py");
+    let o = Command::new(hugs_e2e::python())
+        .arg(&example)
+        .arg(&a)
+        .arg("--hugs")
+        .arg(bin("hugs"))
+        .output()
+        .expect("python runs");
+    let said = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(o.status.success(), "{}:\n{said}\n{}", example.display(), String::from_utf8_lossy(&o.stderr));
+    assert!(
+        said.contains("validated") && said.contains("half_diagonal_cm") && said.contains("rebuilding: "),
+        "{said}"
+    );
+    for key in ["grasp", "squeeze"] {
+        let line =
+            said.lines().find(|l| l.starts_with(&format!("{key}: "))).unwrap_or_else(|| panic!("{said}"));
+        let contacts: u32 =
+            line[key.len() + 2..].split(' ').next().and_then(|n| n.parse().ok()).expect("count");
+        assert!(contacts >= 1, "a validated grasp touches the object at its {key}: {line}");
+        let within: f64 = line
+            .rsplit("within ")
+            .next()
+            .and_then(|t| t.split(' ').next())
+            .and_then(|v| v.parse().ok())
+            .expect("within");
+        assert!(within < 1e-5, "the scene holds the row's joints: {line}");
+    }
+
     let Some(chromium) = chromium() else { return };
     let (port, log) = serve(site, BTreeMap::from([("check.html".to_string(), CHECK.to_string())]));
     let profile = tmp.path().join("chromium-profile");

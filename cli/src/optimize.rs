@@ -176,6 +176,7 @@ pub fn run(args: OptimizeArgs) -> anyhow::Result<()> {
         } {
             meta.joint_names.insert(side.into(), h.model().joints().iter().map(|j| j.name.clone()).collect());
             meta.hands.insert(side.into(), h.reference(&args.hand));
+            meta.locked_joints.insert(side.into(), h.locked_joint_names());
         }
         write_grasps(out, &rows, &meta).with_context(|| format!("writing {}", out.display()))?;
         eprintln!(

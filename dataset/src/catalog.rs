@@ -70,6 +70,41 @@ fn relative_to(dir: &Path, mesh: &str) -> String {
     abs.strip_prefix(dir).map(|rel| rel.display().to_string()).unwrap_or_else(|_| mesh.to_string())
 }
 
+/// How a file at `file` names `mesh`: relative to the file's folder when the mesh lies in that
+/// folder or in the one above it (a grasp shard in `grasps/` or `staging/` names
+/// `../objects/<id>.obj`), so that the run directory can move; else as it is.
+pub(crate) fn portable_mesh_path(file: &Path, mesh: &str) -> String {
+    let dir = folder(file);
+    let dir = std::fs::canonicalize(&dir).unwrap_or(dir);
+    let Ok(abs) = std::fs::canonicalize(mesh) else { return mesh.to_string() };
+    if let Ok(rel) = abs.strip_prefix(&dir) {
+        return rel.display().to_string();
+    }
+    match dir.parent().and_then(|up| abs.strip_prefix(up).ok()) {
+        Some(rel) => Path::new("..").join(rel).display().to_string(),
+        None => mesh.to_string(),
+    }
+}
+
+/// The absolute path of a mesh that a file at `file` names as `mesh` (relative names are
+/// relative to the file's folder; `..` is resolved).
+pub(crate) fn resolve_mesh_path(file: &Path, mesh: &str) -> String {
+    if Path::new(mesh).is_absolute() {
+        return mesh.to_string();
+    }
+    let mut out = folder(file);
+    for c in Path::new(mesh).components() {
+        match c {
+            std::path::Component::ParentDir => {
+                out.pop();
+            }
+            std::path::Component::CurDir => {}
+            other => out.push(other),
+        }
+    }
+    out.display().to_string()
+}
+
 /// Reads a catalog written by [`write_catalog`]: a readable Parquet file marked as a scene
 /// table (or unmarked), of this schema version.
 pub fn read_catalog(path: &Path) -> Result<Vec<SceneRow>, FileError> {

@@ -30,6 +30,10 @@ pub struct GraspFileMeta {
     pub joint_names: BTreeMap<String, Vec<String>>,
     /// Hand per side: a shipped hand name (`shadow-right`) or a hand config path.
     pub hands: BTreeMap<String, String>,
+    /// Per side, the hand's locked joints (Shadow's WRJ2 and WRJ1): the optimizer leaves them at
+    /// their open value and the lift test removes them from the hand (or pins them there), so
+    /// their qpos columns hold that value.
+    pub locked_joints: BTreeMap<String, Vec<String>>,
     /// The scenes the rows refer to.
     pub scenes: Vec<SceneRow>,
 }
@@ -50,7 +54,16 @@ fn write_grasps_then(
         schema.metadata.insert(format!("joint_names_{side}"), json(names));
     }
     schema.metadata.insert("hugs.hands".to_string(), json(&meta.hands));
-    schema.metadata.insert("hugs.scenes".to_string(), json(&meta.scenes));
+    schema.metadata.insert("hugs.locked_joints".to_string(), json(&meta.locked_joints));
+    let scenes: Vec<SceneRow> = meta
+        .scenes
+        .iter()
+        .map(|sc| SceneRow {
+            mesh_path: crate::catalog::portable_mesh_path(path, &sc.mesh_path),
+            ..sc.clone()
+        })
+        .collect();
+    schema.metadata.insert("hugs.scenes".to_string(), json(&scenes));
     let schema = Arc::new(schema);
     let batches = rows.chunks(ROW_GROUP).map(|chunk| {
         GraspRow::to_batch(chunk)
@@ -366,9 +379,14 @@ fn check_columns<R: ChunkReader + 'static>(
     Ok(())
 }
 
-/// Reads a grasp file: every row and the metadata.
+/// Reads a grasp file: every row and the metadata (its scenes' mesh paths absolute: the file
+/// names them relative to its folder where they lie in the run directory).
 pub fn read_grasps(path: &Path) -> Result<(Vec<GraspRow>, GraspFileMeta), FileError> {
-    read_from(open_grasp_file(path)?, path)
+    let (rows, mut meta) = read_from(open_grasp_file(path)?, path)?;
+    for sc in &mut meta.scenes {
+        sc.mesh_path = crate::catalog::resolve_mesh_path(path, &sc.mesh_path);
+    }
+    Ok((rows, meta))
 }
 
 fn read_from<R: ChunkReader + 'static>(
@@ -389,6 +407,10 @@ fn read_from<R: ChunkReader + 'static>(
     }
     if let Some(v) = md.get("hugs.hands") {
         meta.hands = serde_json::from_str(v).map_err(|e| schema_err(format!("metadata hugs.hands: {e}")))?;
+    }
+    if let Some(v) = md.get("hugs.locked_joints") {
+        meta.locked_joints =
+            serde_json::from_str(v).map_err(|e| schema_err(format!("metadata hugs.locked_joints: {e}")))?;
     }
     if let Some(v) = md.get("hugs.scenes") {
         meta.scenes =

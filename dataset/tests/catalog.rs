@@ -1,6 +1,6 @@
 //! Scene catalogs in Parquet: a built catalog round-trips with the pinned schema, a truncated
 //! file is an error that names it, and a file of another schema version or another table is
-//! refused by name.
+//! refused by name; catalogs and grasp files name the meshes of their run directory relatively, so the run can move.
 
 use hugs_dataset::{read_catalog, write_catalog};
 use hugs_scene::{CatalogOptions, ObjectSource, build_catalog};
@@ -93,4 +93,52 @@ fn a_catalog_names_its_meshes_relative_to_its_folder_and_moves_with_it() {
         read_catalog(&moved.join("other.parquet")).expect("read")[0].mesh_path,
         "/nonexistent/box.obj"
     );
+}
+
+#[test]
+fn a_grasp_file_names_the_run_directory_s_meshes_relative_to_its_folder_and_moves_with_it() {
+    use hugs_dataset::{GraspFileMeta, read_grasps, write_grasps};
+    use hugs_schemas::{ContactMode, GraspRow, PriorMethod};
+    let root = tempfile::tempdir().expect("tempdir");
+    let run = root.path().join("run");
+    let cat =
+        build_catalog(&ObjectSource::Builtin(1), &CatalogOptions::new(run.join("objects"))).expect("catalog");
+    let outside =
+        hugs_schemas::SceneRow { mesh_path: "/nonexistent/box.obj".into(), ..cat.scenes[1].clone() };
+    let meta = GraspFileMeta { scenes: vec![cat.scenes[0].clone(), outside], ..Default::default() };
+    let row = GraspRow::new(
+        "r",
+        "j",
+        "w",
+        &cat.scenes[0].scene_id,
+        0,
+        1,
+        "shadow",
+        ContactMode::SingleTwo,
+        PriorMethod::HeurMulti,
+    );
+    std::fs::create_dir_all(run.join("grasps")).expect("grasps/");
+    let path = run.join("grasps/part-j.parquet");
+    write_grasps(&path, std::slice::from_ref(&row), &meta).expect("write");
+    // On disk: the run's mesh relative to grasps/, the other as it was.
+    let file = std::fs::File::open(&path).expect("open");
+    let builder =
+        parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file).expect("parquet");
+    let stored: Vec<hugs_schemas::SceneRow> =
+        serde_json::from_str(&builder.schema().metadata()["hugs.scenes"]).expect("scenes json");
+    let name = std::path::Path::new(&cat.scenes[0].mesh_path)
+        .file_name()
+        .expect("name")
+        .to_string_lossy()
+        .into_owned();
+    assert_eq!(stored[0].mesh_path, format!("../objects/{name}"));
+    assert_eq!(stored[1].mesh_path, "/nonexistent/box.obj");
+    // The run moves: the mesh is found where it is now.
+    let moved = root.path().join("elsewhere");
+    std::fs::rename(&run, &moved).expect("move");
+    let (rows, read) = read_grasps(&moved.join("grasps/part-j.parquet")).expect("read");
+    assert_eq!(rows.len(), 1);
+    assert_eq!(read.scenes[0].mesh_path, moved.join("objects").join(&name).display().to_string());
+    assert!(std::path::Path::new(&read.scenes[0].mesh_path).is_file());
+    assert_eq!(read.scenes[1].mesh_path, "/nonexistent/box.obj");
 }

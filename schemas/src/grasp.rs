@@ -86,9 +86,12 @@ pub enum GraspSchemaError {
     },
 }
 
-/// The three poses of one hand in one grasp. Wrist poses are `[x, y, z, qw, qx, qy, qz]` of the hand's
-/// base body in the world (table) frame; joint vectors are MuJoCo qpos of the hand's own description
-/// file, free joint excluded, in that file's joint order (names in the Parquet metadata).
+/// The three poses of one hand in one grasp. Wrist poses are `[x, y, z, qw, qx, qy, qz]` in the table
+/// frame of the hand description file's own world frame: the whole file placed at that pose, its
+/// root body inside it at the offset the file gives it (not the root body's pose). Joint vectors are
+/// MuJoCo qpos of the hand's own description file, free joint excluded, in that file's joint order
+/// (names in the Parquet metadata, `joint_names_<side>`; the locked joints, which the lift test
+/// removes, in `hugs.locked_joints`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct HandPose {
     /// Wrist pose before closing (about 1 cm further out).

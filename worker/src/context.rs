@@ -130,6 +130,7 @@ impl RunContext {
             let Some(h) = h else { continue };
             meta.joint_names.insert(side.into(), h.model().joints().iter().map(|j| j.name.clone()).collect());
             meta.hands.insert(side.into(), reference(h));
+            meta.locked_joints.insert(side.into(), h.locked_joint_names());
         }
         meta
     }

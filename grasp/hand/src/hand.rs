@@ -377,6 +377,11 @@ impl Hand {
         &self.locked
     }
 
+    /// The names of [`Hand::locked_joints`].
+    pub fn locked_joint_names(&self) -> Vec<String> {
+        self.locked.iter().map(|&j| self.model().joints()[j].name.clone()).collect()
+    }
+
     /// The palm link and its outward unit direction in the palm frame.
     pub fn palm(&self) -> (usize, Unit<Vector3<Real>>) {
         (self.palm_link, self.palm_outward)
