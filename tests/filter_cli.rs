@@ -72,6 +72,15 @@ print(con.execute(f"select count(*) filter (where success), count(*) from '{afte
     let counts = String::from_utf8_lossy(&py.stdout);
     assert!(!counts.starts_with("(0,"), "no grasp of 6 passed: {counts}");
 
+    // DexGraspBench's force-closure test of the same grasps; a protocol it does not know is refused.
+    let fc = dir.path().join("fc.parquet");
+    let res = hugs(&["filter", "--protocol", "fc", "--out"], &[&fc, Path::new("--in"), &grasps]);
+    let stderr = String::from_utf8_lossy(&res.stderr);
+    assert!(res.status.success() && stderr.contains("6 force-closure tests"), "{stderr}");
+    let res = hugs(&["filter", "--protocol", "shake", "--out"], &[&fc, Path::new("--in"), &grasps]);
+    let stderr = String::from_utf8_lossy(&res.stderr);
+    assert!(!res.status.success() && stderr.contains("unknown protocol `shake`"), "{stderr}");
+
     let export = dir.path().join("replay");
     let res = hugs(&["sim", "export", "--row", "0", "--in"], &[&validated]);
     assert!(!res.status.success(), "--out is required");

@@ -1,4 +1,5 @@
-//! `hugs filter`: the MuJoCo lift test of every row of a grasp file.
+//! `hugs filter`: the MuJoCo lift test (or DexGraspBench's force-closure test) of every row of a
+//! grasp file.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -7,7 +8,7 @@ use std::time::Instant;
 use anyhow::Context;
 use clap::Args;
 use hugs_dataset::write_grasps;
-use hugs_sim::{Filter, row_hands};
+use hugs_sim::{Filter, Protocol, row_hands};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 
@@ -21,11 +22,27 @@ pub struct FilterArgs {
     /// Output grasp file with the simulation columns filled.
     #[arg(long)]
     pub out: PathBuf,
+    /// The test: `lift` (the tabletop lift, the factory's) or `fc` (DexGraspBench's
+    /// force-closure test: no gravity and no table, six pushes of 1 N on a 0.1 kg object; its
+    /// settings are `[fc]` of --config) [default: the config's `protocol`, else lift].
+    #[arg(long, value_parser = parse_protocol)]
+    pub protocol: Option<Protocol>,
+}
+
+fn parse_protocol(s: &str) -> Result<Protocol, String> {
+    Protocol::from_name(s).ok_or_else(|| format!("unknown protocol `{s}`; expected lift or fc"))
 }
 
 /// Runs `hugs filter`.
 pub fn run(args: FilterArgs) -> anyhow::Result<()> {
-    let (config, loaded) = args.grasps.load()?;
+    let (mut config, loaded) = args.grasps.load()?;
+    if let Some(p) = args.protocol {
+        config.protocol = p;
+    }
+    let test = match config.protocol {
+        Protocol::Lift => "lift tests",
+        Protocol::ForceClosure => "force-closure tests",
+    };
     let t0 = Instant::now();
     // Every mesh is kept and one scene at a time is assembled: the rows are grouped by scene and
     // hand set.
@@ -41,9 +58,11 @@ pub fn run(args: FilterArgs) -> anyhow::Result<()> {
     }
     let bar = ProgressBar::new(loaded.rows.len() as u64);
     bar.set_style(
-        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} lift tests, {per_sec}, ETA {eta}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
+        ProgressStyle::with_template(&format!(
+            "{{prefix}} [{{bar:30}}] {{pos}}/{{len}} {test}, {{per_sec}}, ETA {{eta}}"
+        ))
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> "),
     );
     bar.set_prefix("filter");
     let mut out = loaded.rows.clone();
@@ -80,7 +99,7 @@ pub fn run(args: FilterArgs) -> anyhow::Result<()> {
     }
     let reasons: Vec<String> = reasons.iter().map(|(k, v)| format!("{k} {v}")).collect();
     eprintln!(
-        "{}: {} lift tests, {} succeeded ({:.1} %){}, {:.2} s",
+        "{}: {} {test}, {} succeeded ({:.1} %){}, {:.2} s",
         args.out.display(),
         out.len(),
         ok,

@@ -15,7 +15,8 @@
 //! position actuator per finger joint (gain and force range from the hand config's `[actuators]`, by default
 //! kp = 5, ±3 N·m as in DexGraspBench), the locked joints are removed
 //! and every hand body is gravity-compensated, so that the test measures the grasp and not the
-//! arm. The protocol is [`LiftScene::run`].
+//! arm. The protocol is [`LiftScene::run`]; `protocol = "force-closure"` runs DexGraspBench's
+//! force-closure test in the same scene instead, without gravity and table ([`FcTest`]).
 //!
 //! ```no_run
 //! # fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -118,11 +119,77 @@ pub enum SimError {
     },
 }
 
+/// Which test [`LiftScene::run`] runs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Protocol {
+    /// The tabletop lift (docs/design.md §7): close, squeeze, lift the base, hold.
+    #[default]
+    Lift,
+    /// DexGraspBench's force-closure test ([`FcTest`]): no gravity and no table; from a fresh
+    /// start for each of six directions (±x, ±y, ±z) the hand closes and squeezes, then a force
+    /// pushes the object; the object must stay near its start in the world.
+    ForceClosure,
+}
+
+impl Protocol {
+    /// Parses `lift` or `fc` / `force-closure`.
+    pub fn from_name(name: &str) -> Option<Protocol> {
+        match name {
+            "lift" => Some(Protocol::Lift),
+            "fc" | "force-closure" => Some(Protocol::ForceClosure),
+            _ => None,
+        }
+    }
+}
+
+/// The settings of the force-closure test (`protocol = "force-closure"`), DexGraspBench's values
+/// by default. Its thresholds are [`SimConfig::max_position_deviation`] and
+/// [`SimConfig::max_rotation_deviation_deg`] (5 cm, 15°, the same as DexGraspBench's), measured
+/// against the object's start pose in the world.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FcTest {
+    /// The object's mass in this test, kg (its pieces share it by volume).
+    pub object_mass: Real,
+    /// The force pushing the object along each direction, N.
+    pub force: Real,
+    /// Object friction: sliding, torsional, rolling.
+    pub friction: [Real; 3],
+    /// Pregrasp → grasp, s.
+    pub close_s: Real,
+    /// Grasp → squeeze, s.
+    pub squeeze_s: Real,
+    /// How long each direction's force pushes, s.
+    pub push_s: Real,
+    /// The object's pose is checked this often while it is pushed (the test ends at the first
+    /// check it fails), s.
+    pub check_s: Real,
+}
+
+impl Default for FcTest {
+    fn default() -> Self {
+        Self {
+            object_mass: 0.1,
+            force: 1.0,
+            friction: [0.6, 0.02, 0.0001],
+            close_s: 0.4,
+            squeeze_s: 0.4,
+            push_s: 2.0,
+            check_s: 0.2,
+        }
+    }
+}
+
 /// Lift-test settings. Every field has the default of docs/design.md §7; a TOML file may set any of
 /// them.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SimConfig {
+    /// The test: the tabletop lift (default) or DexGraspBench's force-closure test.
+    pub protocol: Protocol,
+    /// The force-closure test's settings.
+    pub fc: FcTest,
     /// Simulation timestep, s.
     pub timestep: Real,
     /// Noslip solver iterations.
@@ -209,6 +276,8 @@ impl SimConfig {
 impl Default for SimConfig {
     fn default() -> Self {
         Self {
+            protocol: Protocol::Lift,
+            fc: FcTest::default(),
             timestep: 0.004,
             noslip_iterations: 2,
             impratio: 10.0,

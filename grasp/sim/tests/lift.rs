@@ -6,8 +6,9 @@ mod common;
 use common::{Fixture, fixture, shadow};
 use hugs_hand::{Hand, HandSet, Hands, pose_from_xyzq};
 
+use hugs_mujoco::mujoco_rs::prelude::MjtObjBase;
 use hugs_schemas::{ContactMode, FailureReason, GraspRow, SceneRow};
-use hugs_sim::{Filter, LiftScene, PieceSource, SimConfig};
+use hugs_sim::{Filter, LiftScene, PieceSource, Protocol, SimConfig};
 use nalgebra::Vector3;
 
 /// The first optimizer attempt (seed 7) on the 90×60×30 mm box at 6 cm that meets the optimizer's
@@ -557,4 +558,51 @@ fn the_filter_service_gives_each_row_the_outcome_of_its_own_scene_and_hands() {
     assert!(matches!(e, hugs_sim::SimError::NoLeftHand { .. }), "{e}");
     let e = filter.test(&single.scene, &row).expect_err("no mesh file");
     assert!(e.to_string().contains("box_90x60x30mm"), "{e}");
+}
+
+#[test]
+fn the_force_closure_test_floats_the_object_and_pushes_it_six_ways() {
+    let (r, _) = shadow();
+    let f = fixture("box_90x60x30mm", 0, 0.06);
+    let fc = SimConfig { protocol: Protocol::ForceClosure, ..SimConfig::default() };
+    let scene = LiftScene::build(Hands::Single(&r), &f.scene, &f.pieces, &fc).expect("force-closure scene");
+    assert!(scene.model().name_to_id(MjtObjBase::mjOBJ_GEOM, "table").is_none(), "no table");
+    assert_eq!(scene.model().opt().gravity, [0.0; 3], "no gravity");
+    assert!((scene.object_mass() - 0.1).abs() < 1e-9, "the test's 0.1 kg: {}", scene.object_mass());
+    let lift = f.lift(Hands::Single(&r));
+    let mut data = scene.new_data();
+
+    // Grasps the optimizer made: each verdict is the same twice, a held one ran the six pushes of
+    // 2.8 s each, and most of those that lift also hold against the pushes.
+    let rows = f.optimize(Hands::Single(&r), ContactMode::SingleThree, 7, 8);
+    let (mut lifted, mut both) = (0, 0);
+    for (row, _) in &rows {
+        let o = scene.run(&mut data, row);
+        assert_eq!(o, scene.run(&mut data, row), "deterministic");
+        assert!(o.lift_height_m.is_none(), "nothing is lifted: {o:?}");
+        if o.success {
+            assert!((o.sim_time_s - 6.0 * 2.8).abs() < 1e-6, "{o:?}");
+            assert!(o.position_deviation_m.expect("deviation") < 0.05, "{o:?}");
+        }
+        let l = lift.run(&mut lift.new_data(), row);
+        lifted += usize::from(l.success);
+        both += usize::from(l.success && o.success);
+    }
+    assert!(
+        lifted > 0 && 2 * both >= lifted,
+        "{both} of the {lifted} grasps that lift hold under the pushes"
+    );
+
+    // An open hand holds nothing: 1 N on 0.1 kg carries the box off by the first check, 0.2 s into
+    // the first push (after the 0.4 s close and 0.4 s squeeze).
+    let mut opened = rows[0].0.clone();
+    let pose = opened.right.as_mut().expect("right hand");
+    for q in [&mut pose.pregrasp_qpos, &mut pose.grasp_qpos, &mut pose.squeeze_qpos] {
+        q.copy_from_slice(r.open_qpos());
+    }
+    let unchecked = SimConfig { grasp_check: false, ..fc };
+    let scene = LiftScene::build(Hands::Single(&r), &f.scene, &f.pieces, &unchecked).expect("scene");
+    let o = scene.run(&mut scene.new_data(), &opened);
+    assert_eq!((o.success, o.failure, o.steps), (false, Some(FailureReason::Slipped), 250), "{o:?}");
+    assert!(o.position_deviation_m.expect("deviation") >= 0.05, "{o:?}");
 }

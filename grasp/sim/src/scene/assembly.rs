@@ -1,5 +1,6 @@
 //! Scene assembly with MuJoCo's model-editing API: the table, the object's convex pieces, the hand(s)
-//! on position-controlled bases, the solver options.
+//! on position-controlled bases, the solver options (for the force-closure test: no gravity, no
+//! table, the test's object mass and friction).
 
 use std::path::{Path, PathBuf};
 
@@ -10,7 +11,7 @@ use hugs_mujoco::mujoco_rs::wrappers::mj_editing::{MjsBody, MjtLimited, Position
 use hugs_schemas::SceneRow;
 
 use crate::object::ConvexPieces;
-use crate::{Real, SimConfig, SimError};
+use crate::{Protocol, Real, SimConfig, SimError};
 
 use super::MeshFiles;
 
@@ -169,6 +170,9 @@ pub(super) fn set_options(spec: &mut MjSpec, config: &SimConfig) {
     opt.tolerance = config.solver_tolerance;
     opt.iterations = config.solver_iterations;
     opt.ccd_tolerance = config.ccd_tolerance;
+    if config.protocol == Protocol::ForceClosure {
+        opt.gravity = [0.0; 3];
+    }
 }
 
 /// Assembles the scene spec. Returns it with the name prefix of each hand. A single hand's spec
@@ -217,18 +221,14 @@ pub(super) fn build_spec(
     // Every contact parameter of the table and the object is set: in a single-hand scene they
     // live in the hand's spec and would otherwise take its default geom class (LEAP's sets
     // solref 0.0001 and solimp 0.999, under which its pinches squirt the object out).
+    // The force-closure test floats the object: no table, its own mass and friction.
+    let fc = config.protocol == Protocol::ForceClosure;
+    let (friction, mass) =
+        if fc { (config.fc.friction, config.fc.object_mass) } else { (config.friction, scene.mass) };
     let world = spec.world_body_mut();
-    world
-        .add_geom()
-        .with_name("table")
-        .with_type(MjtGeomBase::mjGEOM_PLANE)
-        .with_size([1.0, 1.0, 0.05])
-        .with_friction(config.friction)
-        .with_condim(config.condim)
-        .with_solref(config.solref)
-        .with_solimp(config.solimp)
-        .with_priority(1)
-        .with_rgba([0.55, 0.5, 0.45, 1.0]);
+    if !fc {
+        add_table(world, config);
+    }
     let total_volume: Real = pieces.volumes.iter().sum();
     let object = world.add_body().with_name("object").with_pos(scene.position).with_quat(scene.quaternion);
     object.add_free_joint().with_name("object_free");
@@ -238,12 +238,12 @@ pub(super) fn build_spec(
             .with_name(&format!("object_piece{k}"))
             .with_type(MjtGeomBase::mjGEOM_MESH)
             .with_meshname(&format!("object_piece{k}"))
-            .with_friction(config.friction)
+            .with_friction(friction)
             .with_condim(config.condim)
             .with_solref(config.solref)
             .with_solimp(config.solimp)
             .with_priority(1)
-            .with_mass(scene.mass * volume / total_volume)
+            .with_mass(mass * volume / total_volume)
             .with_rgba([0.85, 0.45, 0.2, 1.0]);
     }
     for (k, piece) in pieces.pieces.iter().enumerate() {
@@ -256,6 +256,21 @@ pub(super) fn build_spec(
         mesh.set_userface(&faces);
     }
     Ok((spec, prefixes))
+}
+
+/// The table: a plane at z = 0 with the object's contact parameters.
+fn add_table(world: &mut MjsBody, config: &SimConfig) {
+    world
+        .add_geom()
+        .with_name("table")
+        .with_type(MjtGeomBase::mjGEOM_PLANE)
+        .with_size([1.0, 1.0, 0.05])
+        .with_friction(config.friction)
+        .with_condim(config.condim)
+        .with_solref(config.solref)
+        .with_solimp(config.solimp)
+        .with_priority(1)
+        .with_rgba([0.55, 0.5, 0.45, 1.0]);
 }
 
 /// Sets `gravcomp = 1` on every body below `body`.

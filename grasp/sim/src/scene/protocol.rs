@@ -1,12 +1,13 @@
 //! The lift-test protocol: initial checks, pregrasp → grasp → squeeze → lift → hold, with
-//! per-step divergence and self-collision checks, and the verdict.
+//! per-step divergence and self-collision checks, and the verdict; and DexGraspBench's
+//! force-closure test after the same initial checks.
 
 use hugs_hand::Side;
 use hugs_mujoco::mujoco_rs::prelude::*;
 use hugs_schemas::{ContactMode, FailureReason, GraspRow, HandPose};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 
-use crate::{Real, SimError};
+use crate::{Protocol, Real, SimError};
 
 use super::assembly::side_name;
 use super::{ContactSummary, LiftScene, Owner, Phase, SimData, SimOutcome, TOUCH_DISTANCE, Touch};
@@ -168,6 +169,9 @@ impl LiftScene {
     ///    configuration by less than `max_position_deviation` (else `slipped`) and
     ///    `max_rotation_deviation_deg` (else `rotated`).
     ///
+    /// With `protocol = "force-closure"` steps 3 and 4 are the force-closure test's
+    /// instead (six pushes from a fresh start; see [`crate::FcTest`]).
+    ///
     /// `data` comes from this scene's [`LiftScene::new_data`] (with `solver_own_warm_start`,
     /// another scene's data panics).
     pub fn run(&self, data: &mut SimData, row: &GraspRow) -> SimOutcome {
@@ -250,6 +254,9 @@ impl LiftScene {
             outcome.failure = Some(FailureReason::NoContact);
             return outcome;
         }
+        if c.protocol == Protocol::ForceClosure {
+            return self.push_test(data, (&pre_w, &pre_q), [&t_pre, &t_grasp, &t_squeeze], outcome, observe);
+        }
         let z0 = data.xpos()[self.object_body][2];
 
         let phases: [Phase<'_>; 4] = [
@@ -312,6 +319,98 @@ impl LiftScene {
             None
         };
         outcome.success = outcome.failure.is_none();
+        outcome
+    }
+
+    /// The force-closure test (`protocol = "force-closure"`, [`crate::FcTest`]), after the same
+    /// initial checks as the lift: for each of the six directions ±x, ±y, ±z in turn, from the
+    /// pregrasp state (`pre`: wrists and joints) the targets move to the grasp (`close_s`) and
+    /// the squeeze (`squeeze_s`) as in the lift, then a force of `force` newtons along the
+    /// direction pushes the object for `push_s` with the targets held; every `check_s` (and at
+    /// the end) the object must be within `max_position_deviation` and
+    /// `max_rotation_deviation_deg` of its start pose in the world (else `slipped` or `rotated`,
+    /// and the test ends). The divergence and self-collision checks of every step are the lift's.
+    /// The root is held by the base's position servos, not a weld: under 1 N they yield well under
+    /// a millimetre. `observe` is called with 0 (close), 1 (squeeze) and 2 (push) of each
+    /// direction.
+    fn push_test(
+        &self,
+        data: &mut SimData,
+        pre: (&[[Real; 7]], &[&[Real]]),
+        targets: [&[Vec<Real>]; 3],
+        mut outcome: SimOutcome,
+        observe: &mut dyn FnMut(usize, &SimData),
+    ) -> SimOutcome {
+        const DIRECTIONS: [[Real; 3]; 6] = [
+            [-1.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [0.0, -1.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [0.0, 0.0, -1.0],
+            [0.0, 0.0, 1.0],
+        ];
+        let c = &self.config;
+        let fc = &c.fc;
+        let start = self.pose_of(data, self.object_body);
+        let steps_of = |s: Real| (s / c.timestep).round().max(1.0) as u32;
+        let check_every = steps_of(fc.check_s);
+        let (mut steps, mut time, mut worst) = (0u32, 0.0, (0.0, 0.0));
+        for direction in DIRECTIONS {
+            self.set_state(data, pre.0, pre.1, None);
+            let mut newton_qacc = Vec::new();
+            let phases: [Phase<'_>; 3] = [
+                (targets[0], targets[1], fc.close_s),
+                (targets[1], targets[2], fc.squeeze_s),
+                (targets[2], targets[2], fc.push_s),
+            ];
+            for (phase, (a, b, duration)) in phases.into_iter().enumerate() {
+                if phase == 2 {
+                    let push = &mut data.xfrc_applied_mut()[self.object_body];
+                    for (f, d) in push.iter_mut().zip(direction) {
+                        *f = fc.force * d;
+                    }
+                }
+                let n = steps_of(duration);
+                for i in 1..=n {
+                    self.set_ctrl(data, a, b, Real::from(i) / Real::from(n));
+                    self.step(data, &mut newton_qacc);
+                    steps += 1;
+                    let failure = self.check_step(data, &self.contacts(data)).or_else(|| {
+                        if phase < 2 || (i % check_every != 0 && i != n) {
+                            return None;
+                        }
+                        let now = self.pose_of(data, self.object_body);
+                        let dp = (now.translation.vector - start.translation.vector).norm();
+                        let dr = start.rotation.angle_to(&now.rotation).to_degrees();
+                        worst = (Real::max(worst.0, dp), Real::max(worst.1, dr));
+                        if dp >= c.max_position_deviation {
+                            Some(FailureReason::Slipped)
+                        } else if dr >= c.max_rotation_deviation_deg {
+                            Some(FailureReason::Rotated)
+                        } else {
+                            None
+                        }
+                    });
+                    if failure.is_some() {
+                        observe(phase, data);
+                        outcome.failure = failure;
+                        outcome.position_deviation_m = Some(worst.0);
+                        outcome.rotation_deviation_deg = Some(worst.1);
+                        outcome.sim_time_s = time + data.time();
+                        outcome.steps = steps;
+                        return outcome;
+                    }
+                }
+                observe(phase, data);
+            }
+            time += data.time();
+        }
+        outcome.failure = None;
+        outcome.success = true;
+        outcome.position_deviation_m = Some(worst.0);
+        outcome.rotation_deviation_deg = Some(worst.1);
+        outcome.sim_time_s = time;
+        outcome.steps = steps;
         outcome
     }
 
