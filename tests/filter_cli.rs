@@ -81,6 +81,67 @@ print(con.execute(f"select count(*) filter (where success), count(*) from '{afte
     let stderr = String::from_utf8_lossy(&res.stderr);
     assert!(!res.status.success() && stderr.contains("unknown protocol `shake`"), "{stderr}");
 
+    // DexGraspBench's records of the validated grasps: NumPy reads them, the objects are folders of
+    // their convex pieces, and the root pose and joints put MuJoCo's hand where ours is.
+    let dgb = dir.path().join("dgb");
+    let res = hugs(
+        &["export", "dexgraspbench", "--validated-only", "--out"],
+        &[&dgb, Path::new("--in"), &validated],
+    );
+    let said = String::from_utf8_lossy(&res.stdout);
+    assert!(
+        res.status.success() && said.contains("exported to"),
+        "{said}{}",
+        String::from_utf8_lossy(&res.stderr)
+    );
+    let first = std::fs::read_dir(dgb.join("grasps/box_90x60x30mm/pose000_scale060"))
+        .expect("records")
+        .map(|e| e.expect("entry").path())
+        .min()
+        .expect("a record");
+    let scene = dir.path().join("dgb-scene");
+    let check = r#"
+import sys, json, os, numpy as np, pyarrow.parquet as pq
+record, validated, hugs, scene = sys.argv[1:5]
+d = np.load(record, allow_pickle=True).item()
+for k in ["pregrasp_qpos", "grasp_qpos", "squeeze_qpos"]:
+    assert d[k].dtype == np.float64 and d[k].shape == (29,), (k, d[k].shape)
+assert d["obj_pose"].shape == (7,) and len(d["joint_names"]) == 22 and d["hugs_success"] is True
+assert os.path.isfile(os.path.join(d["obj_path"], "urdf/meshes/convex_piece_0.obj"))
+info = json.load(open(os.path.join(d["obj_path"], "info/simplified.json")))
+assert info["mass"] > 0 and info["scale"] == 1.0
+rows = pq.read_table(validated).column("attempt_index").to_pylist()
+row = rows.index(d["hugs_attempt_index"])
+import subprocess, mujoco
+subprocess.run([hugs, "sim", "export", "--in", validated, "--row", str(row), "--out", scene], check=True, capture_output=True)
+m = mujoco.MjModel.from_xml_path(os.path.join(scene, "scene.xml")); data = mujoco.MjData(m)
+mujoco.mj_resetDataKeyframe(m, data, mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, "grasp")); mujoco.mj_forward(m, data)
+wrist = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "rh_wrist")
+dp = np.linalg.norm(data.xpos[wrist] - d["grasp_qpos"][:3])
+dq = 1 - abs(np.dot(data.xquat[wrist], d["grasp_qpos"][3:7]))
+dj = max(abs(data.qpos[m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)]] - v)
+         for n, v in zip(d["joint_names"], d["grasp_qpos"][7:]))
+print(f"{dp:.2e} {dq:.2e} {dj:.2e}")
+"#;
+    let py = Command::new(python())
+        .arg("-c")
+        .arg(check)
+        .arg(&first)
+        .arg(&validated)
+        .arg(bin("hugs"))
+        .arg(&scene)
+        .output()
+        .expect("python");
+    assert!(py.status.success(), "{}", String::from_utf8_lossy(&py.stderr));
+    let diffs: Vec<f64> = String::from_utf8_lossy(&py.stdout)
+        .split_whitespace()
+        .map(|v| v.parse().expect("a number"))
+        .collect();
+    assert!(
+        diffs[0] < 1e-5 && diffs[1] < 1e-9 && diffs[2] < 1e-5,
+        "root and joints against MuJoCo's: {diffs:?}"
+    );
+
     let export = dir.path().join("replay");
     let res = hugs(&["sim", "export", "--row", "0", "--in"], &[&validated]);
     assert!(!res.status.success(), "--out is required");

@@ -7,6 +7,7 @@ use clap::{Parser, Subcommand};
 
 mod args;
 mod coordinator;
+mod export;
 mod filter;
 mod grasp_file;
 mod hand;
@@ -64,6 +65,9 @@ enum Command {
     /// Simulation utilities.
     #[command(subcommand)]
     Sim(SimCommand),
+    /// Grasps in other projects' formats: DexGraspBench's per-grasp records.
+    #[command(subcommand)]
+    Export(export::ExportCommand),
     /// A run's credentials for a cluster: its CA, certificates and Zenoh configuration files.
     #[command(subcommand)]
     Secrets(secrets::SecretsCommand),
@@ -114,6 +118,7 @@ fn main() -> ExitCode {
         Command::Sim(SimCommand::Export(args)) => sim::export(args),
         Command::Sim(SimCommand::Touches(args)) => sim::touches(args),
         Command::Secrets(cmd) => secrets::run(cmd),
+        Command::Export(cmd) => export::run(cmd),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -23,6 +23,7 @@ use std::path::{Path, PathBuf};
 
 mod catalog;
 mod grasps;
+mod npy;
 mod stats;
 pub mod store;
 
@@ -31,6 +32,7 @@ pub use grasps::{
     Attempt, GraspFileMeta, ShardAttempts, ShardSummary, inspect_grasps, read_attempts, read_grasps,
     write_grasps, write_shard,
 };
+pub use npy::{NpyValue, write_npy_dict};
 pub use stats::{aggregate, first_component_ratio, job_stats, write_stats};
 pub use store::{Location, Store, StoreError};
 
