@@ -757,7 +757,8 @@ impl Ledger {
     }
 
     /// Opens the ledger of an existing run at `path` to read it (`hugs report`), whatever its run
-    /// id and configuration: refuses a file that is not a run's ledger. Changes no job.
+    /// id and configuration: refuses a file that is not a run's ledger. Changes no job (a ledger
+    /// written before commit times were recorded gains their empty column).
     pub fn open_existing(path: &Path) -> Result<Ledger> {
         let err = sqlite_err(path.to_owned());
         if !path.is_file() {

@@ -6,7 +6,7 @@
 //! committed shards). The run need not be finished: a report of a running or crashed run shows
 //! what is committed.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
 use std::path::{Component, Path, PathBuf};
 
@@ -104,9 +104,8 @@ impl RunFigures {
             catalog.iter().map(|s| (s.scene_id.as_str(), s.half_diagonal)).collect();
 
         let summary = aggregate(&run_id, committed.iter().flat_map(|j| &j.record.stats));
-        let mut scenes: BTreeMap<i64, BTreeMap<&str, ()>> = BTreeMap::new();
         let mut outcomes: BTreeMap<(ContactMode, i64), [u64; OUTCOMES.len()]> = BTreeMap::new();
-        let mut scene_ids: Vec<String> = Vec::new();
+        let mut scene_ids: BTreeSet<String> = BTreeSet::new();
         for job in &committed {
             let shard = inside(dir, &job.record.shard_path)
                 .with_context(|| format!("job {}: the ledger's shard path", job.job_id))?;
@@ -117,16 +116,15 @@ impl RunFigures {
                 let bin = bin_um(scale.get(r.scene_id.as_str()).copied().unwrap_or(0.0));
                 outcomes.entry((r.mode, bin)).or_insert([0; OUTCOMES.len()])
                     [outcome_index(r.success, r.failure_reason)] += 1;
-                scene_ids.push(r.scene_id.clone());
+                if !scene_ids.contains(&r.scene_id) {
+                    scene_ids.insert(r.scene_id.clone());
+                }
             }
         }
-        scene_ids.sort_unstable();
-        scene_ids.dedup();
+        let mut scenes: BTreeMap<i64, u64> = BTreeMap::new();
         for id in &scene_ids {
-            let bin = bin_um(scale.get(id.as_str()).copied().unwrap_or(0.0));
-            scenes.entry(bin).or_default().insert(id, ());
+            *scenes.entry(bin_um(scale.get(id.as_str()).copied().unwrap_or(0.0))).or_default() += 1;
         }
-        let scenes = scenes.into_iter().map(|(b, s)| (b, s.len() as u64)).collect();
 
         let mut times: Vec<(u64, u64, u64)> = committed
             .iter()
@@ -489,9 +487,39 @@ fn markdown(runs: &[RunFigures], figures: &[(String, String)], tables: &[Table])
         let _ = writeln!(m, "| {} |", heads.join(" | "));
         let _ = writeln!(m, "|{}", "---|".repeat(heads.len()));
         for (_, cells) in &t.rows {
+            let cells: Vec<String> = cells.iter().map(|c| c.replace('|', "\\|")).collect();
             let _ = writeln!(m, "| {} |", cells.join(" | "));
         }
         m.push('\n');
     }
     m
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_outcomes_name_every_failure_reason_in_order() {
+        for (i, r) in FailureReason::ALL.iter().enumerate() {
+            assert_eq!(OUTCOMES[1 + i], r.name());
+            assert_eq!(outcome_index(Some(false), Some(*r)), 1 + i);
+        }
+        assert_eq!(OUTCOMES.len(), FailureReason::ALL.len() + 3);
+        assert_eq!(OUTCOMES[outcome_index(Some(true), None)], "validated");
+        assert_eq!(OUTCOMES[outcome_index(Some(false), None)], "failed");
+        assert_eq!(OUTCOMES[outcome_index(None, None)], "not-simulated");
+    }
+
+    #[test]
+    fn shard_paths_stay_inside_the_run_directory() {
+        let dir = Path::new("/runs/a");
+        assert_eq!(
+            inside(dir, "grasps/part-job-000001.parquet").expect("inside"),
+            dir.join("grasps/part-job-000001.parquet")
+        );
+        for bad in ["/etc/passwd", "../b/grasps/x.parquet", "grasps/../../x", "./x"] {
+            assert!(inside(dir, bad).is_err(), "{bad}");
+        }
+    }
 }
