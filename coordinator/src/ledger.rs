@@ -314,16 +314,8 @@ impl Ledger {
             return Ok(None);
         }
         let err = sqlite_err(path.to_owned());
-        let conn = Connection::open_with_flags(path, OpenFlags::SQLITE_OPEN_READ_WRITE).map_err(&err)?;
-        conn.busy_timeout(std::time::Duration::from_secs(10)).map_err(&err)?;
-        let has_meta: bool = conn
-            .query_row(
-                "SELECT COUNT(*) > 0 FROM sqlite_master WHERE type = 'table' AND name = 'meta'",
-                [],
-                |r| r.get(0),
-            )
-            .map_err(&err)?;
-        if !has_meta {
+        let conn = open_file(path).map_err(&err)?;
+        if !has_tables(&conn, &["meta"]).map_err(&err)? {
             return Ok(None);
         }
         let run: Option<String> = conn
@@ -764,16 +756,8 @@ impl Ledger {
         if !path.is_file() {
             return Err(LedgerError::NotARun { path: path.to_owned(), why: "no such file" });
         }
-        let conn = Connection::open_with_flags(path, OpenFlags::SQLITE_OPEN_READ_WRITE).map_err(&err)?;
-        conn.busy_timeout(std::time::Duration::from_secs(10)).map_err(&err)?;
-        let is_run: bool = conn
-            .query_row(
-                "SELECT COUNT(*) = 2 FROM sqlite_master WHERE type = 'table' AND name IN ('meta', 'jobs')",
-                [],
-                |r| r.get(0),
-            )
-            .map_err(&err)?;
-        if !is_run {
+        let conn = open_file(path).map_err(&err)?;
+        if !has_tables(&conn, &["meta", "jobs"]).map_err(&err)? {
             return Err(LedgerError::NotARun {
                 path: path.to_owned(),
                 why: "no `meta` and `jobs` tables in it",
@@ -782,6 +766,24 @@ impl Ledger {
         add_commit_times(&conn).map_err(&err)?;
         Ok(Ledger { conn, path: path.to_owned(), max_leases: DEFAULT_MAX_LEASES })
     }
+}
+
+/// Opens the existing ledger file at `path` (creating nothing), waiting up to 10 s for a lock.
+fn open_file(path: &Path) -> rusqlite::Result<Connection> {
+    let conn = Connection::open_with_flags(path, OpenFlags::SQLITE_OPEN_READ_WRITE)?;
+    conn.busy_timeout(std::time::Duration::from_secs(10))?;
+    Ok(conn)
+}
+
+/// Whether the database has every table of `names`.
+fn has_tables(conn: &Connection, names: &[&str]) -> rusqlite::Result<bool> {
+    let mut q = conn.prepare("SELECT COUNT(*) > 0 FROM sqlite_master WHERE type = 'table' AND name = ?1")?;
+    for name in names {
+        if !q.query_row([name], |r| r.get::<_, bool>(0))? {
+            return Ok(false);
+        }
+    }
+    Ok(true)
 }
 
 /// Adds the `committed_ms` column to a ledger written before commit times were recorded.

@@ -33,7 +33,7 @@ pub use grasps::{
     write_grasps, write_shard,
 };
 pub use npy::{NpyValue, write_npy_dict};
-pub use stats::{aggregate, first_component_ratio, job_stats, write_stats};
+pub use stats::{aggregate, bin_um, first_component_ratio, job_stats, write_stats};
 pub use store::{Location, Store, StoreError};
 
 /// What can go wrong with a file of a run directory; every variant names the file.

@@ -36,6 +36,12 @@ pub fn first_component_ratio(vectors: &[Vec<Real>]) -> Option<Real> {
     Some((top / trace).clamp(0.0, 1.0))
 }
 
+/// The key of a scale bin: its half-diagonal in whole micrometres (statistics rows are grouped by
+/// it, so that bins compare exactly).
+pub fn bin_um(half_diagonal_m: Real) -> i64 {
+    (half_diagonal_m * 1e6).round() as i64
+}
+
 /// Statistics of one job's rows, one per (hand, mode, scale bin); `scale_of` maps a scene id to
 /// its half-diagonal (rows of scenes it does not know are counted in bin 0), `converged` says
 /// whether a row met the optimizer's convergence thresholds. The diversity measure takes each
@@ -55,7 +61,7 @@ pub fn job_stats(
     let mut cells: BTreeMap<(String, ContactMode, i64), Vec<&Attempt>> = BTreeMap::new();
     for r in rows {
         let bin = scale_of(&r.scene_id).unwrap_or(0.0);
-        cells.entry((r.hand.clone(), r.mode, (bin * 1e6).round() as i64)).or_default().push(r);
+        cells.entry((r.hand.clone(), r.mode, bin_um(bin))).or_default().push(r);
     }
     cells
         .into_iter()
@@ -97,7 +103,7 @@ pub fn aggregate<'a>(run_id: &str, rows: impl IntoIterator<Item = &'a StatsRow>)
     let mut cells: BTreeMap<(String, ContactMode, i64), StatsRow> = BTreeMap::new();
     let mut div_sum: BTreeMap<(String, ContactMode, i64), Real> = BTreeMap::new();
     for r in rows {
-        let k = (r.hand.clone(), r.mode, (r.scale_bin_m * 1e6).round() as i64);
+        let k = (r.hand.clone(), r.mode, bin_um(r.scale_bin_m));
         let c = cells.entry(k.clone()).or_insert_with(|| StatsRow {
             run_id: run_id.to_string(),
             job_id: None,

@@ -13,7 +13,7 @@ use std::path::{Component, Path, PathBuf};
 use anyhow::{Context as _, bail, ensure};
 use clap::Args;
 use hugs_coordinator::ledger::Ledger;
-use hugs_dataset::{RunDir, aggregate, read_catalog, read_grasps};
+use hugs_dataset::{RunDir, aggregate, bin_um, read_catalog, read_grasps};
 use hugs_schemas::{ContactMode, FailureReason, Real, StatsRow};
 
 use super::plots;
@@ -77,11 +77,6 @@ fn outcome_index(success: Option<bool>, reason: Option<FailureReason>) -> usize 
         (Some(false), None) => OUTCOMES.len() - 2,
         (None, _) => OUTCOMES.len() - 1,
     }
-}
-
-/// The scale bin of a half-diagonal, in µm (the key the statistics use).
-pub fn bin_um(half_diagonal_m: Real) -> i64 {
-    (half_diagonal_m * 1e6).round() as i64
 }
 
 impl RunFigures {

@@ -1,6 +1,7 @@
 //! The report's plots, drawn with plotters as SVG (the browser renders the text: no font files).
 
 use plotters::coord::Shift;
+use plotters::coord::types::RangedCoordf64;
 use plotters::element::DashedPathElement;
 use plotters::prelude::*;
 
@@ -126,6 +127,31 @@ fn x_range(bins: &[i64]) -> std::ops::Range<Real> {
     0.0..bins.last().map_or(1.0, |b| bin_cm(*b) * 1.06)
 }
 
+/// A chart of two real axes on the SVG canvas.
+type Chart<'a, 'b> = ChartContext<'a, SVGBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// The chart's series labels in a framed box at `position`.
+fn legend<'a, 'b: 'a>(chart: &mut Chart<'a, 'b>, position: SeriesLabelPosition) -> anyhow::Result<()> {
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK.mix(0.3))
+        .position(position)
+        .draw()?;
+    Ok(())
+}
+
+/// The label of a categorical axis at `x`: `labels[i]` where `x` is the integer `i`, else none
+/// (the axis is real, its categories at 0, 1, …).
+fn category(labels: &[String], x: Real) -> String {
+    let i = x.round();
+    if (x - i).abs() < 0.01 && i >= 0.0 {
+        labels.get(i as usize).cloned().unwrap_or_default()
+    } else {
+        String::new()
+    }
+}
+
 /// A line of a panel.
 struct Line {
     label: String,
@@ -171,12 +197,7 @@ fn line_panels(
             chart.draw_series(line.points.iter().map(|p| Circle::new(*p, 3, color.filled())))?;
         }
         if k == 0 {
-            chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK.mix(0.3))
-                .position(SeriesLabelPosition::UpperRight)
-                .draw()?;
+            legend(&mut chart, SeriesLabelPosition::UpperRight)?;
         }
     }
     Ok(())
@@ -283,14 +304,7 @@ fn outcomes(run: &RunFigures, modes: &[ContactMode], bins: &[i64]) -> anyhow::Re
             chart
                 .configure_mesh()
                 .x_labels(n)
-                .x_label_formatter(&|x| {
-                    let i = x.round();
-                    if (x - i).abs() < 0.01 && i >= 0.0 {
-                        labels.get(i as usize).cloned().unwrap_or_default()
-                    } else {
-                        String::new()
-                    }
-                })
+                .x_label_formatter(&|x| category(&labels, *x))
                 .x_desc("half-diagonal (cm)")
                 .y_desc("attempts (%)")
                 .light_line_style(WHITE)
@@ -335,18 +349,11 @@ fn converged(runs: &[RunFigures], modes: &[ContactMode]) -> anyhow::Result<Strin
             .x_label_area_size(36)
             .y_label_area_size(52)
             .build_cartesian_2d(-0.5..(m as Real - 0.5), 0.0..100.0)?;
-        let names: Vec<&str> = modes.iter().map(|m| m.name()).collect();
+        let names: Vec<String> = modes.iter().map(|m| m.name().to_string()).collect();
         chart
             .configure_mesh()
             .x_labels(m)
-            .x_label_formatter(&|x| {
-                let i = x.round();
-                if (x - i).abs() < 0.01 && i >= 0.0 {
-                    names.get(i as usize).map(|s| s.to_string()).unwrap_or_default()
-                } else {
-                    String::new()
-                }
-            })
+            .x_label_formatter(&|x| category(&names, *x))
             .y_desc("attempts (%)")
             .light_line_style(WHITE)
             .draw()?;
@@ -407,12 +414,7 @@ fn throughput(runs: &[RunFigures]) -> anyhow::Result<String> {
                 }
             }
             if k == 0 {
-                chart
-                    .configure_series_labels()
-                    .background_style(WHITE.mix(0.85))
-                    .border_style(BLACK.mix(0.3))
-                    .position(SeriesLabelPosition::UpperLeft)
-                    .draw()?;
+                legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
             }
         }
         Ok(())
