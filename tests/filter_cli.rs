@@ -228,3 +228,195 @@ fn filter_rejects_truncated_and_foreign_files_and_writes_nothing() {
     assert!(!res.status.success() && stderr.contains("not a grasp file"), "{stderr}");
     assert!(!out.exists());
 }
+
+/// Python: quaternions `[w, x, y, z]` multiplied, and a vector rotated.
+const QUATERNIONS: &str = r#"
+import numpy as np
+def qmul(a, b):
+    w1, x1, y1, z1 = a; w2, x2, y2, z2 = b
+    return np.array([w1*w2 - x1*x2 - y1*y2 - z1*z2, w1*x2 + x1*w2 + y1*z2 - z1*y2,
+                     w1*y2 - x1*z2 + y1*w2 + z1*x2, w1*z2 + x1*y2 - y1*x2 + z1*w2])
+def rot(q, v):
+    return qmul(qmul(q, np.r_[0, v]), q * [1, -1, -1, -1])[1:]
+"#;
+
+/// Export → import → filter gives the lift test's verdicts back; DexGraspBench-style records of
+/// floating objects (NumPy's own pickles, other keys, the scene moved off the table) are put back
+/// on it by the orientation rule, the grasp kept relative to the object.
+#[test]
+fn dexgraspbench_records_come_back_and_floating_ones_are_put_on_the_table() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let grasps = dir.path().join("grasps.parquet");
+    let res = Command::new(bin("hugs"))
+        .args(["optimize", "--object", "box_90x60x30mm", "--scale", "0.06", "--hand", "shadow"])
+        .args(["--mode", "single-full", "--attempts", "12", "--seed", "3", "--objects-dir"])
+        .arg(dir.path().join("objects"))
+        .arg("--out")
+        .arg(&grasps)
+        .output()
+        .expect("hugs runs");
+    assert!(res.status.success(), "{}", String::from_utf8_lossy(&res.stderr));
+    let judged = dir.path().join("judged.parquet");
+    let res = hugs(&["filter", "--out"], &[&judged, Path::new("--in"), &grasps]);
+    assert!(res.status.success(), "{}", String::from_utf8_lossy(&res.stderr));
+
+    let dgb = dir.path().join("dgb");
+    let res = hugs(&["export", "dexgraspbench", "--out"], &[&dgb, Path::new("--in"), &judged]);
+    assert!(res.status.success(), "{}", String::from_utf8_lossy(&res.stderr));
+    let back = dir.path().join("back.parquet");
+    let res = hugs(&["import", "dexgraspbench", "--out"], &[&back, &dgb]);
+    let said = String::from_utf8_lossy(&res.stdout);
+    assert!(res.status.success(), "{}", String::from_utf8_lossy(&res.stderr));
+    assert!(
+        said.contains("12 grasps imported")
+            && said.contains("1 scenes of 1 objects")
+            && said.contains("0 turned"),
+        "{said}"
+    );
+    let refiltered = dir.path().join("refiltered.parquet");
+    let res = hugs(&["filter", "--out"], &[&refiltered, Path::new("--in"), &back]);
+    assert!(res.status.success(), "{}", String::from_utf8_lossy(&res.stderr));
+
+    // The same scene, wrists to rounding, joints exactly, and the same verdicts.
+    let same = r#"
+import sys, json, math, pyarrow.parquet as pq
+a_path, b_path = sys.argv[1:3]
+def rows(p):
+    return {(r["scene_id"], r["attempt_index"]): r for r in pq.read_table(p).to_pylist()}
+def scenes(p):
+    return json.loads(pq.read_schema(p).metadata[b"hugs.scenes"])
+a, b = rows(a_path), rows(b_path)
+assert a.keys() == b.keys() and len(a) == 12, (a.keys(), b.keys())
+[sa], [sb] = scenes(a_path), scenes(b_path)
+for k in ["scene_id", "position", "quaternion", "scale_factor", "half_diagonal", "mass", "pose_index", "pose_probability"]:
+    assert sa[k] == sb[k], (k, sa[k], sb[k])
+assert sb["mesh_path"].endswith("dgb/objects/box_90x60x30mm/mesh/simplified.obj"), sb["mesh_path"]
+wrist = 0.0
+for k, x in a.items():
+    y = b[k]
+    assert y["prior_method"] == "external" and math.isnan(y["energy_total"]), y
+    for phase in ["pregrasp", "grasp", "squeeze"]:
+        assert x[f"right_{phase}_qpos"] == y[f"right_{phase}_qpos"], phase
+        wrist = max(wrist, max(abs(p - q) for p, q in zip(x[f"right_{phase}_wrist"], y[f"right_{phase}_wrist"])))
+    assert (x["success"], x["failure_reason"]) == (y["success"], y["failure_reason"]), (k, x["failure_reason"], y["failure_reason"])
+assert wrist < 1e-12, wrist
+print(sum(1 for x in a.values() if x["success"]), f"{wrist:.1e}")
+"#;
+    let out = hugs_e2e::python_check(same, &[&judged, &refiltered]);
+    eprintln!("round trip: validated, largest wrist difference: {out}");
+
+    // DexGraspBench's own kind of record: written by NumPy, no hugs_* keys, joint names without
+    // the side prefix, an array of another shape beside, and the whole scene lifted, turned about
+    // a vertical axis (a quarter turn: the box's bounding box, so its half-diagonal, stays) and
+    // tilted off its resting face.
+    let floating = dir.path().join("floating/graspdata/box/tilted");
+    let float = QUATERNIONS.to_string()
+        + r#"
+import sys, os, glob
+src, dst = sys.argv[1:3]
+os.makedirs(dst)
+def axis(a, deg):
+    h = np.radians(deg) / 2; return np.r_[np.cos(h), np.sin(h) * np.array(a, float)]
+g = qmul(axis([1, 0, 0], 12), axis([0, 0, 1], 90)); shift = np.array([0.3, -0.2, 0.5])
+move = lambda p: np.r_[rot(g, p[:3]) + shift, qmul(g, p[3:7])]
+for f in sorted(glob.glob(os.path.join(src, "**/*.npy"), recursive=True)):
+    d = np.load(f, allow_pickle=True).item()
+    r = {"obj_path": d["obj_path"], "obj_scale": np.float64(d["obj_scale"]), "obj_pose": move(d["obj_pose"]),
+         "joint_names": [n.removeprefix("rh_") for n in d["joint_names"]],
+         "contact_points": np.zeros((5, 3), np.float32)}
+    for k in ["pregrasp_qpos", "grasp_qpos", "squeeze_qpos"]:
+        r[k] = np.r_[move(d[k][:7]), d[k][7:]]
+    np.save(os.path.join(dst, f"{d['hugs_attempt_index']}.npy"), r)
+print(len(os.listdir(dst)))
+"#;
+    let n = hugs_e2e::python_check(&float, &[&dgb, &floating]);
+    assert_eq!(n, "12");
+    let stable = dir.path().join("stable.parquet");
+    let res = hugs(&["import", "dexgraspbench", "--out"], &[&stable, &dir.path().join("floating")]);
+    let said = String::from_utf8_lossy(&res.stdout);
+    assert!(res.status.success(), "{}", String::from_utf8_lossy(&res.stderr));
+    assert!(said.contains("1 scenes of 1 objects") && said.contains("1 turned (up to 12.0°)"), "{said}");
+    let record = dir.path().join("record.parquet");
+    let res = hugs(
+        &["import", "dexgraspbench", "--orientation", "record", "--out"],
+        &[&record, &dir.path().join("floating")],
+    );
+    assert!(res.status.success(), "{}", String::from_utf8_lossy(&res.stderr));
+    let restable = dir.path().join("restable.parquet");
+    let res = hugs(&["filter", "--out"], &[&restable, Path::new("--in"), &stable]);
+    assert!(res.status.success(), "{}", String::from_utf8_lossy(&res.stderr));
+
+    // Stable: the object rests as it did, turned 90° about the vertical; the grasp is where it was
+    // on the object; mass and half-diagonal follow the catalog's rules. Record: the tilt is kept and
+    // the lowest point of the pieces touches the table.
+    let placed = QUATERNIONS.to_string()
+        + r#"
+import sys, json, glob, os, pyarrow.parquet as pq
+judged, stable, record, restable = sys.argv[1:5]
+def inv(p):
+    c = p[3:] * [1, -1, -1, -1]; return np.r_[-rot(c, p[:3]), c]
+def mul(a, b):
+    return np.r_[rot(a[3:], b[:3]) + a[:3], qmul(a[3:], b[3:])]
+def pose(s):
+    return np.r_[s["position"], s["quaternion"]]
+def scene(p):
+    [s] = json.loads(pq.read_schema(p).metadata[b"hugs.scenes"]); return s
+def same_q(a, b):
+    return 1 - abs(np.dot(a, b)) < 1e-12
+a, s, r = scene(judged), scene(stable), scene(record)
+yaw = np.r_[np.cos(np.radians(45)), 0, 0, np.sin(np.radians(45))]
+assert same_q(s["quaternion"], qmul(yaw, a["quaternion"])), (s["quaternion"], a["quaternion"])
+assert abs(s["position"][2] - a["position"][2]) < 1e-9, (s["position"], a["position"])
+for k in ["mass", "half_diagonal"]:
+    assert abs(s[k] / a[k] - 1) < 1e-9, (k, s[k], a[k])
+# The resting face is the same; its index may differ where faces tie in probability.
+assert abs(s["pose_probability"] - a["pose_probability"]) < 1e-9, (s["pose_probability"], a["pose_probability"])
+assert s["scene_id"] == "box_90x60x30mm/tilted", s["scene_id"]
+ta = {x["attempt_index"]: x for x in pq.read_table(judged).to_pylist()}
+worst = 0.0
+for x in pq.read_table(stable).to_pylist():
+    y = ta[x["attempt_index"]]
+    for phase in ["pregrasp", "grasp", "squeeze"]:
+        rel_x = mul(inv(pose(s)), np.array(x[f"right_{phase}_wrist"]))
+        rel_y = mul(inv(pose(a)), np.array(y[f"right_{phase}_wrist"]))
+        worst = max(worst, np.abs(rel_x[:3] - rel_y[:3]).max(), 1 - abs(np.dot(rel_x[3:], rel_y[3:])))
+assert worst < 1e-9, worst
+tilt = np.r_[np.cos(np.radians(6)), np.sin(np.radians(6)), 0, 0]
+assert same_q(r["quaternion"], qmul(qmul(tilt, yaw), a["quaternion"])), r["quaternion"]
+assert r["pose_probability"] == 0.0
+lowest = min(rot(np.array(r["quaternion"]), np.array(v) * r["scale_factor"])[2] + r["position"][2]
+             for f in glob.glob(os.path.join(os.path.dirname(record), os.path.dirname(os.path.dirname(r["mesh_path"])), "urdf/meshes/*.obj"))
+             for v in ([float(t) for t in l.split()[1:4]] for l in open(f) if l.startswith("v ")))
+assert abs(lowest) < 1e-9, lowest
+va = {k: x["success"] for k, x in ta.items()}
+vb = {x["attempt_index"]: x["success"] for x in pq.read_table(restable).to_pylist()}
+print(sum(va[k] == vb[k] for k in va), f"{worst:.1e}")
+"#;
+    let out = hugs_e2e::python_check(&placed, &[&judged, &stable, &record, &restable]);
+    eprintln!("floating records put back: same verdicts of 12, largest grasp difference: {out}");
+    // The same grasp of the same resting object, a quarter turn and a shift away on the table.
+    assert!(out.starts_with("12 "), "the lift test's verdicts changed with the placement: {out}");
+
+    // A record without its grasp, or of another hand's joints, is refused with the file named.
+    let broken = dir.path().join("broken");
+    let script = r#"
+import sys, os, numpy as np
+src, dst = sys.argv[1:3]
+d = np.load(src, allow_pickle=True).item()
+os.makedirs(os.path.join(dst, "a")); os.makedirs(os.path.join(dst, "b"))
+np.save(os.path.join(dst, "a/0.npy"), {k: v for k, v in d.items() if k != "grasp_qpos"})
+d["joint_names"] = d["joint_names"][::-1]
+np.save(os.path.join(dst, "b/0.npy"), d)
+"#;
+    let first = floating.join("0.npy");
+    hugs_e2e::python_check(script, &[&first, &broken]);
+    let res =
+        hugs(&["import", "dexgraspbench", "--out"], &[&dir.path().join("x.parquet"), &broken.join("a")]);
+    let stderr = String::from_utf8_lossy(&res.stderr);
+    assert!(!res.status.success() && stderr.contains("a/0.npy: the record has no `grasp_qpos`"), "{stderr}");
+    let res =
+        hugs(&["import", "dexgraspbench", "--out"], &[&dir.path().join("x.parquet"), &broken.join("b")]);
+    let stderr = String::from_utf8_lossy(&res.stderr);
+    assert!(!res.status.success() && stderr.contains("b/0.npy: joint_names"), "{stderr}");
+    assert!(!dir.path().join("x.parquet").exists(), "nothing is written for a bad record");
+}

@@ -66,14 +66,21 @@ pub struct RunArgs {
     pub max_leases: u64,
 }
 
-/// Parses a prior method name.
+/// Parses the name of a prior a run can plan with (every method but `external`, which marks
+/// imported grasps).
 pub fn parse_prior(s: &str) -> Result<PriorMethod, String> {
-    PriorMethod::from_name(s).ok_or_else(|| {
-        format!(
+    match PriorMethod::from_name(s) {
+        Some(m) if m != PriorMethod::External => Ok(m),
+        _ => Err(format!(
             "unknown prior `{s}`; expected one of {}",
-            PriorMethod::ALL.iter().map(|m| m.name()).collect::<Vec<_>>().join(", ")
-        )
-    })
+            PriorMethod::ALL
+                .iter()
+                .filter(|m| **m != PriorMethod::External)
+                .map(|m| m.name())
+                .collect::<Vec<_>>()
+                .join(", ")
+        )),
+    }
 }
 
 fn read_text(p: &Option<PathBuf>) -> anyhow::Result<Option<String>> {

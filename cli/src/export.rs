@@ -6,7 +6,9 @@
 //! values each, the hand's root (0.034 m below `rh_palm` along its z axis: DexGraspBench's Shadow
 //! has its root at the wrist, whose joints are locked here) as x, y, z, qw, qx, qy, qz, then the 22
 //! finger joints FFJ4 … THJ1 (`joint_names`). The row it came from is named by `hugs_scene_id`,
-//! `hugs_attempt_index`, `hugs_mode` and `hugs_success`.
+//! `hugs_attempt_index`, `hugs_mode` and `hugs_success`; its scene's `hugs_half_diagonal`,
+//! `hugs_mass`, `hugs_pose_index` and `hugs_pose_probability` let `hugs import dexgraspbench`
+//! restore the scene exactly.
 //!
 //! The object folder: `urdf/meshes/convex_piece_<k>.obj` (the pieces the lift test collides, at
 //! scale 1; `obj_scale` scales them), `mesh/simplified.obj` (the object's mesh) and
@@ -46,7 +48,7 @@ pub struct DexGraspBenchArgs {
 }
 
 /// The distance from DexGraspBench's Shadow root (the wrist) to `rh_palm`, along the palm's z.
-const PALM_OVER_ROOT: Real = 0.034;
+pub(crate) const PALM_OVER_ROOT: Real = 0.034;
 
 /// Runs `hugs export`.
 pub fn run(cmd: ExportCommand) -> anyhow::Result<()> {
@@ -156,6 +158,10 @@ fn record(
         ("hugs_attempt_index", NpyValue::Int(i64::from(row.attempt_index))),
         ("hugs_mode", NpyValue::Str(row.mode.name().to_string())),
         ("hugs_success", NpyValue::Bool(row.success)),
+        ("hugs_half_diagonal", NpyValue::Float(scene.half_diagonal)),
+        ("hugs_mass", NpyValue::Float(scene.mass)),
+        ("hugs_pose_index", NpyValue::Int(i64::from(scene.pose_index))),
+        ("hugs_pose_probability", NpyValue::Float(scene.pose_probability)),
     ]
 }
 

@@ -11,6 +11,7 @@ mod export;
 mod filter;
 mod grasp_file;
 mod hand;
+mod import;
 mod optimize;
 mod prior;
 mod report;
@@ -68,6 +69,10 @@ enum Command {
     /// Grasps in other projects' formats: DexGraspBench's per-grasp records.
     #[command(subcommand)]
     Export(export::ExportCommand),
+    /// Grasps from other projects' formats, with their scenes, for `hugs filter` to judge:
+    /// DexGraspBench's per-grasp records.
+    #[command(subcommand)]
+    Import(import::ImportCommand),
     /// A run's credentials for a cluster: its CA, certificates and Zenoh configuration files.
     #[command(subcommand)]
     Secrets(secrets::SecretsCommand),
@@ -119,6 +124,7 @@ fn main() -> ExitCode {
         Command::Sim(SimCommand::Touches(args)) => sim::touches(args),
         Command::Secrets(cmd) => secrets::run(cmd),
         Command::Export(cmd) => export::run(cmd),
+        Command::Import(cmd) => import::run(cmd),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

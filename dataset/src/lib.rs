@@ -24,6 +24,7 @@ use std::path::{Path, PathBuf};
 mod catalog;
 mod grasps;
 mod npy;
+mod pickle;
 mod stats;
 pub mod store;
 
@@ -32,7 +33,7 @@ pub use grasps::{
     Attempt, GraspFileMeta, ShardAttempts, ShardSummary, inspect_grasps, read_attempts, read_grasps,
     write_grasps, write_shard,
 };
-pub use npy::{NpyValue, write_npy_dict};
+pub use npy::{NpyValue, read_npy_dict, write_npy_dict};
 pub use stats::{aggregate, bin_um, first_component_ratio, job_stats, write_stats};
 pub use store::{Location, Store, StoreError};
 
@@ -63,6 +64,14 @@ pub enum FileError {
         /// The reader's message.
         message: String,
     },
+    /// The file is not a NumPy record (an `.npy` file holding one dict) this reader takes.
+    #[error("{path}: not a NumPy dict record: {message}")]
+    Record {
+        /// The file.
+        path: PathBuf,
+        /// What was wrong.
+        message: String,
+    },
     /// The file is Parquet but not a file of this kind and schema version.
     #[error("{path}: {message}")]
     Schema {
@@ -82,7 +91,7 @@ impl FileError {
             FileError::Parquet { message, .. } => {
                 format!("not a readable Parquet file (truncated or corrupt?): {message}")
             }
-            FileError::Schema { message, .. } => message.clone(),
+            FileError::Schema { message, .. } | FileError::Record { message, .. } => message.clone(),
         }
     }
 }

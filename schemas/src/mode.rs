@@ -81,6 +81,8 @@ pub enum PriorMethod {
     /// Learned mode prior's budget (as `Hugs`), the optimizer's own convex-hull wrist
     /// initialization instead of the learned wrists: the ablation that separates the two heads.
     HugsModes,
+    /// No prior of this project's: the grasp was made elsewhere and imported (`hugs import`).
+    External,
 }
 
 impl PriorMethod {
@@ -93,6 +95,7 @@ impl PriorMethod {
             PriorMethod::HugsSingle => "hugs-single",
             PriorMethod::Hugs => "hugs",
             PriorMethod::HugsModes => "hugs-modes",
+            PriorMethod::External => "external",
         }
     }
 
@@ -108,13 +111,14 @@ impl PriorMethod {
     }
 
     /// Every method.
-    pub const ALL: [PriorMethod; 6] = [
+    pub const ALL: [PriorMethod; 7] = [
         PriorMethod::HeurFix,
         PriorMethod::HeurSingle,
         PriorMethod::HeurMulti,
         PriorMethod::HugsSingle,
         PriorMethod::Hugs,
         PriorMethod::HugsModes,
+        PriorMethod::External,
     ];
 
     /// Parses [`PriorMethod::name`].
@@ -122,7 +126,7 @@ impl PriorMethod {
         Self::ALL.into_iter().find(|m| m.name() == s)
     }
 
-    /// A small stable number for shared-memory payloads (1..=6, in [`PriorMethod::ALL`] order).
+    /// A small stable number for shared-memory payloads (1..=7, in [`PriorMethod::ALL`] order).
     pub fn id(self) -> u8 {
         self as u8 + 1
     }

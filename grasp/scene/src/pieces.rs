@@ -116,7 +116,9 @@ pub fn given_pieces(mesh_path: &Path) -> Result<Option<Solid>, MeshError> {
         if files.is_empty() {
             continue;
         }
-        files.sort();
+        // In number order: `convex_piece_10` after `convex_piece_9` (the order is the geoms' in
+        // the lift test's model).
+        files.sort_by_cached_key(|p| piece_order(p));
         let mut pieces = Vec::with_capacity(files.len());
         for f in &files {
             let m = Mesh::load(f)?;
@@ -128,6 +130,14 @@ pub fn given_pieces(mesh_path: &Path) -> Result<Option<Solid>, MeshError> {
         return Ok(Solid::new(pieces));
     }
     Ok(None)
+}
+
+/// A piece file's sort key: its stem with the trailing number, if any, compared as a number.
+fn piece_order(path: &Path) -> (String, u64, String) {
+    let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let digits = stem.len() - stem.trim_end_matches(|c: char| c.is_ascii_digit()).len();
+    let (name, number) = stem.split_at(stem.len() - digits);
+    (name.to_string(), number.parse().unwrap_or(0), stem.clone())
 }
 
 /// Where decompositions are cached: `$HUGS_CACHE_DIR`, else `$XDG_CACHE_HOME/hugs`, else
@@ -281,6 +291,32 @@ fn write_cached(path: &Path, solid: &Solid) -> std::io::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn pieces_are_taken_in_number_order() {
+        let mut files: Vec<PathBuf> = [
+            "convex_piece_10.obj",
+            "convex_piece_2.obj",
+            "convex_piece_0.obj",
+            "piece_001.obj",
+            "piece_000.obj",
+        ]
+        .iter()
+        .map(PathBuf::from)
+        .collect();
+        files.sort_by_cached_key(|p| piece_order(p));
+        let names: Vec<String> = files.iter().map(|p| p.display().to_string()).collect();
+        assert_eq!(
+            names,
+            [
+                "convex_piece_0.obj",
+                "convex_piece_2.obj",
+                "convex_piece_10.obj",
+                "piece_000.obj",
+                "piece_001.obj"
+            ]
+        );
+    }
 
     /// A fine mesh comes out of the simplifier closed, within the triangle budget and with the
     /// same volume to 1 %; a small one is passed through untouched.

@@ -59,6 +59,9 @@ pub struct StablePose {
     pub rotation: UnitQuaternion<Real>,
     /// Outward normal of the supporting facet, mesh frame.
     pub normal: Vector3<Real>,
+    /// Outward normals of every stable facet this pose stands for (those equal to it up to a turn
+    /// about the vertical, such as a box's top and bottom), `normal` first.
+    pub normals: Vec<Vector3<Real>>,
     /// Probability of coming to rest in this pose (solid angle of the facet at the centre of mass,
     /// plus the solid angles of unstable facets that topple into it, over 4π).
     pub probability: Real,
@@ -207,8 +210,10 @@ pub fn stable_poses(hull: &Hull, com: &Vector3<Real>, max_poses: usize) -> Vec<S
         let probability = mass[fi] / (4.0 * std::f64::consts::PI);
         if let Some((p, _)) = poses.iter_mut().find(|(_, s)| *s == sig) {
             p.probability += probability;
+            p.normals.push(f.normal);
         } else {
-            poses.push((StablePose { rotation, normal: f.normal, probability }, sig));
+            poses
+                .push((StablePose { rotation, normal: f.normal, normals: vec![f.normal], probability }, sig));
         }
     }
     let mut poses: Vec<StablePose> = poses
