@@ -155,6 +155,12 @@ rows, keys, scenes = duckdb.sql(f"select count(*), count(distinct (scene_id, att
 assert (rows, keys, scenes) == (24, 24, 6), (rows, keys, scenes)
 per_scene = duckdb.sql(f"select min(c), max(c) from (select count(*) c from {g} group by scene_id)").fetchall()[0]
 assert per_scene == (4, 4), per_scene
+# The hand column names the side; a bimanual row names both hands, right first. The statistics
+# group by it.
+hands = duckdb.sql(f"select distinct mode, hand from {g} order by all").fetchall()
+assert hands == [("both-full", "shadow-right+shadow-left"), ("single-full", "shadow-right"),
+                 ("single-three", "shadow-right"), ("single-two", "shadow-right")], hands
+assert duckdb.sql(f"select distinct hand from read_parquet('{d}/stats/summary.parquet') where mode = 'single-two'").fetchall() == [("shadow-right",)]
 recount = duckdb.sql(f"""
   select mode, round(half_diagonal_m, 6) bin, count(*) attempts, sum(case when success then 1 else 0 end) validated
   from {g} join {s} using (scene_id) group by all order by all""").fetchall()

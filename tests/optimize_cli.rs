@@ -29,7 +29,7 @@ assert len(left) == 24 and left[2] == "lh_FFJ4", left
 rows = t.to_pylist()
 assert len(rows) == 3
 for r in rows:
-    assert r["mode"] == "both-full" and r["hand"] == "shadow"
+    assert r["mode"] == "both-full" and r["hand"] == "shadow-right+shadow-left"
     assert r["scene_id"] == "sphere_r30mm/pose000/scale040"
     for side in ("right", "left"):
         for phase in ("pregrasp", "grasp", "squeeze"):

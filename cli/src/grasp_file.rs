@@ -92,7 +92,12 @@ fn load(input: &Path, catalog: Option<&Path>) -> anyhow::Result<Loaded> {
             if !present || hands.contains_key(side) {
                 continue;
             }
-            let reference = meta.hands.get(side).cloned().unwrap_or_else(|| format!("{}-{side}", row.hand));
+            // Files without `hugs.hands` name the hand in the rows: with its side (`shadow-right`,
+            // joined by `+` for two) or, before schema v8, by family (`shadow`).
+            let reference = meta.hands.get(side).cloned().unwrap_or_else(|| {
+                let named = row.hand.split('+').find(|n| n.ends_with(&format!("-{side}")));
+                named.map_or_else(|| format!("{}-{side}", row.hand), str::to_string)
+            });
             let hand =
                 Hand::from_reference(&reference).with_context(|| format!("loading hand {reference}"))?;
             hands.insert(side.to_string(), hand);

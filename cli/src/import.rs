@@ -189,7 +189,7 @@ fn dexgraspbench(args: DexGraspBenchArgs) -> anyhow::Result<()> {
                 &scene.scene_id,
                 attempt,
                 0,
-                "shadow",
+                hand.name(),
                 mode,
                 PriorMethod::External,
             ))

@@ -125,7 +125,9 @@ pub struct GraspRow {
     pub attempt_index: u32,
     /// Seed the attempt was derived from (run seed, scene id, attempt index).
     pub seed: u64,
-    /// Hand family, e.g. `shadow`, `leap`.
+    /// The row's hand by name with its side (`shadow-right`, `leap-left`), a bimanual row's two
+    /// joined by `+`, right first (`shadow-right+shadow-left`); files before schema v8 hold the
+    /// family (`shadow`).
     pub hand: String,
     /// Contact mode.
     pub mode: ContactMode,
@@ -259,6 +261,17 @@ pub fn grasp_schema() -> Schema {
         ("hugs.table".to_string(), "grasps".to_string()),
         ("hugs.wrist_layout".to_string(), "x,y,z,qw,qx,qy,qz".to_string()),
     ]))
+}
+
+/// A row's `hand` in a run whose right and left hands are named `hands` (`""` for one it does not
+/// have): both, joined by `+`, for a bimanual mode; else the one hand, the right where there are two.
+pub fn hand_column(hands: [&str; 2], mode: ContactMode) -> String {
+    let [right, left] = hands;
+    match (mode.is_bimanual(), right.is_empty()) {
+        (true, _) => format!("{right}+{left}"),
+        (false, false) => right.to_string(),
+        (false, true) => left.to_string(),
+    }
 }
 
 impl GraspRow {

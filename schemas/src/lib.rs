@@ -18,7 +18,9 @@ pub use control::{
     ReleaseReply, ReleaseRequest, Request, RunInfo, StatusReply, WorkerStatus, check_id, decode_envelope,
     decode_request,
 };
-pub use grasp::{CPU_COLUMNS, FailureReason, GraspRow, GraspSchemaError, HandPose, grasp_schema};
+pub use grasp::{
+    CPU_COLUMNS, FailureReason, GraspRow, GraspSchemaError, HandPose, grasp_schema, hand_column,
+};
 pub use mode::{ContactMode, PriorMethod};
 pub use scene::{
     SCALE_HALF_DIAGONALS, SceneRow, SceneSchemaError, SolidInfo, scene_schema, scenes_from_batch,
@@ -32,15 +34,17 @@ pub use stats::{StatsRow, stats_schema, stats_to_batch};
 
 /// Version of every file layout and wire message defined here. Bump it on any incompatible change;
 /// peers with another version are refused with both versions named.
-pub const SCHEMA_VERSION: u32 = 7;
+pub const SCHEMA_VERSION: u32 = 8;
 
 /// Versions whose files (grasps, scene catalogs) this build reads: the file layouts did not
 /// change from v2 to v5, and v6 only added columns that readers take as empty when missing (v3 added the learned prior to the control plane's `RunInfo`; v4 made
 /// lease ids random and left the statistics out of commits; v5 added the run's progress to the
 /// status reply and lets a catalog name its meshes relative to its own folder; v6 added the object's
 /// solid to the catalog: its convex pieces' source, count, volume ratio and Hausdorff distance; v7
-/// added each attempt's CPU seconds per stage to the grasp rows and the statistics, 0 when missing).
-pub const READABLE_FILE_VERSIONS: [u32; 6] = [2, 3, 4, 5, 6, 7];
+/// added each attempt's CPU seconds per stage to the grasp rows and the statistics, 0 when missing;
+/// v8 names the hand with its side in the grasp rows' and statistics' `hand`, `shadow-right` where
+/// earlier files say `shadow`).
+pub const READABLE_FILE_VERSIONS: [u32; 7] = [2, 3, 4, 5, 6, 7, 8];
 
 /// Checks the value of the `hugs.schema_version` key of a file's Arrow metadata, if it has one,
 /// against [`READABLE_FILE_VERSIONS`]; the error says both versions.

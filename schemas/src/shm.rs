@@ -448,22 +448,24 @@ impl GraspPayload {
         Ok(p)
     }
 
-    /// Unpacks into a grasp row, with the out-of-band strings.
+    /// Unpacks into a grasp row, with the out-of-band strings; `hands` names the right and the
+    /// left hand, and the row's `hand` is the names of those it uses.
     pub fn to_row(
         &self,
         run_id: &str,
         job_id: &str,
         worker_id: &str,
         scene_id: &str,
-        hand: &str,
+        hands: [&str; 2],
     ) -> Result<GraspRow, PayloadError> {
         let a = &self.attempt;
         let mode = ContactMode::from_id(a.mode_id)
             .ok_or(PayloadError::UnknownId { what: "mode", id: a.mode_id.into() })?;
         let prior = PriorMethod::from_id(a.prior_id)
             .ok_or(PayloadError::UnknownId { what: "prior", id: a.prior_id.into() })?;
+        let hand = crate::hand_column(hands, mode);
         let mut row =
-            GraspRow::new(run_id, job_id, worker_id, scene_id, a.attempt_index, a.seed, hand, mode, prior);
+            GraspRow::new(run_id, job_id, worker_id, scene_id, a.attempt_index, a.seed, &hand, mode, prior);
         let mut poses = [None, None];
         for (h, slot) in poses.iter_mut().enumerate() {
             if self.hands_mask & (1 << h) == 0 {
@@ -552,7 +554,7 @@ mod tests {
             "s",
             7,
             99,
-            "shadow",
+            "shadow-right+shadow-left",
             ContactMode::BothFull,
             PriorMethod::HeurMulti,
         );
@@ -575,8 +577,9 @@ mod tests {
             wrist: [[0.0; 7]; 2],
             prior_cpu_s: 0.004,
         };
+        let hands = ["shadow-right", "shadow-left"];
         let p = GraspPayload::from_row(&row, seed).expect("pack");
-        assert_eq!(p.to_row("r", "job-000001", "w", "s", "shadow").expect("unpack"), row);
+        assert_eq!(p.to_row("r", "job-000001", "w", "s", hands).expect("unpack"), row);
         row.simulated = true;
         row.success = Some(false);
         row.failure_reason = Some(FailureReason::Rotated);
@@ -586,7 +589,7 @@ mod tests {
         row.filter_cpu_s = 0.12;
         row.left = None;
         let p = GraspPayload::from_row(&row, seed).expect("pack");
-        assert_eq!(p.to_row("r", "job-000001", "w", "s", "shadow").expect("unpack"), row);
+        assert_eq!(p.to_row("r", "job-000001", "w", "s", hands).expect("unpack"), row);
         row.right = Some(pose(MAX_JOINTS + 1, 0.0));
         assert!(GraspPayload::from_row(&row, seed).is_err());
     }

@@ -14,7 +14,7 @@ pub struct StatsRow {
     pub run_id: String,
     /// Job id, or None for the run aggregate.
     pub job_id: Option<String>,
-    /// Hand family.
+    /// The hand(s) of the cell's rows, as the grasp rows' `hand` names them.
     pub hand: String,
     /// Contact mode.
     pub mode: ContactMode,

@@ -109,10 +109,14 @@ impl RunContext {
         Ok(moved(p, &self.info, Some(&self.out_dir)))
     }
 
-    /// The hand family written into grasp rows (`shadow` for `shadow-right`).
-    pub fn hand_family(&self) -> String {
-        let n = self.hands.single().name();
-        n.split('-').next().unwrap_or(n).to_string()
+    /// The names of the run's right and left hand (empty where it has none), from which a grasp
+    /// row's `hand` is made.
+    pub fn hand_names(&self) -> [&str; 2] {
+        let single = self.hands.single();
+        match (single.side(), self.hands.left()) {
+            (hugs_hand::Side::Right, left) => [single.name(), left.map_or("", |l| l.name())],
+            (hugs_hand::Side::Left, _) => ["", single.name()],
+        }
     }
 
     /// The hands of a mode.

@@ -473,7 +473,8 @@ pub fn optimize_attempt_from(
         (Hands::Single(h), _) if h.side() == hugs_hand::Side::Left => (None, poses.pop()),
         _ => (poses.pop(), None),
     };
-    let family = list[0].name().split('-').next().unwrap_or(list[0].name()).to_string();
+    let hand: Vec<&str> = list.iter().map(|h| h.name()).collect();
+    let hand = hand.join("+");
     let row = GraspRow {
         right,
         left,
@@ -490,7 +491,7 @@ pub fn optimize_attempt_from(
         iterations,
         optimize_time_s: start.elapsed().as_secs_f64(),
         optimize_cpu_s: hugs_schemas::thread_cpu_seconds() - cpu_start,
-        ..GraspRow::new("", "", "", &key.scene_id, key.attempt, seed, &family, mode, PriorMethod::HeurFix)
+        ..GraspRow::new("", "", "", &key.scene_id, key.attempt, seed, &hand, mode, PriorMethod::HeurFix)
     };
     Ok(Attempt { row, quality, converged, qp_solves: energy.qp_solves() - solves0, initial_energy })
 }

@@ -20,7 +20,7 @@ pub(super) fn run(stage: Stage<'_>) -> anyhow::Result<()> {
     let _ready = announce(names, node, StageKind::Filter, 0)?;
     let mut filter = Filter::new(&ctx.hands, ctx.sim.clone());
     let mut queue: VecDeque<(u64, GraspPayload)> = VecDeque::new();
-    let family = ctx.hand_family();
+    let hands = ctx.hand_names();
     loop {
         parent.check();
         inbox.drain(|b| queue.extend(b.items().iter().map(|p| (b.job_seq, *p))))?;
@@ -30,7 +30,7 @@ pub(super) fn run(stage: Stage<'_>) -> anyhow::Result<()> {
                 let scene = ctx.scenes.get(p.attempt.scene_index as usize).with_context(|| {
                     format!("scene index {} is not in the catalog", p.attempt.scene_index)
                 })?;
-                let mut row = p.to_row("", "", "", &scene.scene_id, &family)?;
+                let mut row = p.to_row("", "", "", &scene.scene_id, hands)?;
                 if let Some(e) = filter.apply(scene, &mut row) {
                     tracing::warn!(scene = scene.scene_id, "lift test could not be set up: {e}");
                 }

@@ -6,7 +6,9 @@ use std::sync::Arc;
 use anyhow::Context;
 use hugs_hand::pose_from_xyzq;
 use hugs_optim::{AttemptKey, Energy, SceneGeometry, optimize_attempt_from};
-use hugs_schemas::{AttemptSeed, ContactMode, FailureReason, GraspPayload, GraspRow, PriorMethod, Real};
+use hugs_schemas::{
+    AttemptSeed, ContactMode, FailureReason, GraspPayload, GraspRow, PriorMethod, Real, hand_column,
+};
 use nalgebra::Isometry3;
 
 use super::{AttemptBatch, GraspBatch, Lru, Stage, StageKind, TICK, announce};
@@ -17,8 +19,17 @@ use crate::ipc::{Inbox, Outbox};
 /// recorded as failed with `invalid-input`, so that the dataset still holds one row per attempt.
 fn invalid_row(ctx: &RunContext, a: &AttemptSeed, scene_id: &str, mode: ContactMode) -> GraspRow {
     let prior = PriorMethod::from_id(a.prior_id).unwrap_or(PriorMethod::HeurMulti);
-    let mut row =
-        GraspRow::new("", "", "", scene_id, a.attempt_index, a.seed, &ctx.hand_family(), mode, prior);
+    let mut row = GraspRow::new(
+        "",
+        "",
+        "",
+        scene_id,
+        a.attempt_index,
+        a.seed,
+        &hand_column(ctx.hand_names(), mode),
+        mode,
+        prior,
+    );
     row.simulated = true;
     row.success = Some(false);
     row.failure_reason = Some(FailureReason::InvalidInput);

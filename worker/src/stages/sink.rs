@@ -108,7 +108,7 @@ pub(super) fn run(stage: Stage<'_>) -> anyhow::Result<()> {
 fn write_shard(ctx: &RunContext, job: &SinkJob) -> anyhow::Result<u64> {
     let cpu = hugs_schemas::thread_cpu_seconds();
     let job_id = job.ticket.job_id();
-    let family = ctx.hand_family();
+    let hands = ctx.hand_names();
     let order: HashMap<u32, usize> = job.ticket.scenes().iter().enumerate().map(|(i, &s)| (s, i)).collect();
     let mut items: Vec<&GraspPayload> = job.items.values().collect();
     items.sort_by_key(|p| {
@@ -121,7 +121,7 @@ fn write_shard(ctx: &RunContext, job: &SinkJob) -> anyhow::Result<u64> {
                 .scenes
                 .get(p.attempt.scene_index as usize)
                 .with_context(|| format!("scene index {}", p.attempt.scene_index))?;
-            Ok(p.to_row(&ctx.info.run_id, &job_id, &ctx.worker_id, &scene.scene_id, &family)?)
+            Ok(p.to_row(&ctx.info.run_id, &job_id, &ctx.worker_id, &scene.scene_id, hands)?)
         })
         .collect::<anyhow::Result<_>>()?;
     let scenes = job.ticket.scenes().iter().filter_map(|&s| ctx.scenes.get(s as usize).cloned()).collect();
