@@ -14,7 +14,7 @@ use std::fs::File;
 use std::path::Path;
 use std::sync::Arc;
 
-use arrow::array::{
+use arrow_array::{
     Array, BooleanArray, FixedSizeListArray, Float64Array, ListArray, StringArray, UInt32Array,
 };
 use hugs_schemas::{CPU_COLUMNS, ContactMode, GraspRow, GraspSchemaError, Real, SceneRow, grasp_schema};
@@ -142,9 +142,9 @@ pub fn inspect_grasps(path: &Path) -> Result<ShardSummary, FileError> {
         let col = batch
             .column(0)
             .as_any()
-            .downcast_ref::<arrow::array::StringArray>()
+            .downcast_ref::<arrow_array::StringArray>()
             .ok_or_else(|| schema_err("column `job_id` is not text".into()))?;
-        seen += arrow::array::Array::len(col) as u64;
+        seen += arrow_array::Array::len(col) as u64;
         for v in col.iter().flatten() {
             if !job_ids.contains(v) {
                 job_ids.insert(v.to_string());
@@ -271,7 +271,7 @@ pub fn read_attempts(bytes: Vec<u8>, path: &Path) -> Result<ShardAttempts, FileE
         let col = |name: &str| {
             batch.column_by_name(name).ok_or_else(|| schema_err(format!("column `{name}` is missing")))
         };
-        fn typed<'a, T: 'static>(a: &'a arrow::array::ArrayRef, name: &str) -> Result<&'a T, String> {
+        fn typed<'a, T: 'static>(a: &'a arrow_array::ArrayRef, name: &str) -> Result<&'a T, String> {
             a.as_any().downcast_ref::<T>().ok_or_else(|| format!("column `{name}` has another type"))
         }
         let text = |name: &str| -> Result<&StringArray, FileError> {

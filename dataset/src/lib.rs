@@ -235,8 +235,8 @@ pub(crate) const ROW_GROUP: usize = 65_536;
 /// and the folder fsynced (the rename is durable only once the folder is).
 pub(crate) fn write_parquet(
     path: &Path,
-    schema: std::sync::Arc<arrow::datatypes::Schema>,
-    batches: impl IntoIterator<Item = Result<arrow::record_batch::RecordBatch, FileError>>,
+    schema: std::sync::Arc<arrow_schema::Schema>,
+    batches: impl IntoIterator<Item = Result<arrow_array::RecordBatch, FileError>>,
 ) -> Result<(), FileError> {
     write_parquet_then(path, schema, batches, Vec::new)
 }
@@ -245,8 +245,8 @@ pub(crate) fn write_parquet(
 /// writing cost, say).
 pub(crate) fn write_parquet_then(
     path: &Path,
-    schema: std::sync::Arc<arrow::datatypes::Schema>,
-    batches: impl IntoIterator<Item = Result<arrow::record_batch::RecordBatch, FileError>>,
+    schema: std::sync::Arc<arrow_schema::Schema>,
+    batches: impl IntoIterator<Item = Result<arrow_array::RecordBatch, FileError>>,
     footer: impl FnOnce() -> Vec<(String, String)>,
 ) -> Result<(), FileError> {
     use parquet::arrow::ArrowWriter;

@@ -43,7 +43,7 @@ fn a_catalog_of_another_schema_version_or_another_table_is_refused_by_name() {
             None,
         )
         .expect("writer");
-        let batch = arrow::array::RecordBatch::try_new(schema, batch.columns().to_vec()).expect("batch");
+        let batch = arrow_array::RecordBatch::try_new(schema, batch.columns().to_vec()).expect("batch");
         w.write(&batch).expect("write");
         w.close().expect("close");
         path

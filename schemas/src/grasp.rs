@@ -1,11 +1,12 @@
 use std::collections::HashMap;
 use std::sync::Arc;
 
-use arrow::array::{
-    Array, ArrayRef, BooleanArray, FixedSizeListArray, Float64Array, Float64Builder, ListArray, ListBuilder,
-    RecordBatch, StringArray, UInt32Array, UInt64Array,
+use arrow_array::builder::{Float64Builder, ListBuilder};
+use arrow_array::{
+    Array, ArrayRef, BooleanArray, FixedSizeListArray, Float64Array, ListArray, RecordBatch, StringArray,
+    UInt32Array, UInt64Array,
 };
-use arrow::datatypes::{DataType, Field, Schema};
+use arrow_schema::{DataType, Field, Schema};
 use serde::{Deserialize, Serialize};
 
 use crate::{ContactMode, PriorMethod, Real, SCHEMA_VERSION};
@@ -352,8 +353,8 @@ impl GraspRow {
         for side in 0..2 {
             let hand = |r: &GraspRow| if side == 0 { r.right.clone() } else { r.left.clone() };
             for phase in 0..3 {
-                let mut b =
-                    arrow::array::FixedSizeListBuilder::new(Float64Builder::new(), 7).with_field(item());
+                let mut b = arrow_array::builder::FixedSizeListBuilder::new(Float64Builder::new(), 7)
+                    .with_field(item());
                 for r in rows {
                     match hand(r) {
                         Some(h) => {
@@ -621,7 +622,7 @@ impl GraspRow {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use arrow::array::{Array, ListArray};
+    use arrow_array::{Array, ListArray};
 
     fn pose(n: usize, v: Real) -> HandPose {
         HandPose {

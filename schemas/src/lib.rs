@@ -78,7 +78,7 @@ pub fn thread_cpu_seconds() -> Real {
 
 /// Renders an Arrow schema as stable text, one field per line (used by the snapshot tests and
 /// handy for humans comparing files).
-pub fn schema_to_text(schema: &arrow::datatypes::Schema) -> String {
+pub fn schema_to_text(schema: &arrow_schema::Schema) -> String {
     let mut out = String::new();
     for f in schema.fields() {
         out.push_str(&format!(

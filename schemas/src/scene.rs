@@ -1,10 +1,9 @@
 use std::collections::HashMap;
 use std::sync::Arc;
 
-use arrow::array::{
-    Array, ArrayRef, FixedSizeListArray, Float64Array, Float64Builder, RecordBatch, StringArray, UInt32Array,
-};
-use arrow::datatypes::{DataType, Field, Schema};
+use arrow_array::builder::Float64Builder;
+use arrow_array::{Array, ArrayRef, FixedSizeListArray, Float64Array, RecordBatch, StringArray, UInt32Array};
+use arrow_schema::{DataType, Field, Schema};
 use serde::{Deserialize, Serialize};
 
 use crate::{Real, SCHEMA_VERSION};

@@ -1,8 +1,8 @@
 use std::collections::HashMap;
 use std::sync::Arc;
 
-use arrow::array::{ArrayRef, Float64Array, RecordBatch, StringArray, UInt64Array};
-use arrow::datatypes::{DataType, Field, Schema};
+use arrow_array::{ArrayRef, Float64Array, RecordBatch, StringArray, UInt64Array};
+use arrow_schema::{DataType, Field, Schema};
 use serde::{Deserialize, Serialize};
 
 use crate::{ContactMode, Real, SCHEMA_VERSION};
@@ -85,7 +85,7 @@ pub fn stats_schema() -> Schema {
 }
 
 /// Statistics rows as one record batch of [`stats_schema`].
-pub fn stats_to_batch(rows: &[StatsRow]) -> Result<RecordBatch, arrow::error::ArrowError> {
+pub fn stats_to_batch(rows: &[StatsRow]) -> Result<RecordBatch, arrow_schema::ArrowError> {
     let u = |f: fn(&StatsRow) -> u64| Arc::new(UInt64Array::from_iter_values(rows.iter().map(f))) as ArrayRef;
     let columns: Vec<ArrayRef> = vec![
         Arc::new(StringArray::from_iter_values(rows.iter().map(|r| r.run_id.as_str()))),

@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-fn check(name: &str, schema: arrow::datatypes::Schema) {
+fn check(name: &str, schema: arrow_schema::Schema) {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("snapshots").join(format!("{name}.txt"));
     let text = hugs_schemas::schema_to_text(&schema);
     if std::env::var_os("UPDATE_SNAPSHOTS").is_some() {
