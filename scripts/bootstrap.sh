@@ -21,19 +21,7 @@ OUT=${OUT:-out/bootstrap}
 BUDGET=${BUDGET:-8}
 H=${HUGS_BIN:-./target/release/hugs}
 PY=.deps/venv/bin/python
-mkdir -p "$OUT"
-if [ ! -d "$OUT/objects-test" ]; then
-    "$H" scenes build --objects builtin --max-poses 1 --out "$OUT/all/scenes.parquet"
-    rm -rf "$OUT/objects-train" "$OUT/objects-test.tmp"
-    mkdir -p "$OUT/objects-train" "$OUT/objects-test.tmp"
-    i=0
-    for f in $(find "$OUT/all/objects" -name '*.obj' | sort); do
-        if (( i % 5 == 0 )); then cp "$f" "$OUT/objects-test.tmp/"; else cp "$f" "$OUT/objects-train/"; fi
-        i=$((i + 1))
-    done
-    mv "$OUT/objects-test.tmp" "$OUT/objects-test"
-fi
-find "$OUT/objects-test" -name '*.obj' -printf '%f\n' | sed 's/\.obj$//' | sort > "$OUT/test-objects.txt"
+bash scripts/split_builtin.sh "$OUT" "$H"
 common=(--max-poses 1 --budget "$BUDGET" --job-size 2 --workers 2 "$@")
 "$H" run --objects "$OUT/objects-train" --prior heur-multi "${common[@]}" --out "$OUT/train-heur-multi"
 if [ ! -f "$OUT/prior/prior.json" ]; then
