@@ -264,6 +264,8 @@ fn dexgraspbench_records_come_back_and_floating_ones_are_put_on_the_table() {
     let res = hugs(&["export", "dexgraspbench", "--out"], &[&dgb, Path::new("--in"), &judged]);
     assert!(res.status.success(), "{}", String::from_utf8_lossy(&res.stderr));
     let back = dir.path().join("back.parquet");
+    // A link back up the tree is not followed (the walk would never end).
+    std::os::unix::fs::symlink(&dgb, dgb.join("grasps").join("loop")).expect("symlink");
     let res = hugs(&["import", "dexgraspbench", "--out"], &[&back, &dgb]);
     let said = String::from_utf8_lossy(&res.stdout);
     assert!(res.status.success(), "{}", String::from_utf8_lossy(&res.stderr));

@@ -66,16 +66,16 @@ pub struct RunArgs {
     pub max_leases: u64,
 }
 
-/// Parses the name of a prior a run can plan with (every method but `external`, which marks
-/// imported grasps).
+/// Parses the name of a prior a run can plan with (every method but `external` and `distilled`,
+/// which mark imported and sampled grasps).
 pub fn parse_prior(s: &str) -> Result<PriorMethod, String> {
     match PriorMethod::from_name(s) {
-        Some(m) if m != PriorMethod::External => Ok(m),
+        Some(m) if m.plans_runs() => Ok(m),
         _ => Err(format!(
             "unknown prior `{s}`; expected one of {}",
             PriorMethod::ALL
                 .iter()
-                .filter(|m| **m != PriorMethod::External)
+                .filter(|m| m.plans_runs())
                 .map(|m| m.name())
                 .collect::<Vec<_>>()
                 .join(", ")

@@ -8,11 +8,12 @@ use std::time::Instant;
 use anyhow::Context;
 use clap::Args;
 use hugs_dataset::write_grasps;
-use hugs_sim::{Filter, Protocol, row_hands};
+use hugs_schemas::GraspRow;
+use hugs_sim::{Filter, Protocol, SimConfig, row_hands};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 
-use crate::grasp_file::GraspInput;
+use crate::grasp_file::{GraspInput, Loaded};
 
 /// Arguments of `hugs filter`.
 #[derive(Args, Debug)]
@@ -44,6 +45,33 @@ pub fn run(args: FilterArgs) -> anyhow::Result<()> {
         Protocol::ForceClosure => "force-closure tests",
     };
     let t0 = Instant::now();
+    let out = test_rows(&loaded, config, test)?;
+    let secs = t0.elapsed().as_secs_f64();
+    write_grasps(&args.out, &out, &loaded.meta).with_context(|| format!("writing {}", args.out.display()))?;
+    let ok = out.iter().filter(|r| r.success == Some(true)).count();
+    let mut reasons: BTreeMap<&str, usize> = BTreeMap::new();
+    for r in &out {
+        if let Some(f) = r.failure_reason {
+            *reasons.entry(f.name()).or_default() += 1;
+        }
+    }
+    let reasons: Vec<String> = reasons.iter().map(|(k, v)| format!("{k} {v}")).collect();
+    eprintln!(
+        "{}: {} {test}, {} succeeded ({:.1} %){}, {:.2} s",
+        args.out.display(),
+        out.len(),
+        ok,
+        100.0 * ok as f64 / out.len().max(1) as f64,
+        if reasons.is_empty() { String::new() } else { format!("; failed: {}", reasons.join(", ")) },
+        secs
+    );
+    Ok(())
+}
+
+/// Every row of `loaded` tested under `config` (`test` names the tests on the progress bar):
+/// the scenes and meshes are all checked first, then one scene at a time is assembled and its
+/// rows run in parallel. The rows come back with their outcomes, in order.
+pub fn test_rows(loaded: &Loaded, config: SimConfig, test: &str) -> anyhow::Result<Vec<GraspRow>> {
     // Every mesh is kept and one scene at a time is assembled: the rows are grouped by scene and
     // hand set.
     let mut filter = Filter::keeping(&loaded.hands, config, usize::MAX, 1);
@@ -88,24 +116,5 @@ pub fn run(args: FilterArgs) -> anyhow::Result<()> {
         }
     }
     bar.finish_and_clear();
-    let secs = t0.elapsed().as_secs_f64();
-    write_grasps(&args.out, &out, &loaded.meta).with_context(|| format!("writing {}", args.out.display()))?;
-    let ok = out.iter().filter(|r| r.success == Some(true)).count();
-    let mut reasons: BTreeMap<&str, usize> = BTreeMap::new();
-    for r in &out {
-        if let Some(f) = r.failure_reason {
-            *reasons.entry(f.name()).or_default() += 1;
-        }
-    }
-    let reasons: Vec<String> = reasons.iter().map(|(k, v)| format!("{k} {v}")).collect();
-    eprintln!(
-        "{}: {} {test}, {} succeeded ({:.1} %){}, {:.2} s",
-        args.out.display(),
-        out.len(),
-        ok,
-        100.0 * ok as f64 / out.len().max(1) as f64,
-        if reasons.is_empty() { String::new() } else { format!("; failed: {}", reasons.join(", ")) },
-        secs
-    );
-    Ok(())
+    Ok(out)
 }

@@ -32,7 +32,8 @@ impl GraspInput {
     }
 }
 
-fn sim_config(path: Option<&Path>) -> anyhow::Result<SimConfig> {
+/// The lift-test settings of a TOML file (every key optional), or the defaults.
+pub fn sim_config(path: Option<&Path>) -> anyhow::Result<SimConfig> {
     match path {
         Some(p) => {
             toml::from_str(&std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?)
@@ -77,7 +78,9 @@ fn read_input(input: &Path) -> anyhow::Result<(Vec<GraspRow>, GraspFileMeta)> {
     all.with_context(|| format!("run {} has no grasp shards in grasps/", input.display()))
 }
 
-fn load(input: &Path, catalog: Option<&Path>) -> anyhow::Result<Loaded> {
+/// A grasp file (or a run directory's shards) with its hands and scenes (`catalog` for files
+/// whose metadata does not describe them).
+pub fn load(input: &Path, catalog: Option<&Path>) -> anyhow::Result<Loaded> {
     let (rows, meta) = read_input(input)?;
     let mut scenes: HashMap<String, SceneRow> =
         meta.scenes.iter().map(|s| (s.scene_id.clone(), s.clone())).collect();

@@ -58,18 +58,11 @@ pub struct DexGraspBenchArgs {
     #[arg(long, value_enum, default_value_t = Orientation::Stable)]
     pub orientation: Orientation,
     /// Contact mode of records that do not name theirs (`hugs_mode`).
-    #[arg(long, default_value = "single-full", value_parser = parse_mode)]
+    #[arg(long, default_value = "single-full", value_parser = crate::args::parse_mode)]
     pub mode: ContactMode,
     /// Stable poses of each object to choose from (as `hugs scenes build --max-poses`).
     #[arg(long, default_value_t = 8)]
     pub max_poses: usize,
-}
-
-fn parse_mode(s: &str) -> Result<ContactMode, String> {
-    ContactMode::from_name(s).ok_or_else(|| {
-        let all: Vec<&str> = ContactMode::ALL.iter().map(|m| m.name()).collect();
-        format!("unknown contact mode `{s}`; expected one of {}", all.join(", "))
-    })
 }
 
 /// A scene already resting is left where it is when it is turned by less than this (rad)…
@@ -182,7 +175,7 @@ fn dexgraspbench(args: DexGraspBenchArgs) -> anyhow::Result<()> {
         let pose = hand_pose(&hand, palm, &kept, &record, &motion);
         rows.push(GraspRow {
             right: Some(pose),
-            ..unknown_energies(GraspRow::new(
+            ..GraspRow::new(
                 "import",
                 "dexgraspbench",
                 "",
@@ -192,7 +185,8 @@ fn dexgraspbench(args: DexGraspBenchArgs) -> anyhow::Result<()> {
                 hand.name(),
                 mode,
                 PriorMethod::External,
-            ))
+            )
+            .without_energies()
         });
     }
     let mut seen = HashMap::new();
@@ -235,8 +229,10 @@ fn npy_files(dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     let mut todo = vec![dir.to_path_buf()];
     while let Some(d) = todo.pop() {
         for entry in std::fs::read_dir(&d).with_context(|| format!("listing {}", d.display()))? {
-            let p = entry.with_context(|| format!("listing {}", d.display()))?.path();
-            if p.is_dir() {
+            let entry = entry.with_context(|| format!("listing {}", d.display()))?;
+            let p = entry.path();
+            // A linked folder is not followed: a link to a parent would never end.
+            if entry.file_type().with_context(|| format!("listing {}", d.display()))?.is_dir() {
                 todo.push(p);
             } else if p.extension().is_some_and(|e| e == "npy") {
                 out.push(p);
@@ -519,22 +515,4 @@ fn hand_pose(
     let (grasp_wrist, grasp_qpos) = phase(&record.phases[1], &mut state);
     let (squeeze_wrist, squeeze_qpos) = phase(&record.phases[2], &mut state);
     HandPose { pregrasp_wrist, grasp_wrist, squeeze_wrist, pregrasp_qpos, grasp_qpos, squeeze_qpos }
-}
-
-/// A row whose optimizer columns are unknown (NaN): the grasp was made elsewhere.
-fn unknown_energies(row: GraspRow) -> GraspRow {
-    let nan = Real::NAN;
-    GraspRow {
-        energy_total: nan,
-        energy_force_closure: nan,
-        energy_contact_distance: nan,
-        energy_penetration: nan,
-        energy_self_penetration: nan,
-        energy_table: nan,
-        energy_joint_limits: nan,
-        fc_residual: nan,
-        max_penetration_m: nan,
-        max_contact_distance_m: nan,
-        ..row
-    }
 }

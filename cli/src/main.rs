@@ -7,6 +7,7 @@ use clap::{Parser, Subcommand};
 
 mod args;
 mod coordinator;
+mod distill;
 mod export;
 mod filter;
 mod grasp_file;
@@ -63,6 +64,10 @@ enum Command {
     /// mode prediction on held-out objects.
     #[command(subcommand)]
     Prior(prior::PriorCommand),
+    /// The distilled grasp generator: train it on runs, evaluate it on held-out objects, sample
+    /// a scene.
+    #[command(subcommand)]
+    Distill(distill::DistillCommand),
     /// Simulation utilities.
     #[command(subcommand)]
     Sim(SimCommand),
@@ -120,6 +125,7 @@ fn main() -> ExitCode {
         Command::Status(args) => status::run(args),
         Command::Report(args) => report::page::run(args),
         Command::Prior(cmd) => prior::run(cmd),
+        Command::Distill(cmd) => distill::run(cmd),
         Command::Sim(SimCommand::Export(args)) => sim::export(args),
         Command::Sim(SimCommand::Touches(args)) => sim::touches(args),
         Command::Secrets(cmd) => secrets::run(cmd),

@@ -276,6 +276,25 @@ pub fn hand_column(hands: [&str; 2], mode: ContactMode) -> String {
 }
 
 impl GraspRow {
+    /// The row with its optimizer columns unknown (NaN): a grasp no optimization of this
+    /// project made (imported, or sampled by a generator).
+    pub fn without_energies(self) -> GraspRow {
+        let nan = Real::NAN;
+        GraspRow {
+            energy_total: nan,
+            energy_force_closure: nan,
+            energy_contact_distance: nan,
+            energy_penetration: nan,
+            energy_self_penetration: nan,
+            energy_table: nan,
+            energy_joint_limits: nan,
+            fc_residual: nan,
+            max_penetration_m: nan,
+            max_contact_distance_m: nan,
+            ..self
+        }
+    }
+
     /// A row of one attempt with no hand poses yet, every energy 0 and the simulation columns
     /// empty: the start of every row, filled in with struct-update syntax.
     #[allow(clippy::too_many_arguments)]

@@ -83,6 +83,8 @@ pub enum PriorMethod {
     HugsModes,
     /// No prior of this project's: the grasp was made elsewhere and imported (`hugs import`).
     External,
+    /// No optimization: the grasp was sampled by a distilled generator (`hugs distill`).
+    Distilled,
 }
 
 impl PriorMethod {
@@ -96,6 +98,7 @@ impl PriorMethod {
             PriorMethod::Hugs => "hugs",
             PriorMethod::HugsModes => "hugs-modes",
             PriorMethod::External => "external",
+            PriorMethod::Distilled => "distilled",
         }
     }
 
@@ -110,8 +113,14 @@ impl PriorMethod {
         matches!(self, PriorMethod::Hugs | PriorMethod::HugsSingle)
     }
 
+    /// Whether a run can plan its attempts with this method (every method but `external` and
+    /// `distilled`, which mark grasps that no optimization attempt of a run made).
+    pub fn plans_runs(self) -> bool {
+        !matches!(self, PriorMethod::External | PriorMethod::Distilled)
+    }
+
     /// Every method.
-    pub const ALL: [PriorMethod; 7] = [
+    pub const ALL: [PriorMethod; 8] = [
         PriorMethod::HeurFix,
         PriorMethod::HeurSingle,
         PriorMethod::HeurMulti,
@@ -119,6 +128,7 @@ impl PriorMethod {
         PriorMethod::Hugs,
         PriorMethod::HugsModes,
         PriorMethod::External,
+        PriorMethod::Distilled,
     ];
 
     /// Parses [`PriorMethod::name`].
@@ -126,7 +136,7 @@ impl PriorMethod {
         Self::ALL.into_iter().find(|m| m.name() == s)
     }
 
-    /// A small stable number for shared-memory payloads (1..=7, in [`PriorMethod::ALL`] order).
+    /// A small stable number for shared-memory payloads (1..=8, in [`PriorMethod::ALL`] order).
     pub fn id(self) -> u8 {
         self as u8 + 1
     }

@@ -10,7 +10,7 @@ use hugs_dataset::{RunDir, Store, aggregate, write_stats};
 use hugs_schemas::{ContactMode, StatsRow};
 
 pub mod page;
-mod plots;
+pub(crate) mod plots;
 
 /// Reports how a run was opened.
 pub fn report_opened(run: &PreparedRun, run_id: &str, job_size: usize) {

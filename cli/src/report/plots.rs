@@ -420,3 +420,51 @@ fn throughput(runs: &[RunFigures]) -> anyhow::Result<String> {
         Ok(())
     })
 }
+
+/// `hugs distill eval`'s availability precision-recall curve (recall on x), with the point at the
+/// evaluation's threshold marked and labelled.
+pub fn precision_recall(
+    points: &[(Real, Real)],
+    mark: (Real, Real),
+    threshold: Real,
+) -> anyhow::Result<String> {
+    svg((640, 520), |root| {
+        let mut chart = ChartBuilder::on(root)
+            .caption("Contact-mode availability on held-out scenes", ("sans-serif", 18))
+            .margin(14)
+            .x_label_area_size(40)
+            .y_label_area_size(52)
+            .build_cartesian_2d(0.0..1.02, 0.0..1.02)?;
+        chart.configure_mesh().x_desc("recall").y_desc("precision").light_line_style(WHITE).draw()?;
+        let color = run_color(0);
+        chart
+            .draw_series(LineSeries::new(points.to_vec(), color.stroke_width(2)))?
+            .label("thresholds 0 to 1")
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(2)));
+        let red = run_color(1);
+        chart
+            .draw_series(std::iter::once(Circle::new(mark, 6, red.filled())))?
+            .label(format!("threshold {threshold}: P {:.2}, R {:.2}", mark.1, mark.0))
+            .legend(move |(x, y)| Circle::new((x + 12, y), 5, red.filled()));
+        legend(&mut chart, SeriesLabelPosition::LowerLeft)
+    })
+}
+
+/// `hugs distill eval`'s lift-test success of sampled grasps: a panel per mode, success (%)
+/// against the half-diagonal.
+pub fn sampled_success(
+    modes: &[ContactMode],
+    bins: &[i64],
+    rate: impl Fn(ContactMode, i64) -> Option<Real>,
+) -> anyhow::Result<String> {
+    svg(panel_size(modes.len()), |root| {
+        line_panels(root, modes, bins, "success (%)", 105.0, |mode| {
+            vec![Line {
+                label: "sampled grasps".into(),
+                color: run_color(0),
+                dashed: false,
+                points: bins.iter().filter_map(|&b| Some((bin_cm(b), 100.0 * rate(mode, b)?))).collect(),
+            }]
+        })
+    })
+}

@@ -14,7 +14,6 @@ use nalgebra::{UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use sha2::{Digest, Sha256};
 
 use crate::PriorError;
 use crate::data::{Augment, Dataset, gauss, unpack_hand};
@@ -136,7 +135,8 @@ impl std::fmt::Debug for LearnedPrior {
     }
 }
 
-fn cosine_lr(lr: [f64; 2], it: usize, n: usize) -> f64 {
+/// The cosine learning-rate decay from `lr[0]` at iteration 0 to `lr[1]` at iteration `n`.
+pub fn cosine_lr(lr: [f64; 2], it: usize, n: usize) -> f64 {
     let x = it as f64 / n.max(1) as f64;
     lr[1] + 0.5 * (lr[0] - lr[1]) * (1.0 + (std::f64::consts::PI * x).cos())
 }
@@ -161,30 +161,6 @@ fn batch_clouds(
         sims.push((r, s));
     }
     (flat, sims)
-}
-
-/// Re-initializes every variable from `seed` (candle's CPU initialization is not seedable):
-/// weight matrices Kaiming-normal in their fan-in, embeddings standard normal, biases zero.
-fn reseed(vars: &VarMap, seed: u64) -> Result<(), PriorError> {
-    let data = vars.data().lock().map_err(|_| PriorError::Tensor("variable map poisoned".into()))?;
-    let mut names: Vec<&String> = data.keys().collect();
-    names.sort();
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    for name in names {
-        let var = &data[name];
-        let dims = var.dims().to_vec();
-        let n: usize = dims.iter().product();
-        let std = if name.ends_with("embeddings") {
-            1.0
-        } else if dims.len() == 2 {
-            (2.0 / dims[1] as f64).sqrt()
-        } else {
-            0.0
-        };
-        let v: Vec<f32> = (0..n).map(|_| (gauss(&mut rng) * std) as f32).collect();
-        var.set(&Tensor::from_vec(v, dims, &Device::Cpu).map_err(cerr)?).map_err(cerr)?;
-    }
-    Ok(())
 }
 
 /// Trains both heads on `ds` (its held-out objects already removed). `log` gets every
@@ -225,7 +201,7 @@ pub fn train(
     let mode_vars = VarMap::new();
     let mode_net =
         ModeNet::new(&cfg.arch, VarBuilder::from_varmap(&mode_vars, DType::F32, &dev)).map_err(cerr)?;
-    reseed(&mode_vars, cfg.seed ^ 0x6d6f_6465)?;
+    net::reseed(&mode_vars, cfg.seed ^ 0x6d6f_6465).map_err(cerr)?;
     let params = ParamsAdamW { lr: cfg.lr[0], weight_decay: cfg.weight_decay, ..ParamsAdamW::default() };
     let mut opt = AdamW::new(mode_vars.all_vars(), params.clone()).map_err(cerr)?;
     let mut mode_losses = Vec::new();
@@ -258,7 +234,7 @@ pub fn train(
     let pose_vars = VarMap::new();
     let pose_net =
         PoseNet::new(&cfg.arch, VarBuilder::from_varmap(&pose_vars, DType::F32, &dev)).map_err(cerr)?;
-    reseed(&pose_vars, cfg.seed ^ 0x706f_7365)?;
+    net::reseed(&pose_vars, cfg.seed ^ 0x706f_7365).map_err(cerr)?;
     let mut opt = AdamW::new(pose_vars.all_vars(), params).map_err(cerr)?;
     let mut pose_losses = Vec::new();
     let mut by_object: Vec<Vec<usize>> = vec![Vec::new(); ds.objects.len()];
@@ -288,7 +264,7 @@ pub fn train(
         let feats = feats.index_select(&idx, 0).map_err(cerr)?;
         let modes: Vec<u32> = grasps.iter().map(|&g| ds.grasps[g].mode as u32).collect();
         let modes = Tensor::from_vec(modes, n, &dev).map_err(cerr)?;
-        let cond = pose_net.condition(&feats, &modes).map_err(cerr)?;
+        let cond = pose_net.denoiser().condition(&feats, &modes).map_err(cerr)?;
         let x0: Vec<f32> = grasps
             .iter()
             .flat_map(|&g| {
@@ -304,7 +280,7 @@ pub fn train(
         let eps = Tensor::from_vec(eps, (n, POSE_DIM), &dev).map_err(cerr)?;
         let (xt, v) = net::noised(&x0, &eps, &t).map_err(cerr)?;
         let tt = Tensor::from_vec(t.iter().map(|&k| k as f32).collect::<Vec<_>>(), n, &dev).map_err(cerr)?;
-        let pred = pose_net.velocity(&xt, &tt, &cond).map_err(cerr)?;
+        let pred = pose_net.denoiser().velocity(&xt, &tt, &cond).map_err(cerr)?;
         let loss = net::smooth_l1(&pred, &v).map_err(cerr)?;
         opt.backward_step(&loss).map_err(cerr)?;
         let l: f32 = loss.to_scalar().map_err(cerr)?;
@@ -348,9 +324,7 @@ pub fn save(
     let io = |p: &Path, e: String| PriorError::Parse { path: p.display().to_string(), message: e };
     std::fs::create_dir_all(dir).map_err(|e| io(dir, e.to_string()))?;
     let w = dir.join(WEIGHTS_FILE);
-    candle_core::safetensors::save(tensors, &w).map_err(|e| io(&w, e.to_string()))?;
-    let bytes = std::fs::read(&w).map_err(|e| io(&w, e.to_string()))?;
-    prior.sidecar.weights_sha256 = format!("{:x}", Sha256::digest(&bytes));
+    prior.sidecar.weights_sha256 = net::write_weights(&w, tensors).map_err(|e| io(&w, e))?;
     let s = dir.join(SIDECAR_FILE);
     let text = serde_json::to_string_pretty(&prior.sidecar).map_err(|e| io(&s, e.to_string()))?;
     std::fs::write(&s, text).map_err(|e| io(&s, e.to_string()))
@@ -426,17 +400,8 @@ impl LearnedPrior {
             return Err(perr(&s, format!("pose_rms must be {POSE_DIM} positive numbers")));
         }
         let w = dir.join(WEIGHTS_FILE);
-        let bytes = std::fs::read(&w).map_err(|e| perr(&w, e.to_string()))?;
-        let sha = format!("{:x}", Sha256::digest(&bytes));
-        if sha != sidecar.weights_sha256 {
-            return Err(perr(
-                &w,
-                format!("sha256 {sha} does not match the sidecar's {}", sidecar.weights_sha256),
-            ));
-        }
+        let tensors = net::read_weights(&w, &sidecar.weights_sha256).map_err(|e| perr(&w, e))?;
         let dev = Device::Cpu;
-        let tensors =
-            candle_core::safetensors::load_buffer(&bytes, &dev).map_err(|e| perr(&w, e.to_string()))?;
         let vb = VarBuilder::from_tensors(tensors, DType::F32, &dev);
         let mode = ModeNet::new(&sidecar.arch, vb.pp("mode")).map_err(|e| perr(&w, e.to_string()))?;
         let pose = PoseNet::new(&sidecar.arch, vb.pp("pose")).map_err(|e| perr(&w, e.to_string()))?;
@@ -551,37 +516,18 @@ impl LearnedPrior {
             .map_err(cerr)?;
         let ids =
             Tensor::from_vec(modes.iter().map(|&m| m as u32).collect(), modes.len(), &dev).map_err(cerr)?;
-        let per_mode = self.pose.condition(&feats, &ids).map_err(cerr)?;
+        let per_mode = self.pose.denoiser().condition(&feats, &ids).map_err(cerr)?;
         let rep: Vec<u32> = (0..modes.len() as u32).flat_map(|k| std::iter::repeat_n(k, n)).collect();
         let cond =
             per_mode.index_select(&Tensor::from_vec(rep, rows, &dev).map_err(cerr)?, 0).map_err(cerr)?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let noise: Vec<f32> = (0..rows * POSE_DIM).map(|_| gauss(&mut rng) as f32).collect();
         let xt = Tensor::from_vec(noise, (rows, POSE_DIM), &dev).map_err(cerr)?;
-        let x0 = net::ddim(&self.pose, &cond, xt).map_err(cerr)?;
-        let score = self.score(&x0, &cond, &mut rng)?;
+        let x0 = net::ddim(self.pose.denoiser(), &cond, xt).map_err(cerr)?;
+        let score = self.pose.denoiser().score(&x0, &cond, || gauss(&mut rng) as f32).map_err(cerr)?;
         let raw = x0.broadcast_mul(&self.rms).and_then(|t| t.to_vec2()).map_err(cerr)?;
         let normed = x0.to_vec2().map_err(cerr)?;
         Ok(Drawn { raw, normed, score })
-    }
-
-    /// Approximate log-likelihood of samples `x0` (normalized): minus the denoising error of
-    /// the velocity at four noise levels (the terms of the diffusion ELBO), with fixed noise.
-    fn score(&self, x0: &Tensor, cond: &Tensor, rng: &mut ChaCha8Rng) -> Result<Vec<f32>, PriorError> {
-        let dev = Device::Cpu;
-        let rows = x0.dim(0).map_err(cerr)?;
-        let mut err = Tensor::zeros(rows, DType::F32, &dev).map_err(cerr)?;
-        for t in [16usize, 48, 80, 112] {
-            let eps: Vec<f32> = (0..rows * POSE_DIM).map(|_| gauss(rng) as f32).collect();
-            let eps = Tensor::from_vec(eps, (rows, POSE_DIM), &dev).map_err(cerr)?;
-            let ts = vec![t; rows];
-            let (xt, v) = net::noised(x0, &eps, &ts).map_err(cerr)?;
-            let tt = Tensor::full(t as f32, 1, &dev).map_err(cerr)?;
-            let pred = self.pose.velocity(&xt, &tt, cond).map_err(cerr)?;
-            err = (err + (pred - v).and_then(|d| d.sqr()).and_then(|d| d.sum(1)).map_err(cerr)?)
-                .map_err(cerr)?;
-        }
-        err.neg().and_then(|t| t.to_vec1()).map_err(cerr)
     }
 }
 

@@ -6,16 +6,22 @@
 //!   feature. Max pooling is order-invariant and ignores duplicated points, which is how the
 //!   point dropout of the augmentation is implemented.
 //! - [`ModeNet`]: encoder + two-layer MLP (1024 → 256 → 5) → softmax = π(c|o).
-//! - [`PoseNet`]: encoder + learned 128-d mode embedding = the 1152-d condition of a Mish MLP
-//!   denoiser over the 24-d pose, velocity prediction on a cosine schedule with
+//! - [`PoseNet`]: encoder + [`Denoiser`], whose learned 128-d mode embedding and the feature are
+//!   the 1152-d condition of a Mish MLP denoiser over the 24-d pose, velocity prediction on a cosine schedule with
 //!   [`DIFFUSION_STEPS`] steps; sampled with a deterministic DDIM of [`DDIM_STEPS`] steps.
 //!
 //! The two networks are trained separately, as in the paper (the mode head converges faster and
 //! overfits more easily), each with its own encoder.
 
-use candle_core::{D, Module, Result, Tensor};
-use candle_nn::{Embedding, Linear, VarBuilder};
+use std::collections::HashMap;
+use std::path::Path;
+
+use candle_core::{D, Device, Module, Result, Tensor};
+use candle_nn::{Embedding, Linear, VarBuilder, VarMap};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
 
 /// Contact modes the mode head scores (all five of [`hugs_schemas::ContactMode::ALL`]).
 pub const MODES: usize = 5;
@@ -138,10 +144,34 @@ impl ModeNet {
     }
 }
 
-/// π(T0|c,o): encoder, mode embedding and the denoiser.
+/// π(T0|c,o): encoder and [`Denoiser`].
 #[derive(Debug, Clone)]
 pub struct PoseNet {
     encoder: Encoder,
+    denoiser: Denoiser,
+}
+
+impl PoseNet {
+    /// Creates (or loads) the pose network.
+    pub fn new(arch: &Architecture, vb: VarBuilder) -> Result<Self> {
+        Ok(PoseNet { encoder: Encoder::new(arch, vb.pp("encoder"))?, denoiser: Denoiser::new(arch, vb)? })
+    }
+
+    /// Object features [B, feature] of clouds [B, N, 3].
+    pub fn encode(&self, points: &Tensor) -> Result<Tensor> {
+        self.encoder.forward(points)
+    }
+
+    /// The denoiser.
+    pub fn denoiser(&self) -> &Denoiser {
+        &self.denoiser
+    }
+}
+
+/// The mode-conditioned denoiser of a 24-d pose: a learned mode embedding joins the object
+/// feature as the condition of a Mish MLP with residual blocks that predicts the velocity.
+#[derive(Debug, Clone)]
+pub struct Denoiser {
     modes: Embedding,
     x_in: Linear,
     t_in: Linear,
@@ -150,12 +180,11 @@ pub struct PoseNet {
     out: Linear,
 }
 
-impl PoseNet {
-    /// Creates (or loads) the pose network.
+impl Denoiser {
+    /// Creates (or loads) the denoiser; its variables are named directly under `vb`.
     pub fn new(arch: &Architecture, vb: VarBuilder) -> Result<Self> {
         let h = arch.denoiser_hidden;
-        Ok(PoseNet {
-            encoder: Encoder::new(arch, vb.pp("encoder"))?,
+        Ok(Denoiser {
             modes: candle_nn::embedding(MODES, arch.mode_embedding, vb.pp("mode_embedding"))?,
             x_in: candle_nn::linear(POSE_DIM, h, vb.pp("x_in"))?,
             t_in: candle_nn::linear_no_bias(TIME_DIM, h, vb.pp("t_in"))?,
@@ -167,9 +196,9 @@ impl PoseNet {
         })
     }
 
-    /// Object features [B, feature] of clouds [B, N, 3].
-    pub fn encode(&self, points: &Tensor) -> Result<Tensor> {
-        self.encoder.forward(points)
+    /// The mode embedding [M, mode_embedding] of mode indices [M] (u32).
+    pub fn embed(&self, modes: &Tensor) -> Result<Tensor> {
+        self.modes.forward(modes)
     }
 
     /// The condition's contribution to the denoiser's first layer, [M, hidden], for features
@@ -188,6 +217,23 @@ impl PoseNet {
             h = (&h + mish(&b.forward(&h)?)?)?;
         }
         self.out.forward(&h)
+    }
+
+    /// Approximate log-likelihood of samples `x0` [M, 24] (normalized) under `condition`: minus
+    /// the denoising error of the velocity at four noise levels (the terms of the diffusion
+    /// ELBO), with noise from `noise` (one value a call).
+    pub fn score(&self, x0: &Tensor, condition: &Tensor, mut noise: impl FnMut() -> f32) -> Result<Vec<f32>> {
+        let dev = x0.device().clone();
+        let rows = x0.dim(0)?;
+        let mut err = Tensor::zeros(rows, x0.dtype(), &dev)?;
+        for t in [16usize, 48, 80, 112] {
+            let eps: Vec<f32> = (0..rows * POSE_DIM).map(|_| noise()).collect();
+            let eps = Tensor::from_vec(eps, (rows, POSE_DIM), &dev)?;
+            let (xt, v) = noised(x0, &eps, &vec![t; rows])?;
+            let pred = self.velocity(&xt, &Tensor::full(t as f32, 1, &dev)?, condition)?;
+            err = (err + (pred - v)?.sqr()?.sum(1)?)?;
+        }
+        err.neg()?.to_vec1()
     }
 }
 
@@ -222,7 +268,7 @@ pub fn ddim_timesteps() -> Vec<usize> {
 }
 
 /// Runs the deterministic DDIM sampler from `x` = x_T [M, 24] under `condition` and returns x̂_0.
-pub fn ddim(net: &PoseNet, condition: &Tensor, mut x: Tensor) -> Result<Tensor> {
+pub fn ddim(net: &Denoiser, condition: &Tensor, mut x: Tensor) -> Result<Tensor> {
     let ab = alpha_bar();
     let steps = ddim_timesteps();
     let dev = x.device().clone();
@@ -253,6 +299,49 @@ pub fn noised(x0: &Tensor, eps: &Tensor, t: &[usize]) -> Result<(Tensor, Tensor)
     let xt = (x0.broadcast_mul(&a)? + eps.broadcast_mul(&s)?)?;
     let v = (eps.broadcast_mul(&a)? - x0.broadcast_mul(&s)?)?;
     Ok((xt, v))
+}
+
+/// Re-initializes every variable from `seed` (candle's CPU initialization is not seedable):
+/// weight matrices Kaiming-normal in their fan-in, embeddings standard normal, biases zero.
+pub fn reseed(vars: &VarMap, seed: u64) -> Result<()> {
+    let data = vars.data().lock().map_err(|_| candle_core::Error::Msg("variable map poisoned".into()))?;
+    let mut names: Vec<&String> = data.keys().collect();
+    names.sort();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    for name in names {
+        let var = &data[name];
+        let dims = var.dims().to_vec();
+        let n: usize = dims.iter().product();
+        let std = if name.ends_with("embeddings") {
+            1.0
+        } else if dims.len() == 2 {
+            (2.0 / dims[1] as f64).sqrt()
+        } else {
+            0.0
+        };
+        let v: Vec<f32> = (0..n).map(|_| (crate::data::gauss(&mut rng) * std) as f32).collect();
+        var.set(&Tensor::from_vec(v, dims, &Device::Cpu)?)?;
+    }
+    Ok(())
+}
+
+/// Writes `tensors` to `path` as safetensors; returns the file's SHA-256 (hex), which the
+/// sidecar written next records.
+pub fn write_weights(path: &Path, tensors: &HashMap<String, Tensor>) -> std::result::Result<String, String> {
+    candle_core::safetensors::save(tensors, path).map_err(|e| e.to_string())?;
+    let bytes = std::fs::read(path).map_err(|e| e.to_string())?;
+    Ok(format!("{:x}", Sha256::digest(&bytes)))
+}
+
+/// The tensors of the safetensors file at `path`, whose SHA-256 must be `sha256` (the sidecar's):
+/// a file changed or replaced since is refused.
+pub fn read_weights(path: &Path, sha256: &str) -> std::result::Result<HashMap<String, Tensor>, String> {
+    let bytes = std::fs::read(path).map_err(|e| e.to_string())?;
+    let sha = format!("{:x}", Sha256::digest(&bytes));
+    if sha != sha256 {
+        return Err(format!("sha256 {sha} does not match the sidecar's {sha256}"));
+    }
+    candle_core::safetensors::load_buffer(&bytes, &Device::Cpu).map_err(|e| e.to_string())
 }
 
 /// SmoothL1 (β = 1) between two tensors, averaged: 0.5 d² below 1, d − 0.5 above.

@@ -6,7 +6,7 @@
 //! piece it is deepest in (what MuJoCo reports as penetration against convex geoms).
 
 use nalgebra::Vector3;
-use parry3d_f64::query::PointQuery;
+use parry3d_f64::query::{PointQuery, Ray, RayCast};
 use parry3d_f64::shape::TriMesh;
 
 use crate::mesh::bounds;
@@ -174,6 +174,19 @@ impl Solid {
         } else {
             (0.0, self.pieces.first().map_or(Vector3::z(), |piece| piece.plane_distance_normal(p).1))
         }
+    }
+
+    /// Where the ray from `origin` along the unit `direction` first meets the solid's surface,
+    /// within `max_distance`: the distance along the ray. A ray that starts inside a piece meets
+    /// that piece's faces from within (the surface is the pieces' faces, not a closed hull).
+    pub fn cast_ray(
+        &self,
+        origin: &Vector3<Real>,
+        direction: &Vector3<Real>,
+        max_distance: Real,
+    ) -> Option<Real> {
+        let v = |p: &Vector3<Real>| parry3d_f64::math::Vector::new(p.x, p.y, p.z);
+        self.surface.cast_local_ray(&Ray::new(v(origin), v(direction)), max_distance, false)
     }
 
     /// `n` points uniformly by area on the solid's outer surface (the pieces' faces, less what lies
