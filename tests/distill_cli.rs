@@ -171,9 +171,37 @@ fn a_generator_trained_on_a_run_is_evaluated_on_a_held_out_object() {
     assert_eq!(c[0], c[1], "every validated grasp of the held-out object is replayed: {counts}");
     assert!(c[1] > 0 && 10 * c[2] >= 9 * c[1], "replayed grasps hold again: {counts}");
 
+    // A run with a shard missing (interrupted): its scenes have no labels and are not scored.
+    let partial = tmp.path().join("partial");
+    ok(Command::new("cp").arg("-r").arg(&run).arg(&partial).output().expect("cp"), "cp -r");
+    let removed = python_check(
+        "import sys, glob, os, pyarrow.parquet as pq\nfor f in sorted(glob.glob(sys.argv[1] + '/grasps/*.parquet')):\n    ids = set(pq.read_table(f)['scene_id'].to_pylist())\n    if any(i.startswith(sys.argv[2] + '/') for i in ids):\n        os.remove(f); print(len(ids)); break",
+        &[&partial, Path::new(held)],
+    );
+    let removed: usize = removed.parse().expect("scenes of the removed shard");
+    let part_eval = tmp.path().join("partial-eval");
+    ok(
+        hugs(
+            &["distill", "eval", "--data", &format!("run:{}", partial.display()), "--threshold", "2"],
+            &[("--model", &model), ("--split", &split), ("--out", &part_eval)],
+        ),
+        "distill eval of a partial run",
+    );
+    let scored = std::fs::read_to_string(part_eval.join("availability.csv")).expect("availability.csv");
+    assert!(removed > 0 && scored.lines().count() == 1 + 4 * (12 - removed), "{removed} removed:\n{scored}");
+
     // The sampled file is a grasp file like any other: `hugs filter` re-tests it to the same verdicts.
+    // (eval tests generated grasps without the factory's grasp-keyframe check: so does this.)
     let refiltered = tmp.path().join("refiltered.parquet");
-    ok(hugs(&["filter"], &[("--in", &ev.join("samples.parquet")), ("--out", &refiltered)]), "hugs filter");
+    let unchecked = tmp.path().join("unchecked.toml");
+    std::fs::write(&unchecked, "grasp_check = false\n").expect("sim config");
+    ok(
+        hugs(
+            &["filter"],
+            &[("--in", &ev.join("samples.parquet")), ("--out", &refiltered), ("--config", &unchecked)],
+        ),
+        "hugs filter",
+    );
     let same = python_check(
         "import sys, pyarrow.parquet as pq\na, b = (pq.read_table(p).sort_by([('scene_id', 'ascending'), ('attempt_index', 'ascending')]) for p in sys.argv[1:])\nprint(a['success'].equals(b['success']) and a['failure_reason'].equals(b['failure_reason']), a.num_rows)",
         &[&ev.join("samples.parquet"), &refiltered],

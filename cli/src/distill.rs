@@ -56,6 +56,9 @@ pub struct TrainArgs {
     /// Grasps per iteration [default: 128].
     #[arg(long)]
     pub batch: Option<usize>,
+    /// Turn each training scene (cloud and grasps) about the vertical by a random angle.
+    #[arg(long, default_value_t = TrainConfig::default().augment.z_rotation, action = clap::ArgAction::Set)]
+    pub turn: bool,
     /// Seed of initialization, batches and augmentation.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -83,6 +86,11 @@ pub struct EvalArgs {
     /// Lift-test settings (TOML, as `hugs filter --config`).
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Also hold generated grasps to the factory's check of the grasp keyframe (active
+    /// fingertips touching, at most 2 mm deep), as a validated grasp must pass; off, a grasp's
+    /// trajectory is executed as generated, as the paper evaluates generators.
+    #[arg(long)]
+    pub grasp_check: bool,
     /// Lift-test the data's own validated grasps of the held-out scenes, carried through the
     /// generator's representation (index-MCP frames, single precision, feasible joints), instead
     /// of samples: what a perfect generator would score.
@@ -168,6 +176,7 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
         scenes: args.scenes.unwrap_or(defaults.scenes),
         batch: args.batch.unwrap_or(defaults.batch),
         seed: args.seed,
+        augment: hugs_prior::data::Augment { z_rotation: args.turn, ..defaults.augment.clone() },
         ..defaults
     };
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
@@ -276,7 +285,8 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
     if let Some(o) = test.objects().iter().find(|o| trained.contains(o)) {
         bail!("object {o} is held out by {} but the model was trained on it", args.split.display());
     }
-    let config = grasp_file::sim_config(args.config.as_deref())?;
+    let mut config = grasp_file::sim_config(args.config.as_deref())?;
+    config.grasp_check = args.grasp_check;
     let hands = hand_set(&generator)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
 
@@ -424,6 +434,7 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
         test: &test,
         pairs: scored.len(),
         at,
+        best: curve.iter().copied().max_by(|a, b| a.f1.total_cmp(&b.f1)).unwrap_or(at),
         per_mode: &per_mode,
         table: &table,
         bins: &bins,
@@ -467,6 +478,8 @@ struct Report<'a> {
     test: &'a DistillSet,
     pairs: usize,
     at: PrPoint,
+    /// The curve's point of highest F1.
+    best: PrPoint,
     per_mode: &'a [(ContactMode, PrPoint)],
     table: &'a BTreeMap<(Option<ContactMode>, Option<i64>), Cell>,
     bins: &'a [i64],
@@ -492,7 +505,7 @@ impl Report<'_> {
         let _ = writeln!(md, "# Distilled generator on held-out objects\n");
         let _ = writeln!(
             md,
-            "Model `{}` (trained on {} scenes and {} validated grasps of {} objects from `{}`), evaluated on {} held-out scenes of {} objects from `{}`. Threshold {}; {}.\n",
+            "Model `{}` (trained on {} scenes and {} validated grasps of {} objects from `{}`), evaluated on {} held-out scenes of {} objects from `{}`. Threshold {}; {}; the lift test {} the factory's grasp-keyframe check.\n",
             a.model.display(),
             s.counts[0],
             s.counts[1],
@@ -509,7 +522,8 @@ impl Report<'_> {
                     "{} samples per predicted mode, the {} most likely lift-tested",
                     a.draw.samples, a.draw.keep
                 )
-            }
+            },
+            if a.grasp_check { "with" } else { "without" }
         );
         let _ = writeln!(md, "## Contact-mode availability\n");
         let _ = writeln!(
@@ -527,7 +541,12 @@ impl Report<'_> {
         for (m, p) in self.per_mode {
             row(&mut md, m.name(), p);
         }
-        let _ = writeln!(md, "\n![precision-recall](pr.svg) (`pr.csv`: every threshold)\n");
+        let b = &self.best;
+        let _ = writeln!(
+            md,
+            "\nBest F1 over the thresholds: {:.3} at {:.2} (precision {:.3}, recall {:.3}).\n\n![precision-recall](pr.svg) (`pr.csv`: every threshold)\n",
+            b.f1, b.threshold, b.precision, b.recall
+        );
         let _ = writeln!(md, "## Lift test of the sampled grasps\n");
         let mut head = String::from("| half-diagonal (mm) |");
         for m in self.modes {
@@ -588,9 +607,11 @@ impl Report<'_> {
             "split": self.args.split.display().to_string(),
             "threshold": self.args.draw.threshold,
             "replay": self.args.replay,
+            "grasp_check": self.args.grasp_check,
             "scenes": self.test.scenes.len(),
             "objects": self.test.objects().len(),
             "availability": self.at,
+            "best_f1": self.best,
             "lift_test": cell(self.cell(None, None)),
             "modes": modes,
         })

@@ -430,11 +430,7 @@ fn scene_row(
     let f = record.scale;
     let placed = motion * record.object;
     let posed: Vec<Vector3<Real>> = object.hull.vertices.iter().map(|v| placed.rotation * v).collect();
-    let (lo, hi) = posed
-        .iter()
-        .fold((Vector3::repeat(Real::INFINITY), Vector3::repeat(Real::NEG_INFINITY)), |(lo, hi), v| {
-            (lo.inf(v), hi.sup(v))
-        });
+    let (lo, hi) = hugs_scene::bounds(&posed);
     let half_diagonal = 0.5 * (hi - lo).norm() * f;
     let (nearest, normal) = nearest_pose(object, &placed.rotation);
     let down = placed.rotation.inverse() * -Vector3::z();

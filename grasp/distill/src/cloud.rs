@@ -40,14 +40,10 @@ pub fn cameras(centre: &Vector3<Real>, radius: Real, turn: Real) -> Vec<(Vector3
 /// no ray met the solid. The same solid and scene id give the same points on every machine.
 pub fn camera_cloud(placed: &Solid, scene_id: &str) -> Vec<Vector3<Real>> {
     let vertices = placed.union_mesh().vertices;
-    let (mut lo, mut hi) = (Vector3::repeat(Real::INFINITY), Vector3::repeat(Real::NEG_INFINITY));
-    for v in &vertices {
-        lo = lo.inf(v);
-        hi = hi.sup(v);
-    }
     if vertices.is_empty() {
         return Vec::new();
     }
+    let (lo, hi) = hugs_scene::bounds(&vertices);
     let centre = (lo + hi) / 2.0;
     let radius = ((hi - lo).norm() / 2.0).max(1e-4);
     let turn =

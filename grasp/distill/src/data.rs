@@ -1,6 +1,7 @@
-//! Factory runs as the generator's training and evaluation data. Every scene of a run's catalog is
-//! a [`SceneSample`]: its camera cloud (table frame) and which of the [`AVAILABILITY_MODES`] have
-//! a validated grasp in the run (a scene without any is a negative of every mode). Every
+//! Factory runs as the generator's training and evaluation data. Every scene of a run's catalog with
+//! committed attempts is a [`SceneSample`]: its camera cloud (table frame) and which of the
+//! [`AVAILABILITY_MODES`] have a validated grasp in the run (a scene without any is a negative of
+//! every mode). Every
 //! validated grasp is a [`GraspTarget`]: the squeeze's wrist pose (the diffusion's target), the
 //! pregrasp and grasp wrists and the three joint vectors (the regression's), wrists as index-MCP
 //! frames (near the fingers, as the prior's) relative to the scene's cloud centroid.
@@ -179,7 +180,8 @@ pub fn load_runs(specs: &[String]) -> Result<DistillSet, DistillError> {
     all.ok_or_else(|| DistillError::Config("no data: name at least one run:<dir>".into()))
 }
 
-/// One run: every scene of its catalog, every validated grasp of its committed shards.
+/// One run: every scene of its catalog that has committed attempts, every validated grasp of its
+/// committed shards.
 pub fn load_run(dir: &Path) -> Result<DistillSet, DistillError> {
     let run = RunDir::new(dir);
     let origin = format!("run:{}", dir.display());
@@ -191,6 +193,7 @@ pub fn load_run(dir: &Path) -> Result<DistillSet, DistillError> {
     }
     let mut hands: Option<BTreeMap<String, String>> = None;
     let mut rows: Vec<GraspRow> = Vec::new();
+    let mut attempted: BTreeSet<String> = BTreeSet::new();
     for shard in &shards {
         let (r, meta) = hugs_dataset::read_grasps(shard)?;
         match &hands {
@@ -204,8 +207,11 @@ pub fn load_run(dir: &Path) -> Result<DistillSet, DistillError> {
             }
             Some(_) => {}
         }
+        attempted.extend(r.iter().map(|r| r.scene_id.clone()));
         rows.extend(r.into_iter().filter(|r| r.success == Some(true)));
     }
+    // Only scenes with committed attempts have labels (a running or interrupted run has others).
+    let catalog: Vec<SceneRow> = catalog.into_iter().filter(|s| attempted.contains(&s.scene_id)).collect();
     let hands = hands.unwrap_or_default();
     let right_spec = hands.get("right").ok_or_else(|| bad("the run has no right hand".into()))?;
     let right = Hand::from_reference(right_spec)?;

@@ -20,7 +20,7 @@ pub use catalog::{
     Catalog, CatalogError, CatalogOptions, ObjectReport, ObjectSource, Preparation, PreparedObject, Skipped,
     build_catalog, density, load_scene_solid, object_mass, place, place_solid, sanitize, scene_id,
 };
-pub use mesh::{MassProperties, Mesh, MeshError, Repairs};
+pub use mesh::{MassProperties, Mesh, MeshError, Repairs, bounds};
 pub use pieces::{
     Decomposition, PieceSource, cache_dir, decompose, from_parts, given_pieces, remesh_and_decompose,
 };

@@ -483,7 +483,8 @@ fn signed_tet_volume(v: &[Vector3<Real>], f: [u32; 3], r: &Vector3<Real>) -> Rea
     a.dot(&b.cross(&c)) / 6.0
 }
 
-pub(crate) fn bounds(vs: &[Vector3<Real>]) -> (Vector3<Real>, Vector3<Real>) {
+/// The axis-aligned bounds (lowest and highest corner) of `vs`; infinite for none.
+pub fn bounds(vs: &[Vector3<Real>]) -> (Vector3<Real>, Vector3<Real>) {
     let mut lo = Vector3::repeat(Real::INFINITY);
     let mut hi = Vector3::repeat(Real::NEG_INFINITY);
     for v in vs {
