@@ -73,6 +73,24 @@ assert len(pr) == 101
 for name in ['pr.svg', 'success.svg']:
     root = ET.parse(ev + '/' + name).getroot()
     assert root.tag.endswith('svg') and len(list(root.iter())) > 20, name
+import struct, zlib
+png = open(ev + '/pr.png', 'rb').read()
+assert png[:8] == bytes([137, 80, 78, 71, 13, 10, 26, 10])
+pos, chunks = 8, {}
+while pos < len(png):
+    n, kind = struct.unpack('>I4s', png[pos:pos + 8])
+    data = png[pos + 8:pos + 8 + n]
+    assert struct.unpack('>I', png[pos + 8 + n:pos + 12 + n])[0] == zlib.crc32(kind + data), kind
+    chunks[kind] = chunks.get(kind, b'') + data
+    pos += 12 + n
+w, h, depth, color = struct.unpack('>IIBB', chunks[b'IHDR'][:10])
+assert (w, h, depth, color) == (640, 520, 8, 2)
+raw = zlib.decompress(chunks[b'IDAT'])
+rows = [raw[r * (3 * w + 1) + 1:(r + 1) * (3 * w + 1)] for r in range(h)]
+assert all(raw[r * (3 * w + 1)] == 0 for r in range(h))
+px = [bytes(row[i:i + 3]) for row in rows for i in range(0, 3 * w, 3)]
+ink = sum(1 for p in px if p != b'\xff\xff\xff')
+assert ink > 0.01 * w * h and len(set(px)) >= 6, (ink, len(set(px)))
 print(json.dumps({'samples': len(d), 'validated': e['lift_test']['validated'],
                   'scenes': sorted(scenes), 'labels': len(labels)}))
 "#;

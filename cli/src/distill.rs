@@ -78,7 +78,7 @@ pub struct EvalArgs {
     #[arg(long)]
     pub split: PathBuf,
     /// Output directory (eval.md, eval.json, availability.csv, pr.csv, success.csv,
-    /// samples.parquet, pr.svg, success.svg).
+    /// samples.parquet, pr.svg, pr.png, success.svg).
     #[arg(long)]
     pub out: PathBuf,
     #[command(flatten)]
@@ -343,10 +343,11 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
     }
     write(&args.out.join("pr.csv"), &csv)?;
     let points: Vec<(Real, Real)> = curve.iter().map(|p| (p.recall, p.precision)).collect();
-    write(
-        &args.out.join("pr.svg"),
-        &plots::precision_recall(&points, (at.recall, at.precision), args.draw.threshold)?,
-    )?;
+    let mark = (at.recall, at.precision);
+    write(&args.out.join("pr.svg"), &plots::precision_recall(&points, mark, args.draw.threshold)?)?;
+    let png = args.out.join("pr.png");
+    std::fs::write(&png, plots::precision_recall_png(&points, mark, args.draw.threshold)?)
+        .with_context(|| format!("writing {}", png.display()))?;
 
     // Samples of the predicted modes, then the lift test.
     let sampled: Vec<Vec<GraspRow>> = test
@@ -544,7 +545,7 @@ impl Report<'_> {
         let b = &self.best;
         let _ = writeln!(
             md,
-            "\nBest F1 over the thresholds: {:.3} at {:.2} (precision {:.3}, recall {:.3}).\n\n![precision-recall](pr.svg) (`pr.csv`: every threshold)\n",
+            "\nBest F1 over the thresholds: {:.3} at {:.2} (precision {:.3}, recall {:.3}).\n\n![precision-recall](pr.svg) (also `pr.png`; `pr.csv`: every threshold)\n",
             b.f1, b.threshold, b.precision, b.recall
         );
         let _ = writeln!(md, "## Lift test of the sampled grasps\n");

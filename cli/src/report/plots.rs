@@ -1,4 +1,6 @@
-//! The report's plots, drawn with plotters as SVG (the browser renders the text: no font files).
+//! The report's plots, drawn with plotters as SVG (the browser renders the text), and `hugs distill
+//! eval`'s: SVG and a PNG of the precision-recall curve. Text is measured (and in a PNG drawn) with
+//! the bundled DejaVu Sans (`cli/assets/`, its licence beside it): no machine needs font files.
 
 use plotters::coord::Shift;
 use plotters::coord::types::RangedCoordf64;
@@ -97,8 +99,22 @@ pub fn draw_all(runs: &[RunFigures]) -> anyhow::Result<Vec<(String, String)>> {
     Ok(out)
 }
 
+/// Registers the bundled font as plotters' `sans-serif`, once.
+fn fonts() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        // The bundled file is a valid font: registration cannot fail.
+        let _ = plotters::style::register_font(
+            "sans-serif",
+            FontStyle::Normal,
+            include_bytes!("../../assets/DejaVuSans.ttf"),
+        );
+    });
+}
+
 /// Draws on a white SVG canvas of `size` pixels.
 fn svg(size: (u32, u32), draw: impl FnOnce(&Area) -> anyhow::Result<()>) -> anyhow::Result<String> {
+    fonts();
     let mut text = String::new();
     {
         let root = SVGBackend::with_string(&mut text, size).into_drawing_area();
@@ -422,32 +438,98 @@ fn throughput(runs: &[RunFigures]) -> anyhow::Result<String> {
 }
 
 /// `hugs distill eval`'s availability precision-recall curve (recall on x), with the point at the
-/// evaluation's threshold marked and labelled.
+/// evaluation's threshold marked and labelled, on any backend.
+fn draw_precision_recall<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    points: &[(Real, Real)],
+    mark: (Real, Real),
+    threshold: Real,
+) -> anyhow::Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let mut chart = ChartBuilder::on(root)
+        .caption("Contact-mode availability on held-out scenes", ("sans-serif", 18))
+        .margin(14)
+        .x_label_area_size(40)
+        .y_label_area_size(52)
+        .build_cartesian_2d(0.0..1.02, 0.0..1.02)?;
+    chart.configure_mesh().x_desc("recall").y_desc("precision").light_line_style(WHITE).draw()?;
+    let color = run_color(0);
+    chart
+        .draw_series(LineSeries::new(points.to_vec(), color.stroke_width(2)))?
+        .label("thresholds 0 to 1")
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(2)));
+    let red = run_color(1);
+    chart
+        .draw_series(std::iter::once(Circle::new(mark, 6, red.filled())))?
+        .label(format!("threshold {threshold}: P {:.2}, R {:.2}", mark.1, mark.0))
+        .legend(move |(x, y)| Circle::new((x + 12, y), 5, red.filled()));
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerLeft)
+        .background_style(WHITE.mix(0.9))
+        .border_style(BLACK)
+        .draw()?;
+    Ok(())
+}
+
+/// The precision-recall curve as SVG.
 pub fn precision_recall(
     points: &[(Real, Real)],
     mark: (Real, Real),
     threshold: Real,
 ) -> anyhow::Result<String> {
-    svg((640, 520), |root| {
-        let mut chart = ChartBuilder::on(root)
-            .caption("Contact-mode availability on held-out scenes", ("sans-serif", 18))
-            .margin(14)
-            .x_label_area_size(40)
-            .y_label_area_size(52)
-            .build_cartesian_2d(0.0..1.02, 0.0..1.02)?;
-        chart.configure_mesh().x_desc("recall").y_desc("precision").light_line_style(WHITE).draw()?;
-        let color = run_color(0);
-        chart
-            .draw_series(LineSeries::new(points.to_vec(), color.stroke_width(2)))?
-            .label("thresholds 0 to 1")
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(2)));
-        let red = run_color(1);
-        chart
-            .draw_series(std::iter::once(Circle::new(mark, 6, red.filled())))?
-            .label(format!("threshold {threshold}: P {:.2}, R {:.2}", mark.1, mark.0))
-            .legend(move |(x, y)| Circle::new((x + 12, y), 5, red.filled()));
-        legend(&mut chart, SeriesLabelPosition::LowerLeft)
-    })
+    svg((640, 520), |root| draw_precision_recall(root, points, mark, threshold))
+}
+
+/// The precision-recall curve as a PNG file.
+pub fn precision_recall_png(
+    points: &[(Real, Real)],
+    mark: (Real, Real),
+    threshold: Real,
+) -> anyhow::Result<Vec<u8>> {
+    fonts();
+    let (w, h) = (640u32, 520u32);
+    let mut rgb = vec![0u8; 3 * (w * h) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
+        root.fill(&WHITE)?;
+        draw_precision_recall(&root, points, mark, threshold)?;
+        root.present()?;
+    }
+    png_rgb(&rgb, w, h)
+}
+
+/// An 8-bit RGB image (rows top to bottom) as a PNG file: the signature, IHDR, one IDAT of
+/// the zlib-compressed rows (each with filter type 0) and IEND, every chunk with its CRC-32.
+fn png_rgb(rgb: &[u8], w: u32, h: u32) -> anyhow::Result<Vec<u8>> {
+    use std::io::Write as _;
+    anyhow::ensure!(rgb.len() == 3 * (w * h) as usize, "an RGB image of {w} × {h} needs {} bytes", 3 * w * h);
+    let mut z = flate2::write::ZlibEncoder::new(Vec::new(), flate2::Compression::default());
+    for row in rgb.chunks(3 * w as usize) {
+        z.write_all(&[0])?;
+        z.write_all(row)?;
+    }
+    let idat = z.finish()?;
+    let mut out = vec![137, 80, 78, 71, 13, 10, 26, 10];
+    let mut chunk = |kind: &[u8; 4], data: &[u8]| {
+        out.extend_from_slice(&(data.len() as u32).to_be_bytes());
+        let mut crc = crc32fast::Hasher::new();
+        crc.update(kind);
+        crc.update(data);
+        out.extend_from_slice(kind);
+        out.extend_from_slice(data);
+        out.extend_from_slice(&crc.finalize().to_be_bytes());
+    };
+    let mut ihdr = Vec::with_capacity(13);
+    ihdr.extend_from_slice(&w.to_be_bytes());
+    ihdr.extend_from_slice(&h.to_be_bytes());
+    ihdr.extend_from_slice(&[8, 2, 0, 0, 0]);
+    chunk(b"IHDR", &ihdr);
+    chunk(b"IDAT", &idat);
+    chunk(b"IEND", &[]);
+    Ok(out)
 }
 
 /// `hugs distill eval`'s lift-test success of sampled grasps: a panel per mode, success (%)

@@ -7,8 +7,9 @@
 //!   point dropout of the augmentation is implemented.
 //! - [`ModeNet`]: encoder + two-layer MLP (1024 → 256 → 5) → softmax = π(c|o).
 //! - [`PoseNet`]: encoder + [`Denoiser`], whose learned 128-d mode embedding and the feature are
-//!   the 1152-d condition of a Mish MLP denoiser over the 24-d pose, velocity prediction on a cosine schedule with
-//!   [`DIFFUSION_STEPS`] steps; sampled with a deterministic DDIM of [`DDIM_STEPS`] steps.
+//!   the 1152-d condition of a Mish MLP denoiser over the 24-d pose, velocity prediction on a
+//!   cosine schedule with [`DIFFUSION_STEPS`] steps; sampled with a deterministic DDIM of
+//!   [`DDIM_STEPS`] steps.
 //!
 //! The two networks are trained separately, as in the paper (the mode head converges faster and
 //! overfits more easily), each with its own encoder.
