@@ -151,15 +151,13 @@ pub fn run(cmd: DistillCommand) -> anyhow::Result<()> {
 
 fn train(args: TrainArgs) -> anyhow::Result<()> {
     let t0 = Instant::now();
-    let all = load_runs(&args.data)?;
-    let (ds, held_out, held_in_data) = match &args.split {
-        Some(p) => {
-            let listed = read_split(p)?;
-            let present = all.objects().iter().filter(|o| listed.contains(*o)).count();
-            (all.subset(&listed, false), listed.into_iter().collect::<Vec<_>>(), present)
-        }
-        None => (all, Vec::new(), 0),
+    let held_out = match &args.split {
+        Some(p) => read_split(p)?,
+        None => BTreeSet::new(),
     };
+    let ds = load_runs(&args.data, &|o| !held_out.contains(o))?;
+    let held_in_data = ds.left_out.len();
+    let held_out: Vec<String> = held_out.into_iter().collect();
     ensure!(!ds.scenes.is_empty(), "every scene of {} is held out by the split", args.data.join(","));
     eprintln!(
         "distill train: {} scenes of {} objects, {} validated grasps ({}), {} objects held out ({held_in_data} of them in the data), read in {:.1} s",
@@ -264,16 +262,15 @@ fn predicted(generator: &Generator, scores: &[Real; 4], threshold: Real) -> Vec<
 fn eval(args: EvalArgs) -> anyhow::Result<()> {
     let t0 = Instant::now();
     let generator = Generator::load(&args.model)?;
-    let all = load_runs(&args.data)?;
+    let listed = read_split(&args.split)?;
+    let test = load_runs(&args.data, &|o| listed.contains(o))?;
     ensure!(
-        all.hands == generator.sidecar.hands,
+        test.hands == generator.sidecar.hands,
         "{} was run with hands {:?}, the model was trained with {:?}",
         args.data.join(","),
-        all.hands,
+        test.hands,
         generator.sidecar.hands
     );
-    let listed = read_split(&args.split)?;
-    let test = all.subset(&listed, true);
     ensure!(
         !test.scenes.is_empty(),
         "none of the {} objects of {} is in {}",

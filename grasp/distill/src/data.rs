@@ -89,6 +89,8 @@ pub struct DistillSet {
     pub scenes: Vec<SceneSample>,
     /// Validated grasps.
     pub grasps: Vec<GraspTarget>,
+    /// The objects of the runs that the loading's selection left out.
+    pub left_out: BTreeSet<String>,
 }
 
 impl DistillSet {
@@ -100,25 +102,6 @@ impl DistillSet {
     /// The object ids, sorted.
     pub fn objects(&self) -> Vec<String> {
         self.scenes.iter().map(|s| s.scene.object_id.clone()).collect::<BTreeSet<_>>().into_iter().collect()
-    }
-
-    /// The part whose scenes' objects are (`keep` = true) or are not in `objects`.
-    pub fn subset(&self, objects: &BTreeSet<String>, keep: bool) -> DistillSet {
-        let mut map = vec![usize::MAX; self.scenes.len()];
-        let mut scenes = Vec::new();
-        for (i, s) in self.scenes.iter().enumerate() {
-            if objects.contains(&s.scene.object_id) == keep {
-                map[i] = scenes.len();
-                scenes.push(s.clone());
-            }
-        }
-        let grasps = self
-            .grasps
-            .iter()
-            .filter(|g| map[g.scene] != usize::MAX)
-            .map(|g| GraspTarget { scene: map[g.scene], ..g.clone() })
-            .collect();
-        DistillSet { scenes, grasps, ..self.clone() }
     }
 
     /// SHA-256 of what training sees (recorded with a model).
@@ -142,24 +125,20 @@ impl DistillSet {
 
 /// The objects listed in a split file (one id a line, `#` comments).
 pub fn read_split(path: &Path) -> Result<BTreeSet<String>, DistillError> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| DistillError::File { path: path.display().to_string(), message: e.to_string() })?;
-    Ok(text
-        .lines()
-        .map(|l| l.split('#').next().unwrap_or("").trim().to_string())
-        .filter(|l| !l.is_empty())
-        .collect())
+    hugs_prior::data::read_object_list(path)
+        .map_err(|e| DistillError::File { path: path.display().to_string(), message: e.to_string() })
 }
 
-/// The runs `specs` name (`run:<dir>` each), merged: a scene of two runs is two samples.
-pub fn load_runs(specs: &[String]) -> Result<DistillSet, DistillError> {
+/// The runs `specs` name (`run:<dir>` each), merged: a scene of two runs is two samples. Only the
+/// scenes of objects `keep` accepts are read (their clouds are the loading's cost).
+pub fn load_runs(specs: &[String], keep: &dyn Fn(&str) -> bool) -> Result<DistillSet, DistillError> {
     let mut all: Option<DistillSet> = None;
     for spec in specs {
         let dir = spec.strip_prefix("run:").ok_or_else(|| DistillError::Data {
             origin: spec.clone(),
             message: "expected run:<factory run directory>".into(),
         })?;
-        let part = load_run(Path::new(dir))?;
+        let part = load_run(Path::new(dir), keep)?;
         all = Some(match all {
             None => part,
             Some(mut a) => {
@@ -173,6 +152,7 @@ pub fn load_runs(specs: &[String]) -> Result<DistillSet, DistillError> {
                 a.scenes.extend(part.scenes);
                 a.grasps.extend(part.grasps.into_iter().map(|g| GraspTarget { scene: g.scene + base, ..g }));
                 a.source = format!("{},{}", a.source, part.source);
+                a.left_out.extend(part.left_out);
                 a
             }
         });
@@ -180,9 +160,9 @@ pub fn load_runs(specs: &[String]) -> Result<DistillSet, DistillError> {
     all.ok_or_else(|| DistillError::Config("no data: name at least one run:<dir>".into()))
 }
 
-/// One run: every scene of its catalog that has committed attempts, every validated grasp of its
-/// committed shards.
-pub fn load_run(dir: &Path) -> Result<DistillSet, DistillError> {
+/// One run: every scene of its catalog that has committed attempts and whose object `keep`
+/// accepts, every validated grasp of those scenes in its committed shards.
+pub fn load_run(dir: &Path, keep: &dyn Fn(&str) -> bool) -> Result<DistillSet, DistillError> {
     let run = RunDir::new(dir);
     let origin = format!("run:{}", dir.display());
     let bad = |message: String| DistillError::Data { origin: origin.clone(), message };
@@ -210,8 +190,11 @@ pub fn load_run(dir: &Path) -> Result<DistillSet, DistillError> {
         attempted.extend(r.iter().map(|r| r.scene_id.clone()));
         rows.extend(r.into_iter().filter(|r| r.success == Some(true)));
     }
+    let known: BTreeSet<String> = catalog.iter().map(|s| s.scene_id.clone()).collect();
     // Only scenes with committed attempts have labels (a running or interrupted run has others).
-    let catalog: Vec<SceneRow> = catalog.into_iter().filter(|s| attempted.contains(&s.scene_id)).collect();
+    let (catalog, dropped): (Vec<SceneRow>, Vec<SceneRow>) =
+        catalog.into_iter().filter(|s| attempted.contains(&s.scene_id)).partition(|s| keep(&s.object_id));
+    let left_out: BTreeSet<String> = dropped.into_iter().map(|s| s.object_id).collect();
     let hands = hands.unwrap_or_default();
     let right_spec = hands.get("right").ok_or_else(|| bad("the run has no right hand".into()))?;
     let right = Hand::from_reference(right_spec)?;
@@ -249,9 +232,12 @@ pub fn load_run(dir: &Path) -> Result<DistillSet, DistillError> {
 
     let mut grasps = Vec::new();
     for r in &rows {
-        let &scene = index
-            .get(r.scene_id.as_str())
-            .ok_or_else(|| bad(format!("a validated grasp's scene {} is not in the catalog", r.scene_id)))?;
+        let Some(&scene) = index.get(r.scene_id.as_str()) else {
+            if known.contains(&r.scene_id) {
+                continue; // an object left out
+            }
+            return Err(bad(format!("a validated grasp's scene {} is not in the catalog", r.scene_id)));
+        };
         let c = scenes[scene].centroid;
         let where_ = || format!("scene {} attempt {}", r.scene_id, r.attempt_index);
         let rp = r.right.as_ref().ok_or_else(|| {
@@ -304,7 +290,7 @@ pub fn load_run(dir: &Path) -> Result<DistillSet, DistillError> {
     }
     // Modes the generator does not score (Both-Three) are not trained on.
     grasps.retain(|g| AVAILABILITY_MODES.contains(&g.mode));
-    Ok(DistillSet { source: origin, hands, joint_counts, scenes, grasps })
+    Ok(DistillSet { source: origin, hands, joint_counts, scenes, grasps, left_out })
 }
 
 /// A hand's index-MCP frame for a row's wrist (the base pose), relative to `c`.

@@ -147,6 +147,15 @@ impl Dataset {
     }
 }
 
+/// The object ids a file lists, one a line (`#` starts a comment; blank lines are skipped).
+pub fn read_object_list(path: &Path) -> std::io::Result<BTreeSet<String>> {
+    Ok(std::fs::read_to_string(path)?
+        .lines()
+        .map(|l| l.split('#').next().unwrap_or("").trim().to_string())
+        .filter(|l| !l.is_empty())
+        .collect())
+}
+
 /// Which objects are held out.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum Split {
@@ -187,15 +196,10 @@ impl Split {
                 Ok(order.into_iter().take(k).map(|(_, n)| n.clone()).collect())
             }
             Split::File(path) => {
-                let text = std::fs::read_to_string(path).map_err(|e| PriorError::Parse {
+                let listed = read_object_list(path).map_err(|e| PriorError::Parse {
                     path: path.display().to_string(),
                     message: e.to_string(),
                 })?;
-                let listed: BTreeSet<String> = text
-                    .lines()
-                    .map(|l| l.split('#').next().unwrap_or("").trim().to_string())
-                    .filter(|l| !l.is_empty())
-                    .collect();
                 if let Some(unknown) = listed.iter().find(|n| !names.contains(n)) {
                     return Err(PriorError::Parse {
                         path: path.display().to_string(),
