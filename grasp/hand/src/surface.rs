@@ -88,7 +88,59 @@ pub(crate) enum Solid {
     Planes {
         normals: Vec<Vector3<Real>>,
         offsets: Vec<Real>,
+        /// The faces to try first, by where the query point is.
+        first: FaceGrid,
     },
+}
+
+/// For a polyhedron of many faces (a mesh hull has hundreds): a coarse grid over its bounding
+/// box, a margin around it, holding for each cell the faces whose planes are farthest below
+/// the cell's centre. A point far outside the polyhedron is beyond one of those faces, so the
+/// queries that stop at the first face a point is beyond try them before scanning the rest.
+#[derive(Clone, Debug)]
+pub(crate) struct FaceGrid {
+    lo: Vector3<Real>,
+    cell: Real,
+    dims: [usize; 3],
+    /// [`FIRST_FACES`] face indices per cell, x fastest.
+    faces: Vec<u16>,
+}
+
+/// Faces tried first per cell of a [`FaceGrid`], and the grid's cells along its longest side.
+const FIRST_FACES: usize = 6;
+const FACE_GRID_CELLS: Real = 10.0;
+
+impl FaceGrid {
+    fn build(normals: &[Vector3<Real>], offsets: &[Real], lo: Vector3<Real>, hi: Vector3<Real>) -> FaceGrid {
+        let pad = 0.005;
+        let (lo, hi) = (lo - Vector3::repeat(pad), hi + Vector3::repeat(pad));
+        let cell = (hi - lo).max() / FACE_GRID_CELLS;
+        let dims = [0, 1, 2].map(|k| (((hi[k] - lo[k]) / cell).ceil() as usize).max(1));
+        let mut faces = Vec::with_capacity(dims[0] * dims[1] * dims[2] * FIRST_FACES);
+        let mut order: Vec<(Real, usize)> = Vec::with_capacity(normals.len());
+        for z in 0..dims[2] {
+            for y in 0..dims[1] {
+                for x in 0..dims[0] {
+                    let c = lo + Vector3::new(x as Real + 0.5, y as Real + 0.5, z as Real + 0.5) * cell;
+                    order.clear();
+                    order.extend(
+                        normals.iter().zip(offsets).enumerate().map(|(k, (n, d))| (n.dot(&c) - d, k)),
+                    );
+                    order.sort_by(|a, b| b.0.total_cmp(&a.0));
+                    faces.extend((0..FIRST_FACES).map(|i| order[i.min(order.len() - 1)].1 as u16));
+                }
+            }
+        }
+        FaceGrid { lo, cell, dims, faces }
+    }
+
+    /// The faces to try first for `p` (its cell, clamped to the grid).
+    #[inline]
+    fn at(&self, p: &Point3<Real>) -> &[u16] {
+        let i = |k: usize| (((p[k] - self.lo[k]) / self.cell).max(0.0) as usize).min(self.dims[k] - 1);
+        let cell = i(0) + self.dims[0] * (i(1) + self.dims[1] * i(2));
+        &self.faces[cell * FIRST_FACES..(cell + 1) * FIRST_FACES]
+    }
 }
 
 impl Solid {
@@ -109,8 +161,9 @@ impl Solid {
             }
             Shape::Ellipsoid { radii } => Solid::Ellipsoid { frame: Frame::new(&pose), radii: *radii },
             Shape::ConvexHull { points } => {
-                let (normals, offsets) = hull_planes(&query_hull(points), &pose)?;
-                Solid::Planes { normals, offsets }
+                let (normals, offsets, lo, hi) = hull_planes(&query_hull(points), &pose)?;
+                let first = FaceGrid::build(&normals, &offsets, lo, hi);
+                Solid::Planes { normals, offsets, first }
             }
         })
     }
@@ -124,6 +177,63 @@ impl Solid {
         (d, g)
     }
 
+    /// Whether `p` (link frame) is provably farther than `t` from the solid, by a lower bound of
+    /// the distance that changes by at most the distance `p` moves (the exact distance, or a
+    /// polyhedron's largest face distance); an ellipsoid's estimate is not such a bound, so it
+    /// never says so.
+    /// A lower bound of the distance from `p` (link frame) to the solid, and of the distance
+    /// [`Solid::distance_within`] measures, that changes by at most the distance `p` moves: the
+    /// exact distance; for a polyhedron the largest distance to the planes of the faces it would
+    /// try first at `p` (so the same faces wherever `p` is in its cell); for an ellipsoid (whose
+    /// estimate is no such bound) minus infinity.
+    #[inline]
+    pub(crate) fn lower_bound(&self, p: &Point3<Real>) -> Real {
+        match self {
+            Solid::Planes { normals, offsets, first } => first
+                .at(p)
+                .iter()
+                .map(|&k| normals[k as usize].dot(&p.coords) - offsets[k as usize])
+                .fold(Real::NEG_INFINITY, Real::max),
+            Solid::Ellipsoid { .. } => Real::NEG_INFINITY,
+            _ => self.distance_feature(p).0,
+        }
+    }
+
+    /// `t` must be positive.
+    #[inline]
+    pub(crate) fn beyond(&self, p: &Point3<Real>, t: Real) -> bool {
+        match self {
+            Solid::Sphere { center, radius } => (p - center).norm_squared() > (t + radius) * (t + radius),
+            Solid::Capsule { a, b, radius } => {
+                let ab = b - a;
+                let s = ((p - a).dot(&ab) / ab.norm_squared().max(1e-18)).clamp(0.0, 1.0);
+                (p - (a + ab * s)).norm_squared() > (t + radius) * (t + radius)
+            }
+            Solid::Cylinder { frame, radius, half_length } => {
+                let q = frame.local(p);
+                let (r2, dz) = (q.x * q.x + q.y * q.y, q.z.abs() - half_length);
+                if r2 <= radius * radius {
+                    dz > t
+                } else if dz <= 0.0 {
+                    r2 > (t + radius) * (t + radius)
+                } else {
+                    let dr = r2.sqrt() - radius;
+                    dr * dr + dz * dz > t * t
+                }
+            }
+            Solid::Box { frame, half_extents } => {
+                let q = frame.local(p);
+                let d = q.abs() - half_extents;
+                d.map(|x| x.max(0.0)).norm_squared() > t * t
+            }
+            Solid::Planes { normals, offsets, first } => {
+                let beyond = |k: usize| normals[k].dot(&p.coords) - offsets[k] > t;
+                first.at(p).iter().any(|&k| beyond(k as usize)) || (0..normals.len()).any(beyond)
+            }
+            Solid::Ellipsoid { .. } => false,
+        }
+    }
+
     /// [`Solid::distance_feature`] where the distance is below `margin`, else `None`; a
     /// polyhedron stops at the first face the point is `margin` outside of.
     pub(crate) fn distance_within(
@@ -131,7 +241,11 @@ impl Solid {
         p: &Point3<Real>,
         margin: Real,
     ) -> Option<(Real, Vector3<Real>, u32)> {
-        if let Solid::Planes { normals, offsets } = self {
+        if let Solid::Planes { normals, offsets, first } = self {
+            if first.at(p).iter().any(|&k| normals[k as usize].dot(&p.coords) - offsets[k as usize] >= margin)
+            {
+                return None;
+            }
             let mut best = (Real::NEG_INFINITY, Vector3::z(), 0);
             for (k, (n, d)) in normals.iter().zip(offsets).enumerate() {
                 let s = n.dot(&p.coords) - d;
@@ -216,7 +330,7 @@ impl Solid {
                 let g = if k1 > 1e-12 { grad / k1 } else { Vector3::z() };
                 (d, frame.out(&g), 0)
             }
-            Solid::Planes { normals, offsets } => {
+            Solid::Planes { normals, offsets, .. } => {
                 let mut best = (Real::NEG_INFINITY, Vector3::z(), 0);
                 for (k, (n, d)) in normals.iter().zip(offsets).enumerate() {
                     let s = n.dot(&p.coords) - d;
@@ -241,9 +355,12 @@ fn query_hull(points: &[Point3<Real>]) -> Vec<Point3<Real>> {
     if points.len() <= HULL_VERTICES { points.to_vec() } else { thin(points.to_vec(), HULL_VERTICES) }
 }
 
+/// Planes of a hull's faces (outward unit normals, offsets) and the corners of its bounding box.
+type HullPlanes = (Vec<Vector3<Real>>, Vec<Real>, Vector3<Real>, Vector3<Real>);
+
 /// Face planes (outward unit normal, offset) of the hull of `points` after `pose`, near-equal
-/// planes merged; `None` for a degenerate (flat) hull.
-fn hull_planes(points: &[Point3<Real>], pose: &Isometry3<Real>) -> Option<(Vec<Vector3<Real>>, Vec<Real>)> {
+/// planes merged, and the hull's bounding box; `None` for a degenerate (flat) hull.
+fn hull_planes(points: &[Point3<Real>], pose: &Isometry3<Real>) -> Option<HullPlanes> {
     let pts: Vec<parry3d_f64::math::Vector> = points
         .iter()
         .map(|p| {
@@ -277,7 +394,9 @@ fn hull_planes(points: &[Point3<Real>], pose: &Isometry3<Real>) -> Option<(Vec<V
         normals.push(n);
         offsets.push(d);
     }
-    (normals.len() >= 4).then_some((normals, offsets))
+    let lo = v.iter().fold(Vector3::repeat(Real::INFINITY), |m, p| m.inf(p));
+    let hi = v.iter().fold(Vector3::repeat(Real::NEG_INFINITY), |m, p| m.sup(p));
+    (normals.len() >= 4).then_some((normals, offsets, lo, hi))
 }
 
 /// The surface model of a hand: solids and surface points, stored link by link.
@@ -297,6 +416,8 @@ pub(crate) struct Surface {
     pub(crate) clusters: Vec<(Range<usize>, Point3<Real>, Real)>,
     /// Per link: its range in `clusters`.
     pub(crate) link_clusters: Vec<Range<usize>>,
+    /// Per point: its distance from its cluster's centre.
+    pub(crate) cluster_offsets: Vec<Real>,
 }
 
 /// Points per cluster, about.
@@ -349,6 +470,7 @@ impl Surface {
                 let first = s.points.len();
                 s.points.extend(g.iter().map(|&point| SurfacePoint { link, point }));
                 let (c, r) = bounding_sphere(&g);
+                s.cluster_offsets.extend(g.iter().map(|p| (p - c).norm()));
                 s.clusters.push((first..s.points.len(), c, r));
             }
             s.link_clusters.push(cstart..s.clusters.len());
@@ -356,6 +478,24 @@ impl Surface {
             s.bounds.push(bounding_sphere(&pts));
         }
         s
+    }
+
+    /// Whether solid `k` is provably farther than `reach` from `p` (its link's frame): by its
+    /// bounding sphere, then by [`Solid::beyond`]; both with a rounding slack.
+    #[inline]
+    pub(crate) fn apart(&self, k: usize, p: &Point3<Real>, reach: Real) -> bool {
+        let (c, r) = &self.solid_bounds[k];
+        let t = r + reach + crate::model::SLACK;
+        (p - c).norm_squared() > t * t || self.solids[k].beyond(p, reach + crate::model::SLACK)
+    }
+
+    /// A lower bound of the distance from `p` (its link's frame) to solid `k` that changes by at
+    /// most the distance `p` moves: the larger of the gap to its bounding sphere and
+    /// [`Solid::lower_bound`].
+    #[inline]
+    pub(crate) fn lower_bound(&self, k: usize, p: &Point3<Real>) -> Real {
+        let (c, r) = &self.solid_bounds[k];
+        ((p - c).norm() - r).max(self.solids[k].lower_bound(p))
     }
 
     /// [`Surface::link_distance`] where it is below `margin`: solids whose bounding sphere is
@@ -655,6 +795,61 @@ mod tests {
             let far = centre + pose.rotation * Vector3::new(0.0, 0.0, 0.1);
             let d = solid.distance(&far).0;
             assert!(d > 0.05 && d < 0.1, "{shape:?}: {d}");
+        }
+    }
+
+    /// The culling bounds agree with the distances they bound, on every shape and a hull of
+    /// hundreds of faces: `beyond(p, t)` is `distance > t` (a polyhedron's: its largest face
+    /// distance), `lower_bound` never exceeds that distance, and a polyhedron's
+    /// `distance_within`, which tries a few faces first, equals a plain scan of every face.
+    #[test]
+    fn culling_bounds_agree_with_the_distances() {
+        use rand::{Rng, SeedableRng};
+        let pose = Isometry3::new(Vector3::new(0.01, -0.02, 0.005), Vector3::new(0.3, -0.2, 0.5));
+        let ball: Vec<Point3<Real>> = fibonacci(0.012, &Vector3::new(1.0, 0.8, 1.6));
+        let shapes = [
+            Shape::Sphere { radius: 0.01 },
+            Shape::Capsule { radius: 0.008, half_length: 0.02 },
+            Shape::Cylinder { radius: 0.01, half_length: 0.015 },
+            Shape::Box { half_extents: Vector3::new(0.01, 0.02, 0.005) },
+            Shape::Ellipsoid { radii: Vector3::new(0.01, 0.02, 0.015) },
+            Shape::ConvexHull { points: ball },
+        ];
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for shape in shapes {
+            let solid = Solid::from_geom(&geom(shape.clone(), pose)).expect("solid");
+            if let Solid::Planes { normals, .. } = &solid {
+                assert!(normals.len() > 200, "{}", normals.len());
+            }
+            let centre = pose * Point3::origin();
+            for _ in 0..4000 {
+                let p = centre + Vector3::from_fn(|_, _| rng.random_range(-0.05..0.05));
+                let t = rng.random_range(1e-4..0.02);
+                let d = solid.distance(&p).0;
+                let beyond = solid.beyond(&p, t);
+                if let Solid::Ellipsoid { .. } = solid {
+                    assert!(!beyond && solid.lower_bound(&p) == Real::NEG_INFINITY);
+                    continue;
+                }
+                assert!(beyond == (d > t) || (d - t).abs() < 1e-12, "{shape:?} at {p:?}: {d} against {t}");
+                assert!(solid.lower_bound(&p) <= d + 1e-12, "{shape:?}");
+                if let Solid::Planes { normals, offsets, .. } = &solid {
+                    let scan = |margin: Real| {
+                        let mut best = (Real::NEG_INFINITY, Vector3::z(), 0);
+                        for (k, (n, o)) in normals.iter().zip(offsets).enumerate() {
+                            let s = n.dot(&p.coords) - o;
+                            if s >= margin {
+                                return None;
+                            }
+                            if s > best.0 {
+                                best = (s, *n, k as u32);
+                            }
+                        }
+                        Some(best)
+                    };
+                    assert_eq!(solid.distance_within(&p, t), scan(t));
+                }
+            }
         }
     }
 

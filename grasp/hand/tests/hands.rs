@@ -352,3 +352,89 @@ fn surface_self_collision_agrees_with_mujoco() {
         assert_eq!(unchecked, 0, "{name}: MuJoCo overlaps on link pairs the surface check leaves out");
     }
 }
+
+/// A random walk of joint vectors (small steps, now and then a jump), within limits.
+fn walk(hand: &Hand, seed: u64, steps: usize) -> Vec<Vec<f64>> {
+    use rand::Rng;
+    let model = hand.model();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut q = model.random_qpos(seed);
+    let mut out = Vec::with_capacity(steps);
+    for i in 0..steps {
+        if i % 40 == 39 {
+            q = model.random_qpos(seed * 1000 + i as u64);
+        } else {
+            for v in q.iter_mut() {
+                *v += rng.random_range(-0.03..0.03);
+            }
+        }
+        hand.project_feasible(&mut q);
+        out.push(q.clone());
+    }
+    out
+}
+
+/// The culled surface contact queries find what a point-by-point scan finds, and their memo
+/// changes nothing: over a random walk of Shadow and LEAP states at a 2 mm margin, every surface
+/// point of a checked pair within 1 mm of the other link (by the link's exact signed distance)
+/// is a contact at that distance, every contact is within the margin, and the memo's answers
+/// equal the plain ones contact for contact, hand against hand too.
+#[test]
+fn surface_contact_culls_are_exact_and_the_memo_changes_nothing() {
+    let margin = 0.002;
+    for (right, left, apart) in [("shadow-right", "shadow-left", 0.12), ("leap-right", "leap-left", 0.08)] {
+        let (hand, other) = (Hand::shipped(right).expect("hand"), Hand::shipped(left).expect("hand"));
+        let (model, other_model) = (hand.model(), other.model());
+        let (mut st, mut other_st) = (model.new_state(), other_model.new_state());
+        let (mut memo, mut hand_memo) =
+            (hugs_hand::ContactMemo::default(), hugs_hand::ContactMemo::default());
+        let (mut plain, mut memoed) = (Vec::new(), Vec::new());
+        let (mut found, mut hh) = (0, 0);
+        // The left hand turned to the right one, close enough to touch it, both walking.
+        let other_base = Isometry3::from_parts(
+            Translation3::new(0.0, -apart, 0.0),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, std::f64::consts::PI),
+        );
+        for (q, q_other) in walk(&hand, 3, 400).iter().zip(walk(&other, 4, 400)) {
+            model.forward(&Isometry3::identity(), q, &mut st);
+            model.update_surface(&mut st);
+            other_model.forward(&other_base, &q_other, &mut other_st);
+            let deepest = model.surface_self_contacts(&st, margin, &mut plain);
+            let deepest_memo = model.surface_self_contacts_memo(&st, margin, &mut memo, &mut memoed);
+            assert_eq!(plain, memoed, "{right}: the memo changed the self contacts");
+            assert_eq!(deepest, deepest_memo);
+            for c in &plain {
+                let (d, _) = model.surface_distance(&st, c.other, &c.point).expect("geometry");
+                assert!(d < margin + 1e-9, "{right}: contact at {d}");
+            }
+            for &(a, b) in model.surface_pairs() {
+                for (from, to) in [(a as usize, b as usize), (b as usize, a as usize)] {
+                    for k in model.link_surface(from) {
+                        let x = st.surface_points()[k];
+                        let (d, _) = model.surface_distance(&st, to, &x).expect("geometry");
+                        if d < margin - 0.001 {
+                            found += 1;
+                            let c = plain.iter().find(|c| c.index == k && c.other == to);
+                            let c = c.unwrap_or_else(|| panic!("{right}: point {k} at {d} missed"));
+                            assert!((c.distance - d).abs() < 1e-12, "{right}: {} against {d}", c.distance);
+                        }
+                    }
+                }
+            }
+            let deepest = model.surface_contacts_with(&st, other_model, &other_st, margin, &mut plain);
+            let deepest_memo = model.surface_contacts_with_memo(
+                &st,
+                other_model,
+                &other_st,
+                margin,
+                &mut hand_memo,
+                &mut memoed,
+            );
+            assert_eq!(plain, memoed, "{right}: the memo changed the hand-hand contacts");
+            hh += plain.len();
+            assert_eq!(deepest, deepest_memo);
+        }
+        assert!(found > 100, "{right}: only {found} close points in the walk");
+        assert!(hh > 100, "{right}: only {hh} hand-hand contacts in the walk");
+    }
+}

@@ -3,7 +3,8 @@
 //!
 //! Run: `cargo bench -p hugs-optim --bench optim_bench` (add `-- quick` for fewer attempts,
 //! `-- quick solvers` for the force-closure solver comparison alone, `-- quick table` for the
-//! attempts/s table alone).
+//! attempts/s table alone). `OPTIM_BENCH_ONLY=shadow:single-full` (hand family, mode; either
+//! part may be left out) keeps only the table's matching rows, for profiling one case.
 
 #![allow(missing_docs)]
 
@@ -111,10 +112,17 @@ fn main() {
         "{:<8} {:<13} {:>9} {:>9} {:>10}   time share: QP / SDF+contacts / FK / collisions (spheres + surface points + hand overlap)",
         "hand", "mode", "1 thread", "2 threads", "converged"
     );
+    let only = std::env::var("OPTIM_BENCH_ONLY").unwrap_or_default();
+    let (only_family, only_mode) = only.split_once(':').unwrap_or((only.as_str(), ""));
     for (family, r, l) in [("shadow", &sr, &sl), ("leap", &lr, &ll)] {
         for mode in
             [ContactMode::SingleTwo, ContactMode::SingleThree, ContactMode::SingleFull, ContactMode::BothFull]
         {
+            if !(only_family.is_empty() || only_family == family)
+                || !(only_mode.is_empty() || only_mode == mode.name())
+            {
+                continue;
+            }
             let hands = if mode.is_bimanual() { Hands::Both(r, l) } else { Hands::Single(r) };
             let one = run(hands, mode, &geos, &cfg, n, 1);
             let two = run(hands, mode, &geos, &cfg, n, 2);

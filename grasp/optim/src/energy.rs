@@ -5,7 +5,7 @@
 
 use std::time::Instant;
 
-use hugs_hand::{Hand, KinematicState};
+use hugs_hand::{ContactMemo, Hand, KinematicState};
 use hugs_schemas::ContactMode;
 use nalgebra::{Isometry3, Matrix3, Vector3};
 
@@ -135,6 +135,10 @@ pub struct Energy {
     pub profile: [f64; 6],
     /// Scratch for the surface self contacts of one hand.
     self_contacts: Vec<hugs_hand::SelfContact>,
+    /// What the hand-overlap queries remember between evaluations: per slot its own, and the
+    /// two directions of hand against hand.
+    self_memos: Vec<ContactMemo>,
+    hand_memos: [ContactMemo; 2],
 }
 
 /// Width of the quadratic core of the contact-distance energy, metres.
@@ -177,6 +181,8 @@ impl Energy {
             cache: Vec::new(),
             profile: [0.0; 6],
             self_contacts: Vec::new(),
+            self_memos: Default::default(),
+            hand_memos: Default::default(),
         }
     }
 
@@ -208,7 +214,7 @@ impl Energy {
     ) -> Terms {
         let mut terms = Terms::default();
         let t0 = Instant::now();
-        move_hands(slots, &mut terms);
+        move_hands(slots, config.weights.surface_penetration != 0.0, &mut terms);
         let t1 = Instant::now();
         self.profile[2] += (t1 - t0).as_secs_f64();
         let contacts = active_contacts(slots, geo);
@@ -311,10 +317,11 @@ impl Energy {
         let w = &config.weights;
         let inv_l2 = 1.0 / (config.length_scale * config.length_scale);
         let clearance = |h: &Hand| config.self_margin.max(h.config().self_clearance);
-        for s in slots.iter_mut() {
+        self.self_memos.resize_with(slots.len(), ContactMemo::default);
+        for (s, memo) in slots.iter_mut().zip(&mut self.self_memos) {
             let model = s.hand.model();
             let margin = clearance(s.hand);
-            model.surface_self_contacts(&s.state, margin, &mut self.self_contacts);
+            model.surface_self_contacts_memo(&s.state, margin, memo, &mut self.self_contacts);
             for c in &self.self_contacts {
                 let (e, g) = overlap_penalty(c, margin, w.self_penetration, inv_l2);
                 terms.self_penetration += e;
@@ -325,14 +332,15 @@ impl Energy {
         if slots.len() == 2 {
             let (left, right) = slots.split_at_mut(1);
             let (a, b) = (&mut left[0], &mut right[0]);
-            for flip in [false, true] {
+            for (flip, memo) in [false, true].into_iter().zip(&mut self.hand_memos) {
                 let (p, q) = if flip { (&mut *b, &mut *a) } else { (&mut *a, &mut *b) };
                 let margin = clearance(p.hand).max(clearance(q.hand));
-                p.hand.model().surface_contacts_with(
+                p.hand.model().surface_contacts_with_memo(
                     &p.state,
                     q.hand.model(),
                     &q.state,
                     margin,
+                    memo,
                     &mut self.self_contacts,
                 );
                 for c in &self.self_contacts {
@@ -348,8 +356,8 @@ impl Energy {
 
 /// Clears the slots' gradients, measures what is left outside the joint limits (kept by
 /// projection after every step, so 0 unless the caller set joints outside them) and moves the
-/// hands: forward kinematics, spheres, surface points.
-fn move_hands(slots: &mut [Slot<'_>], terms: &mut Terms) {
+/// hands: forward kinematics, spheres, and the surface points where `surface_points`.
+fn move_hands(slots: &mut [Slot<'_>], surface_points: bool, terms: &mut Terms) {
     for s in slots.iter_mut() {
         s.grad.iter_mut().for_each(|g| *g = 0.0);
         let model = s.hand.model();
@@ -361,7 +369,9 @@ fn move_hands(slots: &mut [Slot<'_>], terms: &mut Terms) {
         }
         model.forward(&s.base, &s.q, &mut s.state);
         model.update_spheres(&mut s.state);
-        model.update_surface(&mut s.state);
+        if surface_points {
+            model.update_surface(&mut s.state);
+        }
     }
 }
 
@@ -445,7 +455,7 @@ fn sphere_terms(slots: &mut [Slot<'_>], geo: &SceneGeometry, config: &OptimConfi
         for (k, sphere) in model.spheres().iter().enumerate() {
             let c = s.state.sphere_centers()[k].coords;
             let r = sphere.radius;
-            let (d, g, _) = geo.sdf(&c);
+            let (d, g) = geo.sdf_gradient(&c);
             let mut gc = Vector3::zeros();
             if d < r {
                 let pen = r - d;

@@ -112,6 +112,13 @@ impl SceneGeometry {
         Self::from_solid(&row, &prepared.solid, grid)
     }
 
+    /// Grid signed distance and gradient (negative inside): [`SceneGeometry::sdf`] without the
+    /// Hessian, and cheaper.
+    #[inline]
+    pub fn sdf_gradient(&self, p: &Vector3<Real>) -> (Real, Vector3<Real>) {
+        self.sdf.eval(p)
+    }
+
     /// Grid signed distance, gradient and Hessian (negative inside).
     #[inline]
     pub fn sdf(&self, p: &Vector3<Real>) -> (Real, Vector3<Real>, Matrix3<Real>) {

@@ -128,7 +128,7 @@ pub fn open_hand_penetration(hand: &Hand, base: &Isometry3<Real>, q: &[Real], ge
     model.update_spheres(&mut st);
     let mut pen = 0.0;
     for (s, c) in model.spheres().iter().zip(st.sphere_centers()) {
-        let (d, _, _) = geo.sdf(&c.coords);
+        let (d, _) = geo.sdf_gradient(&c.coords);
         pen += (s.radius - d).max(0.0) + (s.radius - c.z).max(0.0);
     }
     pen

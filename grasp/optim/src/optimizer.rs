@@ -167,7 +167,7 @@ fn quality(terms: &Terms, slots: &[Slot<'_>], geo: &SceneGeometry) -> Quality {
     for s in slots.iter() {
         for (k, sphere) in s.hand.model().spheres().iter().enumerate() {
             let c = s.state.sphere_centers()[k].coords;
-            let (d, _, _) = geo.sdf(&c);
+            let (d, _) = geo.sdf_gradient(&c);
             // Only spheres near the surface need the exact distance.
             if d < sphere.radius + 0.01 {
                 let pen = sphere.radius - geo.exact_distance(&c);
@@ -222,7 +222,7 @@ fn squeezes(slots: &[Slot<'_>], geo: &SceneGeometry, config: &OptimConfig) -> Ve
                 .iter()
                 .flat_map(|(c, f)| f.points[..c.len()].iter().map(|p| p.coords))
                 .map(|x| {
-                    let (_, g, _) = geo.sdf(&x);
+                    let (_, g) = geo.sdf_gradient(&x);
                     FcContact { p: (x - geo.com) / geo.half_diagonal, n: -g / g.norm().max(1e-12) }
                 })
                 .collect();

@@ -58,8 +58,14 @@ const REACH: Real = 0.02;
 
 /// The largest overlap of the collision geoms of `links` with the pieces at the link poses of
 /// `state`: the penetration depth (m) when a geom is inside, minus the gap to the nearest piece
-/// when none is (−[`REACH`] when every geom is farther than that).
-fn overlap(state: &KinematicState, links: &[usize], hand: &[Vec<ConvexGeom>], pieces: &PieceShapes) -> Real {
+/// when none is and the gap is at most `reach` ≤ [`REACH`], else −[`REACH`].
+fn overlap(
+    state: &KinematicState,
+    links: &[usize],
+    hand: &[Vec<ConvexGeom>],
+    pieces: &PieceShapes,
+    reach: Real,
+) -> Real {
     let mut deepest: Real = -REACH;
     for &link in links {
         let link_pose = state.link_pose(link);
@@ -68,10 +74,10 @@ fn overlap(state: &KinematicState, links: &[usize], hand: &[Vec<ConvexGeom>], pi
             let centre = world.translation.vector;
             let g = pose(&world);
             for (piece, c, r) in &pieces.pieces {
-                if (centre - c).norm() > radius + r + REACH {
+                if (centre - c).norm() > radius + r + reach {
                     continue;
                 }
-                let contact = parry3d_f64::query::contact(&g, &*shape.0, &Pose::IDENTITY, piece, REACH);
+                let contact = parry3d_f64::query::contact(&g, &*shape.0, &Pose::IDENTITY, piece, reach);
                 if let Ok(Some(contact)) = contact {
                     deepest = deepest.max(-contact.dist);
                 }
@@ -126,19 +132,23 @@ pub(crate) fn settle_hand(
     let model = hand.model();
     let mut state = model.new_state();
     let mut q = grasp.to_vec();
+    let mut feasible = q.clone();
+    debug_assert!(target >= 0.0, "the settle's decisions need a target of at least 0");
     for &tip in contacts {
         let finger = finger(hand, tip);
         if finger.joints.is_empty() {
             continue;
         }
+        // Every decision below compares the overlap with `target` ≥ 0 or with 0, so gaps need
+        // not be measured: a finger apart from every piece counts as −REACH.
         let mut at = |to: &[Real], t: Real, q: &mut Vec<Real>| -> Real {
             for &j in &finger.joints {
                 q[j] = grasp[j] + t * (to[j] - grasp[j]);
             }
-            let mut feasible = q.clone();
+            feasible.clone_from(q);
             hand.project_feasible(&mut feasible);
             model.forward(base, &feasible, &mut state);
-            overlap(&state, &finger.links, shapes, pieces)
+            overlap(&state, &finger.links, shapes, pieces, 0.0)
         };
         let now = at(grasp, 0.0, &mut q);
         // The line, and whether it opens (a share must leave the finger no deeper than the
@@ -179,5 +189,5 @@ pub fn hand_overlap(hand: &Hand, base: &Isometry3<Real>, q: &[Real], geo: &Scene
     let mut state = hand.model().new_state();
     hand.model().forward(base, q, &mut state);
     let links: Vec<usize> = (0..hand.model().links().len()).collect();
-    overlap(&state, &links, shapes, pieces)
+    overlap(&state, &links, shapes, pieces, REACH)
 }

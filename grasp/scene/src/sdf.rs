@@ -87,15 +87,38 @@ impl SdfGrid {
     /// Signed distance and its gradient at `p` by trilinear interpolation. Outside the grid the
     /// distance to the grid box is added to the value at the clamped point.
     pub fn eval(&self, p: &Vector3<Real>) -> (Real, Vector3<Real>) {
-        let (d, g, _) = self.eval_hessian(p);
-        (d, g)
+        let (idx, t, outside, inside_axis) = self.locate(p);
+        let w = |b: usize, t: Real| if b == 0 { 1.0 - t } else { t };
+        let dw = |b: usize| if b == 0 { -1.0 } else { 1.0 };
+        let mut value = 0.0;
+        let mut g = Vector3::zeros();
+        for corner in 0..8 {
+            let b = [corner & 1, (corner >> 1) & 1, (corner >> 2) & 1];
+            let c = self.at(idx[0] + b[0], idx[1] + b[1], idx[2] + b[2]);
+            let wv = [w(b[0], t[0]), w(b[1], t[1]), w(b[2], t[2])];
+            value += c * wv[0] * wv[1] * wv[2];
+            for k in 0..3 {
+                let (k1, k2) = ((k + 1) % 3, (k + 2) % 3);
+                g[k] += c * dw(b[k]) * wv[k1] * wv[k2];
+            }
+        }
+        g /= self.cell;
+        for k in 0..3 {
+            if !inside_axis[k] {
+                g[k] = 0.0;
+            }
+        }
+        let out = outside.norm();
+        if out > 0.0 {
+            value += out;
+            g += outside / out;
+        }
+        (value, g)
     }
 
-    /// Signed distance, gradient and Hessian of the trilinear interpolant at `p` (all exact
-    /// derivatives of the interpolated field, so finite differences agree inside a cell).
-    /// Outside the grid the distance to the grid box is added to the clamped value, and the
-    /// gradient and Hessian are those of that sum.
-    pub fn eval_hessian(&self, p: &Vector3<Real>) -> (Real, Vector3<Real>, Matrix3<Real>) {
+    /// The cell holding `p` (clamped to the grid), `p`'s fractions within it, how far `p` is
+    /// beyond the grid along each axis, and the axes along which it is inside.
+    fn locate(&self, p: &Vector3<Real>) -> ([usize; 3], [Real; 3], Vector3<Real>, [bool; 3]) {
         let mut idx = [0usize; 3];
         let mut t = [0.0; 3];
         let mut outside = Vector3::zeros();
@@ -110,6 +133,15 @@ impl SdfGrid {
             idx[k] = i;
             t[k] = uc - i as Real;
         }
+        (idx, t, outside, inside_axis)
+    }
+
+    /// Signed distance, gradient and Hessian of the trilinear interpolant at `p` (all exact
+    /// derivatives of the interpolated field, so finite differences agree inside a cell).
+    /// Outside the grid the distance to the grid box is added to the clamped value, and the
+    /// gradient and Hessian are those of that sum.
+    pub fn eval_hessian(&self, p: &Vector3<Real>) -> (Real, Vector3<Real>, Matrix3<Real>) {
+        let (idx, t, outside, inside_axis) = self.locate(p);
         let w = |b: usize, t: Real| if b == 0 { 1.0 - t } else { t };
         let dw = |b: usize| if b == 0 { -1.0 } else { 1.0 };
         let mut value = 0.0;

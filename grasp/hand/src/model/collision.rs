@@ -3,11 +3,55 @@
 
 use std::ops::Range;
 
-use nalgebra::{Point3, Vector3};
+use nalgebra::{Isometry3, Point3, Vector3};
 
 use super::{KinematicModel, KinematicState, SelfCollision, SelfContact};
 use crate::Real;
 use crate::surface::SurfacePoint;
+
+/// Rounding slack of the culls: a lower bound must clear its threshold by this much.
+pub(crate) const SLACK: Real = 1e-9;
+
+/// How far a link may move relative to another (any of its points, metres) before the memo of
+/// which of its clusters can reach the other is made again.
+pub(crate) const MEMO_REACH: Real = 0.002;
+
+/// What the contact queries remember between calls, per link pair and direction: the relative
+/// pose of the last full scan and which of the link's point clusters could then come within
+/// reach after a move of less than 2 mm. Results are the same with and without it;
+/// it saves the scan of clusters that cannot reach. One memo per hand state; it resets itself
+/// for another model or margin.
+#[derive(Clone, Debug, Default)]
+pub struct ContactMemo {
+    models: (u64, u64),
+    margin: Real,
+    pairs: Vec<PairMemo>,
+}
+
+impl ContactMemo {
+    /// The memo of each pair of `model`'s (self) or of its links against another model's,
+    /// `n` of them, reset when the model, the margin or the count changed.
+    fn pairs(&mut self, models: (u64, u64), margin: Real, n: usize) -> &mut [PairMemo] {
+        if self.models != models || self.margin != margin || self.pairs.len() != n {
+            self.models = models;
+            self.margin = margin;
+            self.pairs.clear();
+            self.pairs.resize(n, PairMemo::default());
+        }
+        &mut self.pairs
+    }
+}
+
+/// The memo of one link against one other link.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct PairMemo {
+    /// The link's frame to the other's, at the scan.
+    rel: Isometry3<Real>,
+    /// Bit `i`: the link's `i`-th cluster may reach.
+    clusters: u64,
+    /// Whether a scan was made.
+    valid: bool,
+}
 
 impl KinematicModel {
     /// Moves the proxy spheres to the link poses of `state` (after [`KinematicModel::forward`]).
@@ -48,7 +92,8 @@ impl KinematicModel {
         &self.surface_pairs
     }
 
-    /// Moves the surface points to the link poses of `state` (after [`KinematicModel::forward`]).
+    /// Moves the surface points to the link poses of `state` (after [`KinematicModel::forward`]),
+    /// for [`KinematicState::surface_points`]; the collision queries do not need it.
     pub fn update_surface(&self, state: &mut KinematicState) {
         for (link, range) in self.surface.link_points.iter().enumerate() {
             let pose = &state.poses[link];
@@ -57,20 +102,19 @@ impl KinematicModel {
                 state.surface_world[k] =
                     Point3::from(rot * self.surface.points[k].point.coords + pose.translation.vector);
             }
-            for c in self.surface.link_clusters[link].clone() {
-                state.cluster_world[c] =
-                    Point3::from(rot * self.surface.clusters[c].1.coords + pose.translation.vector);
-            }
-            for k in self.surface.link_solids[link].clone() {
-                state.solid_world[k] =
-                    Point3::from(rot * self.surface.solid_bounds[k].0.coords + pose.translation.vector);
-            }
         }
     }
 
     /// Surface points of `link` (this model, at `state`) closer than `margin` to link `other` of
     /// `other_model` (at `other_state`), appended to `out`; returns the deepest penetration.
-    /// Point clusters are culled against the bounding spheres of the other link's solids.
+    ///
+    /// Work is culled top-down with lower bounds of the distance, which keep the result exact:
+    /// the other link's solids this link's bounding sphere cannot reach are dropped, then for
+    /// each point cluster the solids its sphere cannot reach (first by the solids' bounding
+    /// spheres, then by the solid's own distance at the cluster's centre, which changes by at
+    /// most the cluster's radius over its points). With a `memo`, only the clusters it names are
+    /// scanned while the link has moved less than [`MEMO_REACH`] relative to the other since
+    /// the memo was made; beyond that the memo is made again.
     #[allow(clippy::too_many_arguments)]
     pub(super) fn link_contacts(
         &self,
@@ -80,50 +124,106 @@ impl KinematicModel {
         other_state: &KinematicState,
         other: usize,
         margin: Real,
+        memo: Option<&mut PairMemo>,
         out: &mut Vec<SelfContact>,
     ) -> Real {
         const MAX_CANDIDATES: usize = 32;
         let mut deepest: Real = 0.0;
         let pose = &other_state.poses[other];
+        let mine = &state.poses[link];
+        let (cl, rl) = self.surface.bounds[link];
+        let clusters = self.surface.link_clusters[link].clone();
+        // The clusters to scan: all, or those the memo names.
+        let mut scan = u64::MAX;
+        if let Some(memo) = memo {
+            let rel = pose.inverse() * mine;
+            let fresh = memo.valid && {
+                let moved = (rel * cl - memo.rel * cl).norm()
+                    + 2.0 * (rel.rotation * memo.rel.rotation.inverse()).imag().norm() * rl;
+                moved + SLACK < MEMO_REACH
+            };
+            if !fresh {
+                *memo = self.memo_clusters(link, other_model, other, &rel, margin);
+            }
+            scan = memo.clusters;
+            if scan == 0 {
+                return deepest;
+            }
+        }
         let rot = *pose.rotation.to_rotation_matrix().matrix();
         let origin = pose.translation.vector;
+        let my_rot = mine.rotation.to_rotation_matrix();
+        let my_origin = mine.translation.vector;
         let solids = other_model.surface.link_solids[other].clone();
         let bounds = &other_model.surface.solid_bounds;
-        for c in self.surface.link_clusters[link].clone() {
-            let (range, _, rc) = &self.surface.clusters[c];
-            let cw = state.cluster_world[c];
-            // The other link's solids this cluster can reach (all of them if too many).
+        let other_solids = &other_model.surface.solids;
+        let apart = |k: usize, p: &Point3<Real>, reach: Real| other_model.surface.apart(k, p, reach);
+        // The other link's solids this link can reach (all of them if too many).
+        let cl_local = Point3::from(rot.tr_mul(&(my_rot * cl.coords + my_origin - origin)));
+        let mut near = [0usize; MAX_CANDIDATES];
+        let mut n_near = 0;
+        let mut overflow = false;
+        for k in solids.clone() {
+            if apart(k, &cl_local, rl + margin) {
+                continue;
+            }
+            if n_near == MAX_CANDIDATES {
+                overflow = true;
+                break;
+            }
+            near[n_near] = k;
+            n_near += 1;
+        }
+        if n_near == 0 {
+            return deepest;
+        }
+        for (i, c) in clusters.enumerate() {
+            if i < 64 && scan & (1 << i) == 0 {
+                continue;
+            }
+            let (range, cc, rc) = &self.surface.clusters[c];
+            let cw = my_rot * cc.coords + my_origin;
+            let c_local = Point3::from(rot.tr_mul(&(cw - origin)));
+            // The solids this cluster can reach, with a lower bound of their distance at the
+            // centre: a point `o` from the centre is at least that less `o` away.
             let mut cand = [0usize; MAX_CANDIDATES];
+            let mut lower = [0.0; MAX_CANDIDATES];
             let mut n = 0;
-            let mut overflow = false;
-            for k in solids.clone() {
-                let reach = bounds[k].1 + rc + margin;
-                if (cw - other_state.solid_world[k]).norm_squared() <= reach * reach {
-                    if n == MAX_CANDIDATES {
-                        overflow = true;
-                        break;
+            if overflow {
+                n = usize::from(solids.clone().any(|k| !apart(k, &c_local, rc + margin)));
+                lower[0] = Real::NEG_INFINITY;
+            } else {
+                for &k in &near[..n_near] {
+                    if !apart(k, &c_local, rc + margin) {
+                        cand[n] = k;
+                        lower[n] = other_model.surface.lower_bound(k, &c_local) - margin - SLACK;
+                        n += 1;
                     }
-                    cand[n] = k;
-                    n += 1;
                 }
             }
             if n == 0 {
                 continue;
             }
             for k in range.clone() {
-                let x = state.surface_world[k];
+                let offset = self.surface.cluster_offsets[k];
+                if lower[..n].iter().all(|&l| l > offset) {
+                    continue;
+                }
+                let x = Point3::from(my_rot * self.surface.points[k].point.coords + my_origin);
                 let local = Point3::from(rot.tr_mul(&(x.coords - origin)));
                 let mut best: Option<(Real, Vector3<Real>, u32)> = None;
                 if overflow {
                     best = other_model.surface.link_distance_within(other, &local, margin);
                 } else {
-                    for &sk in &cand[..n] {
-                        let reach = bounds[sk].1 + margin;
-                        if (x - other_state.solid_world[sk]).norm_squared() > reach * reach {
+                    for (&sk, &l) in cand[..n].iter().zip(&lower[..n]) {
+                        if l > offset {
                             continue;
                         }
-                        if let Some((d, g, f)) =
-                            other_model.surface.solids[sk].distance_within(&local, margin)
+                        let reach = bounds[sk].1 + margin;
+                        if (local - bounds[sk].0).norm_squared() > reach * reach {
+                            continue;
+                        }
+                        if let Some((d, g, f)) = other_solids[sk].distance_within(&local, margin)
                             && best.is_none_or(|(b, _, _)| d < b)
                         {
                             best = Some((d, g, (sk - solids.start) as u32 * 4096 + f));
@@ -145,6 +245,41 @@ impl KinematicModel {
             }
         }
         deepest
+    }
+
+    /// A memo for `link` against `other` of `other_model` at the relative pose `rel` (`link`'s
+    /// frame to `other`'s): the clusters that could come within `margin` of a solid of `other`
+    /// after moving less than [`MEMO_REACH`]. A link of more than 64 clusters gets a memo that
+    /// names them all and is never fresh.
+    fn memo_clusters(
+        &self,
+        link: usize,
+        other_model: &KinematicModel,
+        other: usize,
+        rel: &Isometry3<Real>,
+        margin: Real,
+    ) -> PairMemo {
+        let clusters = self.surface.link_clusters[link].clone();
+        if clusters.len() > 64 {
+            return PairMemo { rel: *rel, clusters: u64::MAX, valid: false };
+        }
+        let solids = other_model.surface.link_solids[other].clone();
+        let reach = margin + MEMO_REACH;
+        let (cl, rl) = self.surface.bounds[link];
+        let cl_local = rel * cl;
+        let near: Vec<usize> =
+            solids.filter(|&k| !other_model.surface.apart(k, &cl_local, rl + reach)).collect();
+        let mut mask = 0u64;
+        if !near.is_empty() {
+            for (i, c) in clusters.enumerate() {
+                let (_, cc, rc) = &self.surface.clusters[c];
+                let c_local = rel * cc;
+                if near.iter().any(|&k| !other_model.surface.apart(k, &c_local, rc + reach)) {
+                    mask |= 1 << i;
+                }
+            }
+        }
+        PairMemo { rel: *rel, clusters: mask, valid: true }
     }
 
     /// Signed distance of the world point `p` to `link`'s collision geometry at the pose of
@@ -170,8 +305,8 @@ impl KinematicModel {
 
     /// Surface points of this model's links closer than `margin` to (or inside) a link of
     /// `other` (another hand), into `out` (cleared first): `link` is this model's, `other` the
-    /// other model's link. Both states after `forward` and `update_surface`. Returns the
-    /// largest penetration depth found (0 if none). Call it both ways for the symmetric check.
+    /// other model's link. Both states after `forward`. Returns the largest penetration depth
+    /// found (0 if none). Call it both ways for the symmetric check.
     pub fn surface_contacts_with(
         &self,
         state: &KinematicState,
@@ -180,23 +315,52 @@ impl KinematicModel {
         margin: Real,
         out: &mut Vec<SelfContact>,
     ) -> Real {
+        self.contacts_with(state, other, other_state, margin, None, out)
+    }
+
+    /// [`KinematicModel::surface_contacts_with`], the same result, faster over a sequence of
+    /// nearby states with a `memo` kept for this pair of models and this direction.
+    pub fn surface_contacts_with_memo(
+        &self,
+        state: &KinematicState,
+        other: &KinematicModel,
+        other_state: &KinematicState,
+        margin: Real,
+        memo: &mut ContactMemo,
+        out: &mut Vec<SelfContact>,
+    ) -> Real {
+        self.contacts_with(state, other, other_state, margin, Some(memo), out)
+    }
+
+    fn contacts_with(
+        &self,
+        state: &KinematicState,
+        other: &KinematicModel,
+        other_state: &KinematicState,
+        margin: Real,
+        memo: Option<&mut ContactMemo>,
+        out: &mut Vec<SelfContact>,
+    ) -> Real {
         out.clear();
         let mut deepest: Real = 0.0;
+        let (mine, theirs) = (&state.surface_bounds, &other_state.surface_bounds);
+        let nb = other.links.len();
+        let mut memos = memo.map(|m| m.pairs((self.id, other.id), margin, self.links.len() * nb));
         for la in 0..self.links.len() {
             if self.surface.link_points[la].is_empty() {
                 continue;
             }
-            let (ca, ra) = self.surface.bounds[la];
-            let ca_w = state.poses[la] * ca;
-            for lb in 0..other.links.len() {
+            let ra = self.surface.bounds[la].1;
+            for lb in 0..nb {
                 if other.surface.link_solids[lb].is_empty() {
                     continue;
                 }
-                let (cb, rb) = other.surface.bounds[lb];
-                if (ca_w - other_state.poses[lb] * cb).norm() - ra - rb > margin {
+                let rb = other.surface.bounds[lb].1;
+                if (mine[la] - theirs[lb]).norm() - ra - rb > margin {
                     continue;
                 }
-                deepest = deepest.max(self.link_contacts(state, la, other, other_state, lb, margin, out));
+                let m = memos.as_deref_mut().map(|m| &mut m[la * nb + lb]);
+                deepest = deepest.max(self.link_contacts(state, la, other, other_state, lb, margin, m, out));
             }
         }
         deepest
@@ -204,26 +368,55 @@ impl KinematicModel {
 
     /// Surface points of one link closer than `margin` to another link of the pair list
     /// [`KinematicModel::surface_pairs`] (both directions), into `out` (cleared first), at the
-    /// pose of `state` after [`KinematicModel::forward`] and [`KinematicModel::update_surface`].
-    /// Returns the largest penetration depth found (0 if none).
+    /// pose of `state` after [`KinematicModel::forward`]. Returns the largest penetration depth
+    /// found (0 if none).
     pub fn surface_self_contacts(
         &self,
         state: &KinematicState,
         margin: Real,
         out: &mut Vec<SelfContact>,
     ) -> Real {
+        self.self_contacts(state, margin, None, out)
+    }
+
+    /// [`KinematicModel::surface_self_contacts`], the same result, faster over a sequence of
+    /// nearby states with a `memo` kept for this hand.
+    pub fn surface_self_contacts_memo(
+        &self,
+        state: &KinematicState,
+        margin: Real,
+        memo: &mut ContactMemo,
+        out: &mut Vec<SelfContact>,
+    ) -> Real {
+        self.self_contacts(state, margin, Some(memo), out)
+    }
+
+    fn self_contacts(
+        &self,
+        state: &KinematicState,
+        margin: Real,
+        memo: Option<&mut ContactMemo>,
+        out: &mut Vec<SelfContact>,
+    ) -> Real {
         out.clear();
         let mut deepest: Real = 0.0;
-        for &(a, b) in &self.surface_pairs {
+        let centres = &state.surface_bounds;
+        let mut memos = memo.map(|m| m.pairs((self.id, self.id), margin, 2 * self.surface_pairs.len()));
+        for (i, &(a, b)) in self.surface_pairs.iter().enumerate() {
             let (a, b) = (a as usize, b as usize);
-            let (ca, ra) = self.surface.bounds[a];
-            let (cb, rb) = self.surface.bounds[b];
-            let gap = (state.poses[a] * ca - state.poses[b] * cb).norm() - ra - rb;
-            if gap > margin {
+            let (ra, rb) = (self.surface.bounds[a].1, self.surface.bounds[b].1);
+            if (centres[a] - centres[b]).norm() - ra - rb > margin {
                 continue;
             }
-            deepest = deepest.max(self.link_contacts(state, a, self, state, b, margin, out));
-            deepest = deepest.max(self.link_contacts(state, b, self, state, a, margin, out));
+            let (ma, mb) = match memos.as_deref_mut() {
+                Some(m) => {
+                    let (x, y) = m[2 * i..2 * i + 2].split_at_mut(1);
+                    (Some(&mut x[0]), Some(&mut y[0]))
+                }
+                None => (None, None),
+            };
+            deepest = deepest.max(self.link_contacts(state, a, self, state, b, margin, ma, out));
+            deepest = deepest.max(self.link_contacts(state, b, self, state, a, margin, mb, out));
         }
         deepest
     }

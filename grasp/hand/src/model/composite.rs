@@ -141,6 +141,7 @@ impl KinematicModel {
             surface_pairs: Vec::new(),
             excluded: Vec::new(),
             convex: std::sync::OnceLock::new(),
+            id: super::next_model_id(),
         }
     }
 

@@ -16,7 +16,15 @@ mod composite;
 mod convex;
 mod pairs;
 
+pub use collision::ContactMemo;
+pub(crate) use collision::SLACK;
 pub use convex::ConvexGeom;
+
+/// A new [`KinematicModel`] id: the memo of a contact query is tied to one model.
+fn next_model_id() -> u64 {
+    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
+    NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+}
 
 /// Kind of a one-degree-of-freedom joint.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -175,6 +183,8 @@ pub struct KinematicModel {
     pub(crate) excluded: Vec<(usize, usize)>,
     /// The geoms as convex shapes ([`KinematicModel::convex_geoms`]), made on first use.
     pub(crate) convex: std::sync::OnceLock<Vec<Vec<ConvexGeom>>>,
+    /// Unique per model built (a clone keeps it: same geometry).
+    pub(crate) id: u64,
 }
 
 /// A pair of links whose sphere pairs are `self_pairs[range]`.
@@ -195,9 +205,9 @@ pub struct KinematicState {
     sphere_centers: Vec<Point3<Real>>,
     bound_centers: Vec<Point3<Real>>,
     link_moved: Vec<bool>,
+    /// World centres of the links' surface bounding spheres (set by `forward`).
+    surface_bounds: Vec<Point3<Real>>,
     surface_world: Vec<Point3<Real>>,
-    cluster_world: Vec<Point3<Real>>,
-    solid_world: Vec<Point3<Real>>,
 }
 
 impl KinematicState {
@@ -308,6 +318,7 @@ impl KinematicModel {
             surface_pairs: Vec::new(),
             excluded: Vec::new(),
             convex: std::sync::OnceLock::new(),
+            id: next_model_id(),
         })
     }
 
@@ -385,9 +396,8 @@ impl KinematicModel {
             sphere_centers: vec![Point3::origin(); self.spheres.len()],
             bound_centers: vec![Point3::origin(); self.links.len()],
             link_moved: vec![false; self.links.len()],
+            surface_bounds: vec![Point3::origin(); self.links.len()],
             surface_world: vec![Point3::origin(); self.surface.points.len()],
-            cluster_world: vec![Point3::origin(); self.surface.clusters.len()],
-            solid_world: vec![Point3::origin(); self.surface.solids.len()],
         }
     }
 
@@ -455,6 +465,7 @@ impl KinematicModel {
                     }
                 }
             }
+            state.surface_bounds[i] = x * self.surface.bounds[i].0;
             state.poses[i] = x;
         }
     }
