@@ -45,7 +45,7 @@ pub use hand::{
 };
 pub use mjcf::{MujocoKinematics, check_mujoco_version, load_mjcf, simulation_spec};
 pub use model::{
-    CollisionGeom, ContactMemo, ConvexGeom, Coupling, Joint, JointKind, KinematicModel, KinematicState, Link,
+    CollisionGeom, ConvexGeom, Coupling, Joint, JointKind, KinematicModel, KinematicState, Link,
     SelfCollision, SelfContact, Shape, Site, Sphere,
 };
 pub use pose::{pose_from_xyzq, pose_to_xyzq};

@@ -374,67 +374,68 @@ fn walk(hand: &Hand, seed: u64, steps: usize) -> Vec<Vec<f64>> {
     out
 }
 
-/// The culled surface contact queries find what a point-by-point scan finds, and their memo
-/// changes nothing: over a random walk of Shadow and LEAP states at a 2 mm margin, every surface
-/// point of a checked pair within 1 mm of the other link (by the link's exact signed distance)
-/// is a contact at that distance, every contact is within the margin, and the memo's answers
-/// equal the plain ones contact for contact, hand against hand too.
+/// The culled surface contact queries find what a point-by-point scan finds: over a random walk
+/// of Shadow and LEAP states at a 2 mm margin, every surface point of a checked pair within 1 mm
+/// of the other link (by the link's exact signed distance) is a contact at that distance, and
+/// every contact is within the margin; for one hand and for a hand against another.
 #[test]
-fn surface_contact_culls_are_exact_and_the_memo_changes_nothing() {
+fn surface_contact_culls_are_exact() {
     let margin = 0.002;
-    for (right, left, apart) in [("shadow-right", "shadow-left", 0.12), ("leap-right", "leap-left", 0.08)] {
+    for (right, left, y) in [("shadow-right", "shadow-left", -0.12), ("leap-right", "leap-left", 0.08)] {
         let (hand, other) = (Hand::shipped(right).expect("hand"), Hand::shipped(left).expect("hand"));
         let (model, other_model) = (hand.model(), other.model());
         let (mut st, mut other_st) = (model.new_state(), other_model.new_state());
-        let (mut memo, mut hand_memo) =
-            (hugs_hand::ContactMemo::default(), hugs_hand::ContactMemo::default());
-        let (mut plain, mut memoed) = (Vec::new(), Vec::new());
-        let (mut found, mut hh) = (0, 0);
+        let mut contacts = Vec::new();
+        let (mut found, mut between) = (0, 0);
         // The left hand turned to the right one, close enough to touch it, both walking.
         let other_base = Isometry3::from_parts(
-            Translation3::new(0.0, -apart, 0.0),
+            Translation3::new(0.0, y, 0.0),
             UnitQuaternion::from_euler_angles(0.0, 0.0, std::f64::consts::PI),
         );
-        for (q, q_other) in walk(&hand, 3, 400).iter().zip(walk(&other, 4, 400)) {
-            model.forward(&Isometry3::identity(), q, &mut st);
-            model.update_surface(&mut st);
-            other_model.forward(&other_base, &q_other, &mut other_st);
-            let deepest = model.surface_self_contacts(&st, margin, &mut plain);
-            let deepest_memo = model.surface_self_contacts_memo(&st, margin, &mut memo, &mut memoed);
-            assert_eq!(plain, memoed, "{right}: the memo changed the self contacts");
-            assert_eq!(deepest, deepest_memo);
-            for c in &plain {
-                let (d, _) = model.surface_distance(&st, c.other, &c.point).expect("geometry");
+        // Every point of `from` (of `model` at `st`) within 1 mm of link `to` of `to_model` at
+        // `to_st` is among `contacts` at its distance; every contact is within the margin.
+        let check = |contacts: &[hugs_hand::SelfContact],
+                     st: &hugs_hand::KinematicState,
+                     links: &mut dyn Iterator<Item = (usize, usize)>,
+                     to_model: &hugs_hand::KinematicModel,
+                     to_st: &hugs_hand::KinematicState| {
+            for c in contacts {
+                let (d, _) = to_model.surface_distance(to_st, c.other, &c.point).expect("geometry");
                 assert!(d < margin + 1e-9, "{right}: contact at {d}");
             }
-            for &(a, b) in model.surface_pairs() {
-                for (from, to) in [(a as usize, b as usize), (b as usize, a as usize)] {
-                    for k in model.link_surface(from) {
-                        let x = st.surface_points()[k];
-                        let (d, _) = model.surface_distance(&st, to, &x).expect("geometry");
-                        if d < margin - 0.001 {
-                            found += 1;
-                            let c = plain.iter().find(|c| c.index == k && c.other == to);
-                            let c = c.unwrap_or_else(|| panic!("{right}: point {k} at {d} missed"));
-                            assert!((c.distance - d).abs() < 1e-12, "{right}: {} against {d}", c.distance);
-                        }
+            let mut close = 0;
+            for (from, to) in links {
+                for k in model.link_surface(from) {
+                    let (d, _) =
+                        to_model.surface_distance(to_st, to, &st.surface_points()[k]).expect("geometry");
+                    if d < margin - 0.001 {
+                        close += 1;
+                        let c = contacts.iter().find(|c| c.index == k && c.other == to);
+                        let c = c.unwrap_or_else(|| panic!("{right}: point {k} at {d} missed"));
+                        assert!((c.distance - d).abs() < 1e-12, "{right}: {} against {d}", c.distance);
                     }
                 }
             }
-            let deepest = model.surface_contacts_with(&st, other_model, &other_st, margin, &mut plain);
-            let deepest_memo = model.surface_contacts_with_memo(
-                &st,
-                other_model,
-                &other_st,
-                margin,
-                &mut hand_memo,
-                &mut memoed,
-            );
-            assert_eq!(plain, memoed, "{right}: the memo changed the hand-hand contacts");
-            hh += plain.len();
-            assert_eq!(deepest, deepest_memo);
+            close
+        };
+        for (q, q_other) in walk(&hand, 3, 160).iter().zip(walk(&other, 4, 160)) {
+            model.forward(&Isometry3::identity(), q, &mut st);
+            model.update_surface(&mut st);
+            other_model.forward(&other_base, &q_other, &mut other_st);
+            model.surface_self_contacts(&st, margin, &mut contacts);
+            let mut pairs = model
+                .surface_pairs()
+                .iter()
+                .flat_map(|&(a, b)| [(a as usize, b as usize), (b as usize, a as usize)]);
+            found += check(&contacts, &st, &mut pairs, model, &st);
+            model.surface_contacts_with(&st, other_model, &other_st, margin, &mut contacts);
+            let mut all = (0..model.links().len())
+                .filter(|&l| !model.link_surface(l).is_empty())
+                .flat_map(|a| (0..other_model.links().len()).map(move |b| (a, b)))
+                .filter(|&(_, b)| other_model.link_signed_distance(b, &Point3::origin()).is_some());
+            between += check(&contacts, &st, &mut all, other_model, &other_st);
         }
         assert!(found > 100, "{right}: only {found} close points in the walk");
-        assert!(hh > 100, "{right}: only {hh} hand-hand contacts in the walk");
+        assert!(between > 100, "{right}: only {between} close points between the hands in the walk");
     }
 }

@@ -5,7 +5,7 @@
 
 use std::time::Instant;
 
-use hugs_hand::{ContactMemo, Hand, KinematicState};
+use hugs_hand::{Hand, KinematicState};
 use hugs_schemas::ContactMode;
 use nalgebra::{Isometry3, Matrix3, Vector3};
 
@@ -135,10 +135,6 @@ pub struct Energy {
     pub profile: [f64; 6],
     /// Scratch for the surface self contacts of one hand.
     self_contacts: Vec<hugs_hand::SelfContact>,
-    /// What the hand-overlap queries remember between evaluations: per slot its own, and the
-    /// two directions of hand against hand.
-    self_memos: Vec<ContactMemo>,
-    hand_memos: [ContactMemo; 2],
 }
 
 /// Width of the quadratic core of the contact-distance energy, metres.
@@ -181,8 +177,6 @@ impl Energy {
             cache: Vec::new(),
             profile: [0.0; 6],
             self_contacts: Vec::new(),
-            self_memos: Default::default(),
-            hand_memos: Default::default(),
         }
     }
 
@@ -317,11 +311,10 @@ impl Energy {
         let w = &config.weights;
         let inv_l2 = 1.0 / (config.length_scale * config.length_scale);
         let clearance = |h: &Hand| config.self_margin.max(h.config().self_clearance);
-        self.self_memos.resize_with(slots.len(), ContactMemo::default);
-        for (s, memo) in slots.iter_mut().zip(&mut self.self_memos) {
+        for s in slots.iter_mut() {
             let model = s.hand.model();
             let margin = clearance(s.hand);
-            model.surface_self_contacts_memo(&s.state, margin, memo, &mut self.self_contacts);
+            model.surface_self_contacts(&s.state, margin, &mut self.self_contacts);
             for c in &self.self_contacts {
                 let (e, g) = overlap_penalty(c, margin, w.self_penetration, inv_l2);
                 terms.self_penetration += e;
@@ -332,15 +325,14 @@ impl Energy {
         if slots.len() == 2 {
             let (left, right) = slots.split_at_mut(1);
             let (a, b) = (&mut left[0], &mut right[0]);
-            for (flip, memo) in [false, true].into_iter().zip(&mut self.hand_memos) {
+            for flip in [false, true] {
                 let (p, q) = if flip { (&mut *b, &mut *a) } else { (&mut *a, &mut *b) };
                 let margin = clearance(p.hand).max(clearance(q.hand));
-                p.hand.model().surface_contacts_with_memo(
+                p.hand.model().surface_contacts_with(
                     &p.state,
                     q.hand.model(),
                     &q.state,
                     margin,
-                    memo,
                     &mut self.self_contacts,
                 );
                 for c in &self.self_contacts {

@@ -3,7 +3,7 @@
 
 use std::ops::Range;
 
-use nalgebra::{Isometry3, Point3, Vector3};
+use nalgebra::{Point3, Vector3};
 
 use super::{KinematicModel, KinematicState, SelfCollision, SelfContact};
 use crate::Real;
@@ -11,47 +11,6 @@ use crate::surface::SurfacePoint;
 
 /// Rounding slack of the culls: a lower bound must clear its threshold by this much.
 pub(crate) const SLACK: Real = 1e-9;
-
-/// How far a link may move relative to another (any of its points, metres) before the memo of
-/// which of its clusters can reach the other is made again.
-pub(crate) const MEMO_REACH: Real = 0.002;
-
-/// What the contact queries remember between calls, per link pair and direction: the relative
-/// pose of the last full scan and which of the link's point clusters could then come within
-/// reach after a move of less than 2 mm. Results are the same with and without it;
-/// it saves the scan of clusters that cannot reach. One memo per hand state; it resets itself
-/// for another model or margin.
-#[derive(Clone, Debug, Default)]
-pub struct ContactMemo {
-    models: (u64, u64),
-    margin: Real,
-    pairs: Vec<PairMemo>,
-}
-
-impl ContactMemo {
-    /// The memo of each pair of `model`'s (self) or of its links against another model's,
-    /// `n` of them, reset when the model, the margin or the count changed.
-    fn pairs(&mut self, models: (u64, u64), margin: Real, n: usize) -> &mut [PairMemo] {
-        if self.models != models || self.margin != margin || self.pairs.len() != n {
-            self.models = models;
-            self.margin = margin;
-            self.pairs.clear();
-            self.pairs.resize(n, PairMemo::default());
-        }
-        &mut self.pairs
-    }
-}
-
-/// The memo of one link against one other link.
-#[derive(Clone, Copy, Debug, Default)]
-pub(crate) struct PairMemo {
-    /// The link's frame to the other's, at the scan.
-    rel: Isometry3<Real>,
-    /// Bit `i`: the link's `i`-th cluster may reach.
-    clusters: u64,
-    /// Whether a scan was made.
-    valid: bool,
-}
 
 impl KinematicModel {
     /// Moves the proxy spheres to the link poses of `state` (after [`KinematicModel::forward`]).
@@ -112,9 +71,8 @@ impl KinematicModel {
     /// the other link's solids this link's bounding sphere cannot reach are dropped, then for
     /// each point cluster the solids its sphere cannot reach (first by the solids' bounding
     /// spheres, then by the solid's own distance at the cluster's centre, which changes by at
-    /// most the cluster's radius over its points). With a `memo`, only the clusters it names are
-    /// scanned while the link has moved less than [`MEMO_REACH`] relative to the other since
-    /// the memo was made; beyond that the memo is made again.
+    /// most the cluster's radius over its points), then each point by its offset from its
+    /// cluster's centre.
     #[allow(clippy::too_many_arguments)]
     pub(super) fn link_contacts(
         &self,
@@ -124,7 +82,6 @@ impl KinematicModel {
         other_state: &KinematicState,
         other: usize,
         margin: Real,
-        memo: Option<&mut PairMemo>,
         out: &mut Vec<SelfContact>,
     ) -> Real {
         const MAX_CANDIDATES: usize = 32;
@@ -132,24 +89,6 @@ impl KinematicModel {
         let pose = &other_state.poses[other];
         let mine = &state.poses[link];
         let (cl, rl) = self.surface.bounds[link];
-        let clusters = self.surface.link_clusters[link].clone();
-        // The clusters to scan: all, or those the memo names.
-        let mut scan = u64::MAX;
-        if let Some(memo) = memo {
-            let rel = pose.inverse() * mine;
-            let fresh = memo.valid && {
-                let moved = (rel * cl - memo.rel * cl).norm()
-                    + 2.0 * (rel.rotation * memo.rel.rotation.inverse()).imag().norm() * rl;
-                moved + SLACK < MEMO_REACH
-            };
-            if !fresh {
-                *memo = self.memo_clusters(link, other_model, other, &rel, margin);
-            }
-            scan = memo.clusters;
-            if scan == 0 {
-                return deepest;
-            }
-        }
         let rot = *pose.rotation.to_rotation_matrix().matrix();
         let origin = pose.translation.vector;
         let my_rot = mine.rotation.to_rotation_matrix();
@@ -177,10 +116,7 @@ impl KinematicModel {
         if n_near == 0 {
             return deepest;
         }
-        for (i, c) in clusters.enumerate() {
-            if i < 64 && scan & (1 << i) == 0 {
-                continue;
-            }
+        for c in self.surface.link_clusters[link].clone() {
             let (range, cc, rc) = &self.surface.clusters[c];
             let cw = my_rot * cc.coords + my_origin;
             let c_local = Point3::from(rot.tr_mul(&(cw - origin)));
@@ -247,41 +183,6 @@ impl KinematicModel {
         deepest
     }
 
-    /// A memo for `link` against `other` of `other_model` at the relative pose `rel` (`link`'s
-    /// frame to `other`'s): the clusters that could come within `margin` of a solid of `other`
-    /// after moving less than [`MEMO_REACH`]. A link of more than 64 clusters gets a memo that
-    /// names them all and is never fresh.
-    fn memo_clusters(
-        &self,
-        link: usize,
-        other_model: &KinematicModel,
-        other: usize,
-        rel: &Isometry3<Real>,
-        margin: Real,
-    ) -> PairMemo {
-        let clusters = self.surface.link_clusters[link].clone();
-        if clusters.len() > 64 {
-            return PairMemo { rel: *rel, clusters: u64::MAX, valid: false };
-        }
-        let solids = other_model.surface.link_solids[other].clone();
-        let reach = margin + MEMO_REACH;
-        let (cl, rl) = self.surface.bounds[link];
-        let cl_local = rel * cl;
-        let near: Vec<usize> =
-            solids.filter(|&k| !other_model.surface.apart(k, &cl_local, rl + reach)).collect();
-        let mut mask = 0u64;
-        if !near.is_empty() {
-            for (i, c) in clusters.enumerate() {
-                let (_, cc, rc) = &self.surface.clusters[c];
-                let c_local = rel * cc;
-                if near.iter().any(|&k| !other_model.surface.apart(k, &c_local, rc + reach)) {
-                    mask |= 1 << i;
-                }
-            }
-        }
-        PairMemo { rel: *rel, clusters: mask, valid: true }
-    }
-
     /// Signed distance of the world point `p` to `link`'s collision geometry at the pose of
     /// `state` (negative inside), with the world outward direction; `None` for a link without
     /// collision geometry.
@@ -315,52 +216,22 @@ impl KinematicModel {
         margin: Real,
         out: &mut Vec<SelfContact>,
     ) -> Real {
-        self.contacts_with(state, other, other_state, margin, None, out)
-    }
-
-    /// [`KinematicModel::surface_contacts_with`], the same result, faster over a sequence of
-    /// nearby states with a `memo` kept for this pair of models and this direction.
-    pub fn surface_contacts_with_memo(
-        &self,
-        state: &KinematicState,
-        other: &KinematicModel,
-        other_state: &KinematicState,
-        margin: Real,
-        memo: &mut ContactMemo,
-        out: &mut Vec<SelfContact>,
-    ) -> Real {
-        self.contacts_with(state, other, other_state, margin, Some(memo), out)
-    }
-
-    fn contacts_with(
-        &self,
-        state: &KinematicState,
-        other: &KinematicModel,
-        other_state: &KinematicState,
-        margin: Real,
-        memo: Option<&mut ContactMemo>,
-        out: &mut Vec<SelfContact>,
-    ) -> Real {
         out.clear();
         let mut deepest: Real = 0.0;
-        let (mine, theirs) = (&state.surface_bounds, &other_state.surface_bounds);
-        let nb = other.links.len();
-        let mut memos = memo.map(|m| m.pairs((self.id, other.id), margin, self.links.len() * nb));
-        for la in 0..self.links.len() {
+        for (la, ca) in state.surface_bounds.iter().enumerate() {
             if self.surface.link_points[la].is_empty() {
                 continue;
             }
             let ra = self.surface.bounds[la].1;
-            for lb in 0..nb {
+            for (lb, cb) in other_state.surface_bounds.iter().enumerate() {
                 if other.surface.link_solids[lb].is_empty() {
                     continue;
                 }
                 let rb = other.surface.bounds[lb].1;
-                if (mine[la] - theirs[lb]).norm() - ra - rb > margin {
+                if (ca - cb).norm() - ra - rb > margin {
                     continue;
                 }
-                let m = memos.as_deref_mut().map(|m| &mut m[la * nb + lb]);
-                deepest = deepest.max(self.link_contacts(state, la, other, other_state, lb, margin, m, out));
+                deepest = deepest.max(self.link_contacts(state, la, other, other_state, lb, margin, out));
             }
         }
         deepest
@@ -376,47 +247,17 @@ impl KinematicModel {
         margin: Real,
         out: &mut Vec<SelfContact>,
     ) -> Real {
-        self.self_contacts(state, margin, None, out)
-    }
-
-    /// [`KinematicModel::surface_self_contacts`], the same result, faster over a sequence of
-    /// nearby states with a `memo` kept for this hand.
-    pub fn surface_self_contacts_memo(
-        &self,
-        state: &KinematicState,
-        margin: Real,
-        memo: &mut ContactMemo,
-        out: &mut Vec<SelfContact>,
-    ) -> Real {
-        self.self_contacts(state, margin, Some(memo), out)
-    }
-
-    fn self_contacts(
-        &self,
-        state: &KinematicState,
-        margin: Real,
-        memo: Option<&mut ContactMemo>,
-        out: &mut Vec<SelfContact>,
-    ) -> Real {
         out.clear();
         let mut deepest: Real = 0.0;
         let centres = &state.surface_bounds;
-        let mut memos = memo.map(|m| m.pairs((self.id, self.id), margin, 2 * self.surface_pairs.len()));
-        for (i, &(a, b)) in self.surface_pairs.iter().enumerate() {
+        for &(a, b) in &self.surface_pairs {
             let (a, b) = (a as usize, b as usize);
             let (ra, rb) = (self.surface.bounds[a].1, self.surface.bounds[b].1);
             if (centres[a] - centres[b]).norm() - ra - rb > margin {
                 continue;
             }
-            let (ma, mb) = match memos.as_deref_mut() {
-                Some(m) => {
-                    let (x, y) = m[2 * i..2 * i + 2].split_at_mut(1);
-                    (Some(&mut x[0]), Some(&mut y[0]))
-                }
-                None => (None, None),
-            };
-            deepest = deepest.max(self.link_contacts(state, a, self, state, b, margin, ma, out));
-            deepest = deepest.max(self.link_contacts(state, b, self, state, a, margin, mb, out));
+            deepest = deepest.max(self.link_contacts(state, a, self, state, b, margin, out));
+            deepest = deepest.max(self.link_contacts(state, b, self, state, a, margin, out));
         }
         deepest
     }

@@ -141,7 +141,6 @@ impl KinematicModel {
             surface_pairs: Vec::new(),
             excluded: Vec::new(),
             convex: std::sync::OnceLock::new(),
-            id: super::next_model_id(),
         }
     }
 

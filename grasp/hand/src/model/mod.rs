@@ -16,15 +16,8 @@ mod composite;
 mod convex;
 mod pairs;
 
-pub use collision::ContactMemo;
 pub(crate) use collision::SLACK;
 pub use convex::ConvexGeom;
-
-/// A new [`KinematicModel`] id: the memo of a contact query is tied to one model.
-fn next_model_id() -> u64 {
-    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
-    NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
-}
 
 /// Kind of a one-degree-of-freedom joint.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -183,8 +176,6 @@ pub struct KinematicModel {
     pub(crate) excluded: Vec<(usize, usize)>,
     /// The geoms as convex shapes ([`KinematicModel::convex_geoms`]), made on first use.
     pub(crate) convex: std::sync::OnceLock<Vec<Vec<ConvexGeom>>>,
-    /// Unique per model built (a clone keeps it: same geometry).
-    pub(crate) id: u64,
 }
 
 /// A pair of links whose sphere pairs are `self_pairs[range]`.
@@ -318,7 +309,6 @@ impl KinematicModel {
             surface_pairs: Vec::new(),
             excluded: Vec::new(),
             convex: std::sync::OnceLock::new(),
-            id: next_model_id(),
         })
     }
 

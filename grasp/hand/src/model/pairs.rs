@@ -115,8 +115,8 @@ impl KinematicModel {
                     continue;
                 }
                 probe.clear();
-                self.link_contacts(&state, a, self, &state, b, margin, None, &mut probe);
-                self.link_contacts(&state, b, self, &state, a, margin, None, &mut probe);
+                self.link_contacts(&state, a, self, &state, b, margin, &mut probe);
+                self.link_contacts(&state, b, self, &state, a, margin, &mut probe);
                 if probe.is_empty() {
                     surface_pairs.push((a as u32, b as u32));
                 }
