@@ -102,7 +102,8 @@ pub(crate) struct FaceGrid {
     lo: Vector3<Real>,
     cell: Real,
     dims: [usize; 3],
-    /// [`FIRST_FACES`] face indices per cell, x fastest.
+    /// [`FIRST_FACES`] face indices per cell, x fastest (a query hull has at most 256 vertices,
+    /// so fewer than 512 faces).
     faces: Vec<u16>,
 }
 
@@ -177,15 +178,11 @@ impl Solid {
         (d, g)
     }
 
-    /// Whether `p` (link frame) is provably farther than `t` from the solid, by a lower bound of
-    /// the distance that changes by at most the distance `p` moves (the exact distance, or a
-    /// polyhedron's largest face distance); an ellipsoid's estimate is not such a bound, so it
-    /// never says so.
-    /// A lower bound of the distance from `p` (link frame) to the solid, and of the distance
-    /// [`Solid::distance_within`] measures, that changes by at most the distance `p` moves: the
-    /// exact distance; for a polyhedron the largest distance to the planes of the faces it would
-    /// try first at `p` (so the same faces wherever `p` is in its cell); for an ellipsoid (whose
-    /// estimate is no such bound) minus infinity.
+    /// A lower bound of the distance from `p` (link frame) to the solid and of the distance
+    /// [`Solid::distance_within`] measures: the exact distance; for a polyhedron the largest
+    /// distance to the planes of the few faces its [`FaceGrid`] names at `p`; for an ellipsoid
+    /// (whose estimate is no such bound) minus infinity. At a point `o` away the distance is at
+    /// least this less `o` (the same faces' planes are `o` nearer at most).
     #[inline]
     pub(crate) fn lower_bound(&self, p: &Point3<Real>) -> Real {
         match self {
@@ -199,7 +196,10 @@ impl Solid {
         }
     }
 
-    /// `t` must be positive.
+    /// Whether `p` (link frame) is farther than `t` > 0 from the solid by the distance
+    /// [`Solid::distance_within`] measures (the exact distance; a polyhedron's largest face
+    /// distance), without its square roots; an ellipsoid's estimate is no lower bound of the
+    /// true distance, so for an ellipsoid it never says so.
     #[inline]
     pub(crate) fn beyond(&self, p: &Point3<Real>, t: Real) -> bool {
         match self {
@@ -489,9 +489,9 @@ impl Surface {
         (p - c).norm_squared() > t * t || self.solids[k].beyond(p, reach + crate::model::SLACK)
     }
 
-    /// A lower bound of the distance from `p` (its link's frame) to solid `k` that changes by at
-    /// most the distance `p` moves: the larger of the gap to its bounding sphere and
-    /// [`Solid::lower_bound`].
+    /// A lower bound of the distance from `p` (its link's frame) to solid `k`: the larger of the
+    /// gap to its bounding sphere and [`Solid::lower_bound`]. At a point `o` away, the solid is
+    /// at least this less `o` away, by either measure.
     #[inline]
     pub(crate) fn lower_bound(&self, k: usize, p: &Point3<Real>) -> Real {
         let (c, r) = &self.solid_bounds[k];
