@@ -135,12 +135,25 @@ pub struct Energy {
     pub profile: [f64; 6],
     /// Scratch for the surface self contacts of one hand.
     self_contacts: Vec<hugs_hand::SelfContact>,
+    /// Scratch of one evaluation, kept for the next: the active contacts, their gradients
+    /// (point, pad normal) and the force-closure groups; one group's force-closure contacts.
+    scratch: Scratch,
+    fc_contacts: Vec<FcContact>,
+}
+
+#[derive(Debug, Default)]
+struct Scratch {
+    contacts: Vec<ContactData>,
+    grad_x: Vec<Vector3<Real>>,
+    grad_n: Vec<Vector3<Real>>,
+    groups: Vec<Vec<usize>>,
 }
 
 /// Width of the quadratic core of the contact-distance energy, metres.
 const HUBER: Real = 0.0005;
 
 /// Contact data gathered in one evaluation.
+#[derive(Debug)]
 struct ContactData {
     slot: usize,
     link: usize,
@@ -177,6 +190,8 @@ impl Energy {
             cache: Vec::new(),
             profile: [0.0; 6],
             self_contacts: Vec::new(),
+            scratch: Scratch::default(),
+            fc_contacts: Vec::new(),
         }
     }
 
@@ -211,12 +226,13 @@ impl Energy {
         move_hands(slots, config.weights.surface_penetration != 0.0, &mut terms);
         let t1 = Instant::now();
         self.profile[2] += (t1 - t0).as_secs_f64();
-        let contacts = active_contacts(slots, geo);
-        let (mut grad_x, grad_n) = contact_terms(&contacts, config, stage, &mut terms);
+        let Scratch { mut contacts, mut grad_x, mut grad_n, mut groups } = std::mem::take(&mut self.scratch);
+        active_contacts(slots, geo, &mut contacts);
+        contact_terms(&contacts, config, stage, &mut terms, &mut grad_x, &mut grad_n);
         let t2 = Instant::now();
         self.profile[1] += (t2 - t1).as_secs_f64();
         if stage.fc_weight > 0.0 && !contacts.is_empty() {
-            let groups = fc_groups(&contacts, slots.len());
+            fc_groups(&contacts, slots.len(), &mut groups);
             self.force_closure(
                 &groups,
                 &contacts,
@@ -236,6 +252,7 @@ impl Energy {
                 slots[c.slot].add_direction_grad(c.link, &c.n_tip, gn);
             }
         }
+        self.scratch = Scratch { contacts, grad_x, grad_n, groups };
         sphere_terms(slots, geo, config, &mut terms);
         let t4 = Instant::now();
         surface_terms(slots, geo, config, &mut terms);
@@ -267,11 +284,12 @@ impl Energy {
             self.cache = vec![None; groups.len()];
         }
         let s = geo.half_diagonal;
+        let mut fcc = std::mem::take(&mut self.fc_contacts);
         for (gi, group) in groups.iter().enumerate() {
-            let fcc: Vec<FcContact> = group
-                .iter()
-                .map(|&i| FcContact { p: (contacts[i].x - geo.com) / s, n: contacts[i].n_in })
-                .collect();
+            fcc.clear();
+            fcc.extend(
+                group.iter().map(|&i| FcContact { p: (contacts[i].x - geo.com) / s, n: contacts[i].n_in }),
+            );
             let close = |cached: &[FcContact]| {
                 cached.len() == fcc.len()
                     && cached.iter().zip(&fcc).all(|(a, b)| {
@@ -300,6 +318,7 @@ impl Energy {
                 grad_x[i] += wf * (eval.grad_p[slot_i] / s + via_n);
             }
         }
+        self.fc_contacts = fcc;
     }
 
     /// Self penetration per hand, and hand–hand penetration of two: surface points of one link
@@ -367,9 +386,10 @@ fn move_hands(slots: &mut [Slot<'_>], surface_points: bool, terms: &mut Terms) {
     }
 }
 
-/// The active fingertips of every slot, with the object's distance at their pad points.
-fn active_contacts(slots: &[Slot<'_>], geo: &SceneGeometry) -> Vec<ContactData> {
-    let mut contacts = Vec::new();
+/// The active fingertips of every slot, with the object's distance at their pad points, into
+/// `contacts` (cleared first).
+fn active_contacts(slots: &[Slot<'_>], geo: &SceneGeometry, contacts: &mut Vec<ContactData>) {
+    contacts.clear();
     for (si, s) in slots.iter().enumerate() {
         for &k in &s.contacts {
             let tip = &s.hand.fingertips()[k];
@@ -392,23 +412,26 @@ fn active_contacts(slots: &[Slot<'_>], geo: &SceneGeometry) -> Vec<ContactData> 
             });
         }
     }
-    contacts
 }
 
 /// Contact distance (pseudo-Huber in the distance beyond the stage's target, so that the pull
 /// does not fade as a fingertip approaches the surface) and pad alignment (the pad normal along
 /// the surface's inward normal, so that the pad, not the finger's tip or side, meets the object:
-/// w (1 − n_tip · n_in)). Returns the gradients with respect to each contact's point and pad
-/// normal.
+/// w (1 − n_tip · n_in)). The gradients with respect to each contact's point and pad normal go
+/// to `grad_x` and `grad_n` (overwritten).
 fn contact_terms(
     contacts: &[ContactData],
     config: &OptimConfig,
     stage: &Stage,
     terms: &mut Terms,
-) -> (Vec<Vector3<Real>>, Vec<Vector3<Real>>) {
+    grad_x: &mut Vec<Vector3<Real>>,
+    grad_n: &mut Vec<Vector3<Real>>,
+) {
     let w = &config.weights;
-    let mut grad_x: Vec<Vector3<Real>> = vec![Vector3::zeros(); contacts.len()];
-    let mut grad_n: Vec<Vector3<Real>> = vec![Vector3::zeros(); contacts.len()];
+    grad_x.clear();
+    grad_x.resize(contacts.len(), Vector3::zeros());
+    grad_n.clear();
+    grad_n.resize(contacts.len(), Vector3::zeros());
     for ((c, gx), gn_tip) in contacts.iter().zip(grad_x.iter_mut()).zip(grad_n.iter_mut()) {
         if w.contact_alignment > 0.0 {
             terms.contact_alignment += w.contact_alignment * (1.0 - c.n_tip.dot(&c.n_in));
@@ -421,19 +444,20 @@ fn contact_terms(
         terms.contact_distance += wd * (root - HUBER);
         *gx += wd * e / root * c.g;
     }
-    (grad_x, grad_n)
 }
 
 /// The contact groups whose force closure is measured: all contacts of one hand; for two hands
 /// all of them together, the right hand's and the left hand's.
-fn fc_groups(contacts: &[ContactData], hands: usize) -> Vec<Vec<usize>> {
+/// Into `groups` (overwritten, its vectors reused).
+fn fc_groups(contacts: &[ContactData], hands: usize, groups: &mut Vec<Vec<usize>>) {
+    groups.resize_with(if hands == 2 { 3 } else { 1 }, Vec::new);
+    for g in groups.iter_mut() {
+        g.clear();
+    }
+    groups[0].extend(0..contacts.len());
     if hands == 2 {
-        let all: Vec<usize> = (0..contacts.len()).collect();
-        let r: Vec<usize> = (0..contacts.len()).filter(|&i| contacts[i].slot == 0).collect();
-        let l: Vec<usize> = (0..contacts.len()).filter(|&i| contacts[i].slot == 1).collect();
-        vec![all, r, l]
-    } else {
-        vec![(0..contacts.len()).collect()]
+        groups[1].extend((0..contacts.len()).filter(|&i| contacts[i].slot == 0));
+        groups[2].extend((0..contacts.len()).filter(|&i| contacts[i].slot == 1));
     }
 }
 

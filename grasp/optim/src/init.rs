@@ -1,7 +1,7 @@
 //! Heuristic initialization (docs/design.md §5): convex-hull wrist sampling, palm facing the object,
 //! collision-filtered, jittered; bimanual mirror pairing of the left hand to the right.
 
-use hugs_hand::Hand;
+use hugs_hand::{Hand, KinematicState};
 use hugs_schemas::ContactMode;
 use nalgebra::{Isometry3, Point3, Translation3, Unit, UnitQuaternion, Vector3};
 use rand::Rng;
@@ -122,10 +122,21 @@ fn perpendicular(v: &Vector3<Real>) -> Unit<Vector3<Real>> {
 /// Summed penetration (metres) of the hand's spheres into the object and the table with the
 /// base at `base` and joints `q`; 0 when the hand is clear of both.
 pub fn open_hand_penetration(hand: &Hand, base: &Isometry3<Real>, q: &[Real], geo: &SceneGeometry) -> Real {
+    penetration(hand, base, q, geo, &mut hand.model().new_state())
+}
+
+/// [`open_hand_penetration`] in the scratch state `st` (of `hand`'s model): the probes of one
+/// placement share one.
+fn penetration(
+    hand: &Hand,
+    base: &Isometry3<Real>,
+    q: &[Real],
+    geo: &SceneGeometry,
+    st: &mut KinematicState,
+) -> Real {
     let model = hand.model();
-    let mut st = model.new_state();
-    model.forward(base, q, &mut st);
-    model.update_spheres(&mut st);
+    model.forward(base, q, st);
+    model.update_spheres(st);
     let mut pen = 0.0;
     for (s, c) in model.spheres().iter().zip(st.sphere_centers()) {
         let (d, _) = geo.sdf_gradient(&c.coords);
@@ -161,11 +172,12 @@ fn pick(
     let q = hand.preshape_qpos();
     let mut best = (Real::INFINITY, 0, Isometry3::identity());
     let start = rng.random_range(0..cands.len().max(1));
+    let mut st = hand.model().new_state();
     for off in 0..cands.len() {
         let i = (start + off) % cands.len();
         let roll = rng.random_range(0.0..2.0 * std::f64::consts::PI);
         let base = jitter(&place(&anchor, &outward, &cands[i], roll), params, rng);
-        let pen = open_hand_penetration(hand, &base, q, geo);
+        let pen = penetration(hand, &base, q, geo, &mut st);
         if pen < best.0 {
             best = (pen, i, base);
         }
@@ -193,7 +205,8 @@ pub fn back_off(
     geo: &SceneGeometry,
     max: Real,
 ) -> Isometry3<Real> {
-    let mut best = (open_hand_penetration(hand, base, q, geo), *base);
+    let mut st = hand.model().new_state();
+    let mut best = (penetration(hand, base, q, geo, &mut st), *base);
     if best.0 == 0.0 || max <= 0.0 {
         return *base;
     }
@@ -204,7 +217,7 @@ pub fn back_off(
             Translation3::from(base.translation.vector + back * (BACKOFF_STEP * k as Real)),
             base.rotation,
         );
-        let pen = open_hand_penetration(hand, &moved, q, geo);
+        let pen = penetration(hand, &moved, q, geo, &mut st);
         if pen < best.0 {
             best = (pen, moved);
         }
