@@ -143,11 +143,17 @@ fn x_range(bins: &[i64]) -> std::ops::Range<Real> {
     0.0..bins.last().map_or(1.0, |b| bin_cm(*b) * 1.06)
 }
 
-/// A chart of two real axes on the SVG canvas.
-type Chart<'a, 'b> = ChartContext<'a, SVGBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+/// A chart of two real axes on any backend.
+type Chart<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
 
 /// The chart's series labels in a framed box at `position`.
-fn legend<'a, 'b: 'a>(chart: &mut Chart<'a, 'b>, position: SeriesLabelPosition) -> anyhow::Result<()> {
+fn legend<'a, DB: DrawingBackend + 'a>(
+    chart: &mut Chart<'a, DB>,
+    position: SeriesLabelPosition,
+) -> anyhow::Result<()>
+where
+    DB::ErrorType: 'static,
+{
     chart
         .configure_series_labels()
         .background_style(WHITE.mix(0.85))
@@ -465,13 +471,7 @@ where
         .draw_series(std::iter::once(Circle::new(mark, 6, red.filled())))?
         .label(format!("threshold {threshold}: P {:.2}, R {:.2}", mark.1, mark.0))
         .legend(move |(x, y)| Circle::new((x + 12, y), 5, red.filled()));
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::LowerLeft)
-        .background_style(WHITE.mix(0.9))
-        .border_style(BLACK)
-        .draw()?;
-    Ok(())
+    legend(&mut chart, SeriesLabelPosition::LowerLeft)
 }
 
 /// The precision-recall curve as SVG.
