@@ -136,8 +136,9 @@ pub struct Energy {
     /// Scratch for the surface self contacts of one hand.
     self_contacts: Vec<hugs_hand::SelfContact>,
     /// Scratch of one evaluation, kept for the next: the active contacts, their gradients
-    /// (point, pad normal) and the force-closure groups; one group's force-closure contacts.
+    /// (point, pad normal) and the force-closure groups.
     scratch: Scratch,
+    /// Scratch of [`Energy::force_closure`]: one group's contacts as the program takes them.
     fc_contacts: Vec<FcContact>,
 }
 

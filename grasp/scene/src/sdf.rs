@@ -141,32 +141,25 @@ impl SdfGrid {
     /// Outside the grid the distance to the grid box is added to the clamped value, and the
     /// gradient and Hessian are those of that sum.
     pub fn eval_hessian(&self, p: &Vector3<Real>) -> (Real, Vector3<Real>, Matrix3<Real>) {
+        let (value, g) = self.eval(p);
         let (idx, t, outside, inside_axis) = self.locate(p);
         let w = |b: usize, t: Real| if b == 0 { 1.0 - t } else { t };
         let dw = |b: usize| if b == 0 { -1.0 } else { 1.0 };
-        let mut value = 0.0;
-        let mut g = Vector3::zeros();
         let mut h = Matrix3::zeros();
         for corner in 0..8 {
             let b = [corner & 1, (corner >> 1) & 1, (corner >> 2) & 1];
             let c = self.at(idx[0] + b[0], idx[1] + b[1], idx[2] + b[2]);
-            let wv = [w(b[0], t[0]), w(b[1], t[1]), w(b[2], t[2])];
-            let dv = [dw(b[0]), dw(b[1]), dw(b[2])];
-            value += c * wv[0] * wv[1] * wv[2];
             for k in 0..3 {
                 let (k1, k2) = ((k + 1) % 3, (k + 2) % 3);
-                g[k] += c * dv[k] * wv[k1] * wv[k2];
                 // Mixed second derivative d²/dk dk1 (the interpolant is linear along each axis).
-                let m = c * dv[k] * dv[k1] * wv[k2];
+                let m = c * dw(b[k]) * dw(b[k1]) * w(b[k2], t[k2]);
                 h[(k, k1)] += m;
                 h[(k1, k)] += m;
             }
         }
-        g /= self.cell;
         h /= self.cell * self.cell;
         for k in 0..3 {
             if !inside_axis[k] {
-                g[k] = 0.0;
                 for l in 0..3 {
                     h[(k, l)] = 0.0;
                     h[(l, k)] = 0.0;
@@ -176,8 +169,6 @@ impl SdfGrid {
         let out = outside.norm();
         if out > 0.0 {
             let u = outside / out;
-            value += out;
-            g += u;
             h += (Matrix3::identity() - u * u.transpose()) / out;
             for k in 0..3 {
                 if inside_axis[k] {
