@@ -118,17 +118,24 @@ impl FaceGrid {
         let cell = (hi - lo).max() / FACE_GRID_CELLS;
         let dims = [0, 1, 2].map(|k| (((hi[k] - lo[k]) / cell).ceil() as usize).max(1));
         let mut faces = Vec::with_capacity(dims[0] * dims[1] * dims[2] * FIRST_FACES);
-        let mut order: Vec<(Real, usize)> = Vec::with_capacity(normals.len());
+        // Per cell, the faces of the largest plane distances, largest first (earlier faces first
+        // among equals), kept by insertion: the rest need no order.
+        let mut top: Vec<(Real, usize)> = Vec::with_capacity(FIRST_FACES + 1);
         for z in 0..dims[2] {
             for y in 0..dims[1] {
                 for x in 0..dims[0] {
                     let c = lo + Vector3::new(x as Real + 0.5, y as Real + 0.5, z as Real + 0.5) * cell;
-                    order.clear();
-                    order.extend(
-                        normals.iter().zip(offsets).enumerate().map(|(k, (n, d))| (n.dot(&c) - d, k)),
-                    );
-                    order.sort_by(|a, b| b.0.total_cmp(&a.0));
-                    faces.extend((0..FIRST_FACES).map(|i| order[i.min(order.len() - 1)].1 as u16));
+                    top.clear();
+                    for (k, (n, d)) in normals.iter().zip(offsets).enumerate() {
+                        let h = n.dot(&c) - d;
+                        if top.len() == FIRST_FACES && h.total_cmp(&top[FIRST_FACES - 1].0).is_le() {
+                            continue;
+                        }
+                        let at = top.partition_point(|t| t.0.total_cmp(&h).is_ge());
+                        top.insert(at, (h, k));
+                        top.truncate(FIRST_FACES);
+                    }
+                    faces.extend((0..FIRST_FACES).map(|i| top[i.min(top.len() - 1)].1 as u16));
                 }
             }
         }
@@ -445,7 +452,8 @@ impl Surface {
                 pts.extend(samples);
             }
             // Only the surface of the union: drop points inside another solid of the link.
-            let outside = |p: &Point3<Real>| solids.iter().all(|sol| sol.distance(p).0 > -1e-4);
+            let outside =
+                |p: &Point3<Real>| solids.iter().all(|sol| sol.beyond(p, -1e-4) || sol.distance(p).0 > -1e-4);
             pts.retain(outside);
             corners.retain(outside);
             let area: Real = mine.iter().map(|g| geom_area(g)).sum();
@@ -542,7 +550,8 @@ fn bounding_sphere(pts: &[Point3<Real>]) -> (Point3<Real>, Real) {
 
 /// Points closer than 0.1 mm (in one 0.1 mm cell) dropped, order kept.
 fn dedupe(pts: Vec<Point3<Real>>) -> Vec<Point3<Real>> {
-    let mut seen = std::collections::HashSet::with_capacity(pts.len());
+    let mut seen = rustc_hash::FxHashSet::default();
+    seen.reserve(pts.len());
     pts.into_iter()
         .filter(|p| {
             seen.insert([(p.x * 1e4).round() as i64, (p.y * 1e4).round() as i64, (p.z * 1e4).round() as i64])
@@ -577,14 +586,25 @@ fn thin_keeping(pts: Vec<Point3<Real>>, keep: Vec<Point3<Real>>, max: usize) -> 
         .iter()
         .map(|p| chosen.iter().map(|&k| (p - uniq[k]).norm_squared()).fold(Real::INFINITY, Real::min))
         .collect();
+    // The farthest point (the last of equals, as `max_by` picks), found while the distances are
+    // updated; they are squared norms, never NaN or -0, so `>=` orders them as `total_cmp` does.
+    let farthest = |dist: &[Real]| {
+        dist.iter().enumerate().fold(0, |best, (i, &d)| if d >= dist[best] { i } else { best })
+    };
+    let mut next = farthest(&dist);
     while chosen.len() < max {
-        let next = (0..uniq.len()).max_by(|&a, &b| dist[a].total_cmp(&dist[b])).unwrap_or(0);
         if dist[next] <= 0.0 {
             break;
         }
         chosen.push(next);
-        for (d, p) in dist.iter_mut().zip(&uniq) {
-            *d = d.min((p - uniq[next]).norm_squared());
+        let q = uniq[next];
+        next = 0;
+        for i in 0..uniq.len() {
+            let d = dist[i].min((uniq[i] - q).norm_squared());
+            dist[i] = d;
+            if d >= dist[next] {
+                next = i;
+            }
         }
     }
     chosen.into_iter().map(|i| uniq[i]).collect()
