@@ -8,6 +8,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
+use std::sync::OnceLock;
 use std::time::{Duration, Instant, SystemTime};
 
 use hugs_e2e::{bin, python_check};
@@ -125,6 +126,23 @@ fn wait_first_shard(out: &Path) {
         assert!(t0.elapsed() < Duration::from_secs(300), "no shard appeared");
         std::thread::sleep(Duration::from_millis(50));
     }
+}
+
+/// The uninterrupted run of [`RUN_ARGS`] that the tests compare with or read (none writes to
+/// it): made once per test binary, by the first test that asks, afresh under cargo's
+/// `CARGO_TARGET_TMPDIR`.
+fn reference_run() -> &'static Path {
+    static RUN: OnceLock<PathBuf> = OnceLock::new();
+    RUN.get_or_init(|| {
+        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("factory-reference-run");
+        match std::fs::remove_dir_all(&dir) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => panic!("removing the last reference run {}: {e}", dir.display()),
+        }
+        run_to_end(&dir);
+        dir
+    })
 }
 
 fn assert_same_dataset(a: &Path, b: &Path) {
@@ -255,8 +273,7 @@ print(d['run']['budget'], 'solver_tolerance' in d['sim'], 'iterations' in d['opt
 #[test]
 fn crashes_and_a_truncated_shard_leave_the_dataset_of_an_uninterrupted_run() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let baseline = dir.path().join("baseline");
-    run_to_end(&baseline);
+    let baseline = reference_run();
 
     // kill -9 of a worker mid-run: its jobs go to the other worker (and its replacement).
     let out = dir.path().join("kill-worker");
@@ -268,7 +285,7 @@ fn crashes_and_a_truncated_shard_leave_the_dataset_of_an_uninterrupted_run() {
     kill9(workers[0].0);
     let o = finish(run);
     assert!(stderr(&o).contains("starting another"), "{}", stderr(&o));
-    assert_same_dataset(&baseline, &out);
+    assert_same_dataset(baseline, &out);
 
     // kill -9 of a stage process (the MuJoCo filter of one worker): restarted, job finished.
     let out = dir.path().join("kill-stage");
@@ -281,7 +298,7 @@ fn crashes_and_a_truncated_shard_leave_the_dataset_of_an_uninterrupted_run() {
     kill9(filter.0);
     let o = finish(run);
     assert!(stderr(&o).contains("restarting"), "the worker restarts its stage:\n{}", stderr(&o));
-    assert_same_dataset(&baseline, &out);
+    assert_same_dataset(baseline, &out);
 
     // kill -9 of the coordinator: the rerun resumes without redoing committed jobs.
     let out = dir.path().join("kill-coordinator");
@@ -317,14 +334,22 @@ print('\n'.join(r[0] for r in c.execute("select shard from jobs where state = 'c
     );
     let committed: Vec<PathBuf> = committed.lines().filter(|l| !l.is_empty()).map(|l| out.join(l)).collect();
     assert!(!committed.is_empty() && committed.len() < 6, "killed mid-run: {committed:?}");
+    // The coordinator records a commit in the ledger, then renames the shard into place: a kill
+    // between the two leaves a committed job without its shard, which the rerun must redo. Every
+    // shard in place must be left as it is.
+    let (placed, unplaced): (Vec<PathBuf>, Vec<PathBuf>) = committed.into_iter().partition(|p| p.exists());
+    assert!(!placed.is_empty(), "the first shard was in place before the kill");
     let mtimes: Vec<SystemTime> =
-        committed.iter().map(|p| p.metadata().and_then(|m| m.modified()).expect("mtime")).collect();
+        placed.iter().map(|p| p.metadata().and_then(|m| m.modified()).expect("mtime")).collect();
     let o = run_to_end(&out);
     assert!(stderr(&o).contains("resumed"), "{}", stderr(&o));
-    for (p, t) in committed.iter().zip(mtimes) {
+    if !unplaced.is_empty() {
+        assert!(stderr(&o).contains("missing or changed"), "{unplaced:?} are redone:\n{}", stderr(&o));
+    }
+    for (p, t) in placed.iter().zip(mtimes) {
         assert_eq!(p.metadata().and_then(|m| m.modified()).expect("mtime"), t, "{} was redone", p.display());
     }
-    assert_same_dataset(&baseline, &out);
+    assert_same_dataset(baseline, &out);
 
     // A truncated shard is detected on the rerun and its job redone.
     let victim = shards(&out)[2].clone();
@@ -332,7 +357,7 @@ print('\n'.join(r[0] for r in c.execute("select shard from jobs where state = 'c
     std::fs::OpenOptions::new().write(true).open(&victim).and_then(|f| f.set_len(len / 2)).expect("truncate");
     let o = run_to_end(&out);
     assert!(stderr(&o).contains("missing or changed"), "{}", stderr(&o));
-    assert_same_dataset(&baseline, &out);
+    assert_same_dataset(baseline, &out);
 }
 
 /// The cluster path as `deploy/README.md` describes it, on loopback: `hugs coordinator` and a
@@ -341,8 +366,7 @@ print('\n'.join(r[0] for r in c.execute("select shard from jobs where state = 'c
 #[test]
 fn a_worker_started_by_hand_outlives_a_coordinator_restart() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let baseline = dir.path().join("baseline");
-    run_to_end(&baseline);
+    let baseline = reference_run();
     let out = dir.path().join("cluster");
     let port = std::net::TcpListener::bind("127.0.0.1:0").expect("bind").local_addr().expect("addr").port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
@@ -387,7 +411,7 @@ fn a_worker_started_by_hand_outlives_a_coordinator_restart() {
     let _second = coordinator(&out);
     let o = finish(worker);
     assert!(o.status.success(), "{}", stderr(&o));
-    assert_same_dataset(&baseline, &out);
+    assert_same_dataset(baseline, &out);
 }
 
 /// A mesh that turns unreadable after the catalog was built: the run still finishes, every
@@ -448,8 +472,7 @@ print('ok')
 #[test]
 fn heur_single_from_fitted_rules_spends_each_scene_on_its_bins_mode() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let first = dir.path().join("first");
-    run_to_end(&first);
+    let first = reference_run();
     let rules = dir.path().join("rules.json");
     let fit = Command::new(bin("hugs"))
         .args(["prior", "fit", "--data"])
@@ -518,8 +541,7 @@ for s, m, n in duckdb.sql(f"select scene_id, mode, count(*) from read_parquet('{
 #[test]
 fn a_prior_trained_on_a_run_plans_the_next_run_deterministically() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let first = dir.path().join("first");
-    run_to_end(&first);
+    let first = reference_run();
     let prior = dir.path().join("prior");
     let train = Command::new(bin("hugs"))
         .args(["prior", "train", "--data"])
@@ -604,14 +626,13 @@ for s, m, n, p in duckdb.sql(f"select scene_id, mode, count(*), min(prior_method
 #[test]
 fn a_job_that_crashes_its_stage_every_time_is_given_up_and_a_rerun_finishes_it() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let baseline = dir.path().join("baseline");
-    run_to_end(&baseline);
+    let baseline = reference_run();
     let poison = python_check(
         r#"
 import sys, pyarrow.parquet as pq
 print(sorted(pq.read_table(sys.argv[1] + '/grasps').column('scene_id').unique().to_pylist())[2])
 "#,
-        &[&baseline],
+        &[baseline],
     );
     let out = dir.path().join("run");
     let o = Command::new(bin("hugs"))
@@ -657,5 +678,5 @@ print(sqlite3.connect(d + '/ledger.sqlite').execute("select state, leases from j
     assert_eq!(shards(&out).len(), 5);
     rerun("2");
     assert_eq!(shards(&out).len(), 6);
-    assert_same_dataset(&baseline, &out);
+    assert_same_dataset(baseline, &out);
 }
