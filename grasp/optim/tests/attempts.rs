@@ -1,13 +1,26 @@
 //! Whole attempts on built-in objects: determinism, and the share of attempts that end within
 //! the thresholds per mode and scale (printed; the assertion is that most do).
 
+use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex};
+
 use hugs_hand::{Hand, Hands, pose_from_xyzq};
 use hugs_optim::{Attempt, AttemptKey, Energy, OptimConfig, SceneGeometry, optimize_attempt};
 use hugs_schemas::ContactMode;
 use rayon::prelude::*;
 
-fn scene(object: &str, scale: f64) -> SceneGeometry {
-    SceneGeometry::builtin(object, 0, scale, &OptimConfig::default().grid).expect("built-in scene")
+/// The built-in scene of `object` (pose 0) at `scale`, built once per test binary: the modes'
+/// scales overlap, and a scene's SDF grid is most of what these tests cost.
+fn scene(object: &str, scale: f64) -> Arc<SceneGeometry> {
+    static SCENES: Mutex<BTreeMap<(String, u64), Arc<SceneGeometry>>> = Mutex::new(BTreeMap::new());
+    let key = (object.to_string(), scale.to_bits());
+    if let Some(geo) = SCENES.lock().expect("scene cache").get(&key) {
+        return Arc::clone(geo);
+    }
+    let geo = Arc::new(
+        SceneGeometry::builtin(object, 0, scale, &OptimConfig::default().grid).expect("built-in scene"),
+    );
+    Arc::clone(SCENES.lock().expect("scene cache").entry(key).or_insert(geo))
 }
 
 fn run(hands: Hands<'_>, mode: ContactMode, geo: &SceneGeometry, attempt: u32) -> Attempt {
