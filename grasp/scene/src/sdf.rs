@@ -27,6 +27,9 @@ pub enum SdfError {
     Resolution(usize),
 }
 
+/// Where a point falls in a grid ([`SdfGrid::locate`]).
+type Located = ([usize; 3], [Real; 3], Vector3<Real>, [bool; 3]);
+
 impl SdfGrid {
     /// Samples the exact signed distance of the (closed, outward-wound) mesh at grid nodes.
     /// `resolution` cells span the longest side of the box padded by `padding` on each side.
@@ -87,7 +90,12 @@ impl SdfGrid {
     /// Signed distance and its gradient at `p` by trilinear interpolation. Outside the grid the
     /// distance to the grid box is added to the value at the clamped point.
     pub fn eval(&self, p: &Vector3<Real>) -> (Real, Vector3<Real>) {
-        let (idx, t, outside, inside_axis) = self.locate(p);
+        self.interpolate(&self.locate(p))
+    }
+
+    /// [`SdfGrid::eval`] at a point already located.
+    fn interpolate(&self, located: &Located) -> (Real, Vector3<Real>) {
+        let (idx, t, outside, inside_axis) = *located;
         let w = |b: usize, t: Real| if b == 0 { 1.0 - t } else { t };
         let dw = |b: usize| if b == 0 { -1.0 } else { 1.0 };
         let mut value = 0.0;
@@ -118,7 +126,7 @@ impl SdfGrid {
 
     /// The cell holding `p` (clamped to the grid), `p`'s fractions within it, how far `p` is
     /// beyond the grid along each axis, and the axes along which it is inside.
-    fn locate(&self, p: &Vector3<Real>) -> ([usize; 3], [Real; 3], Vector3<Real>, [bool; 3]) {
+    fn locate(&self, p: &Vector3<Real>) -> Located {
         let mut idx = [0usize; 3];
         let mut t = [0.0; 3];
         let mut outside = Vector3::zeros();
@@ -141,8 +149,9 @@ impl SdfGrid {
     /// Outside the grid the distance to the grid box is added to the clamped value, and the
     /// gradient and Hessian are those of that sum.
     pub fn eval_hessian(&self, p: &Vector3<Real>) -> (Real, Vector3<Real>, Matrix3<Real>) {
-        let (value, g) = self.eval(p);
-        let (idx, t, outside, inside_axis) = self.locate(p);
+        let located = self.locate(p);
+        let (value, g) = self.interpolate(&located);
+        let (idx, t, outside, inside_axis) = located;
         let w = |b: usize, t: Real| if b == 0 { 1.0 - t } else { t };
         let dw = |b: usize| if b == 0 { -1.0 } else { 1.0 };
         let mut h = Matrix3::zeros();

@@ -88,7 +88,7 @@ impl KinematicModel {
         let mut deepest: Real = 0.0;
         let pose = &other_state.poses[other];
         let mine = &state.poses[link];
-        let (cl, rl) = self.surface.bounds[link];
+        let rl = self.surface.bounds[link].1;
         let rot = *pose.rotation.to_rotation_matrix().matrix();
         let origin = pose.translation.vector;
         let my_rot = mine.rotation.to_rotation_matrix();
@@ -98,7 +98,7 @@ impl KinematicModel {
         let other_solids = &other_model.surface.solids;
         let apart = |k: usize, p: &Point3<Real>, reach: Real| other_model.surface.apart(k, p, reach);
         // The other link's solids this link can reach (all of them if too many).
-        let cl_local = Point3::from(rot.tr_mul(&(my_rot * cl.coords + my_origin - origin)));
+        let cl_local = Point3::from(rot.tr_mul(&(state.surface_bounds[link].coords - origin)));
         let mut near = [0usize; MAX_CANDIDATES];
         let mut n_near = 0;
         let mut overflow = false;
