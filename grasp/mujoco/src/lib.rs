@@ -20,6 +20,8 @@ use std::sync::Arc;
 
 use mujoco_rs::prelude::*;
 
+pub mod noslip;
+
 /// The MuJoCo version this crate is built and tested against (`mj_version()` of 3.17.0).
 pub const EXPECTED_MUJOCO_VERSION: i32 = 3_017_000;
 
@@ -138,11 +140,28 @@ pub struct SplitStep {
     /// Whether the split applies (noslip on, an implicit integrator, no energy, no fwd/inv
     /// comparison); otherwise [`SplitStep::step`] is `mj_step`.
     split: bool,
+    /// Whether the noslip pass is [`noslip::NoSlip`]'s (else MuJoCo's).
+    own_noslip: bool,
+}
+
+/// Which noslip pass [`SplitStep`] runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum NoslipPass {
+    /// MuJoCo's (`mj_step2` of a copy whose constraint stage is the noslip pass alone); the
+    /// position stage then builds MuJoCo's dual matrix every step.
+    Mujoco,
+    /// [`noslip::NoSlip`]'s: the same iteration on the factor of M, no dual matrix. Where the
+    /// model has what it does not cover ([`noslip::supported`]), MuJoCo's.
+    Own,
+}
+
+std::thread_local! {
+    static NOSLIP_SCRATCH: std::cell::RefCell<noslip::NoSlip> = std::cell::RefCell::default();
 }
 
 impl SplitStep {
-    /// The split step of `model`.
-    pub fn new(model: Arc<MjModel>) -> Self {
+    /// The split step of `model`, with the noslip pass `pass`.
+    pub fn new(model: Arc<MjModel>, pass: NoslipPass) -> Self {
         use mujoco_rs::mujoco_c::{mjtEnableBit, mjtIntegrator, mjtSolver};
         let opt = &model.ffi().opt;
         let implicit = opt.integrator == mjtIntegrator::mjINT_IMPLICIT as i32
@@ -156,7 +175,13 @@ impl SplitStep {
         let mut noslip = (*model).clone();
         noslip.opt_mut().solver = mjtSolver::mjSOL_CG as i32;
         noslip.opt_mut().iterations = 0;
-        Self { model, newton, noslip, split }
+        let own_noslip = pass == NoslipPass::Own && noslip::supported(model.ffi());
+        Self { model, newton, noslip, split, own_noslip }
+    }
+
+    /// Whether the noslip pass is [`noslip::NoSlip`]'s.
+    pub fn own_noslip(&self) -> bool {
+        self.split && self.own_noslip
     }
 
     /// Whether [`SplitStep::step`] splits (else it is `mj_step`): the model has a noslip pass,
@@ -165,14 +190,18 @@ impl SplitStep {
         self.split
     }
 
-    /// One step of `data`: `mj_step1` (positions, velocities, collisions, constraint rows) of
-    /// the scene model; the acceleration stage (`mj_forwardSkip` past the velocity stage) of the
-    /// copy without noslip, its main solver warm-started from `newton_qacc` (the last step's
-    /// Newton solution; empty: the data's own warm start), whose solution goes back into
-    /// `newton_qacc`; then `mj_step2` of the copy whose constraint stage is the noslip pass on
-    /// top of that solution. The result is `mj_step`'s to within the solver tolerance (only the
-    /// warm start differs); where the split does not apply it is `mj_step`. Clear `newton_qacc`
-    /// whenever the state is set anew.
+    /// One step of `data`: `mj_step1` (positions, velocities, collisions, constraint rows); the
+    /// acceleration stage (`mj_forwardSkip` past the velocity stage) of the copy without noslip,
+    /// its main solver warm-started from `newton_qacc` (the last step's Newton solution; empty:
+    /// the data's own warm start), whose solution goes back into `newton_qacc`; then the noslip
+    /// pass on top of that solution and the integrator. With MuJoCo's pass, the position stage
+    /// is the scene model's (its noslip makes MuJoCo build the dual matrix the pass reads) and
+    /// the last part is `mj_step2` of the copy whose constraint stage is the noslip pass alone;
+    /// with the own pass, every stage is the copy's and the last part is [`noslip::NoSlip`],
+    /// `mj_sensorAcc`, `mj_checkAcc` and `mj_implicit`. The result is `mj_step`'s to within the
+    /// solver tolerance (only the warm start differs, and with the own pass the rounding); where
+    /// the split does not apply it is `mj_step`. Clear `newton_qacc` whenever the state is set
+    /// anew.
     ///
     /// Returns the main solver's iterations of the step (summed over MuJoCo's islands).
     ///
@@ -193,13 +222,15 @@ impl SplitStep {
         let nv = self.model.ffi().nv as usize;
         // SAFETY: the three models are live and were copied from one compiled model, differing
         // in `opt` values only, so they share sizes and layout and `data` (allocated for
-        // `self.model`, checked above) is valid for each. The position stage runs with the scene
-        // model, whose noslip pass makes MuJoCo allocate and fill the dual matrices that the
-        // noslip pass of the last call reads. Every call is MuJoCo's public API, on one thread;
-        // the copies cover `nv` entries of `nv`-long arrays.
+        // `self.model`, checked above) is valid for each. With MuJoCo's noslip pass the position
+        // stage runs with the scene model, whose noslip makes MuJoCo allocate and fill the dual
+        // matrices that the pass of the last call reads; the own pass reads the factor of M, the
+        // Jacobian and the islands, which the stages before it filled (and the scene model's
+        // noslip options, checked by `noslip::supported` when the step was made). Every call is
+        // MuJoCo's API, on one thread; the copies cover `nv` entries of `nv`-long arrays.
         unsafe {
             let d: *mut mj::mjData = data.ffi_mut();
-            mj::mj_step1(scene, d);
+            mj::mj_step1(if self.own_noslip { newton } else { scene }, d);
             if newton_qacc.len() == nv {
                 std::ptr::copy_nonoverlapping(newton_qacc.as_ptr(), (*d).qacc_warmstart, nv);
             }
@@ -208,7 +239,14 @@ impl SplitStep {
             newton_qacc.clear();
             newton_qacc.extend_from_slice(std::slice::from_raw_parts((*d).qacc, nv));
             std::ptr::copy_nonoverlapping((*d).qacc, (*d).qacc_warmstart, nv);
-            mj::mj_step2(noslip, d);
+            if self.own_noslip {
+                NOSLIP_SCRATCH.with_borrow_mut(|pass| pass.apply(&*scene, &mut *d));
+                mj::mj_sensorAcc(newton, d);
+                mj::mj_checkAcc(newton, d);
+                mj::mj_implicit(newton, d);
+            } else {
+                mj::mj_step2(noslip, d);
+            }
             iterations
         }
     }

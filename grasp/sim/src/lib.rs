@@ -206,6 +206,10 @@ pub struct SimConfig {
     /// physics to within `solver_tolerance`, with fewer Newton iterations per step (`lift_bench`
     /// prints both). Off: `mj_step`.
     pub solver_own_warm_start: bool,
+    /// With `solver_own_warm_start`, run the noslip pass on the factor of the mass matrix
+    /// ([`hugs_mujoco::noslip`]) instead of MuJoCo's, which builds the whole dual matrix J M⁻¹ Jᵀ
+    /// every step: MuJoCo's iteration to rounding, at a fraction of the cost.
+    pub own_noslip: bool,
     /// Convex collision (GJK/EPA) tolerance, m (MuJoCo `opt.ccd_tolerance`).
     pub ccd_tolerance: Real,
     /// Object and table friction: sliding, torsional, rolling.
@@ -270,7 +274,7 @@ impl SimConfig {
     /// run recorded without it ran with: the recorded settings of such a run are completed with
     /// these, not with the defaults, when it resumes.
     pub const ADDED_KEYS: &'static [(&'static str, &'static str)] =
-        &[("solver_own_warm_start", "false"), ("grasp_check", "false")];
+        &[("solver_own_warm_start", "false"), ("grasp_check", "false"), ("own_noslip", "false")];
 }
 
 impl Default for SimConfig {
@@ -283,6 +287,7 @@ impl Default for SimConfig {
             impratio: 10.0,
             solver_tolerance: 1e-4,
             solver_iterations: 100,
+            own_noslip: true,
             solver_own_warm_start: true,
             ccd_tolerance: 1e-6,
             friction: [0.8, 0.02, 0.0001],

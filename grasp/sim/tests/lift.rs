@@ -469,7 +469,7 @@ fn the_split_step_is_mj_steps_physics_with_the_solvers_own_warm_start() {
     let tight = SimConfig { solver_tolerance: 1e-10, ..SimConfig::default() };
     let lift = LiftScene::build(Hands::Single(&r), &f.scene, &f.pieces, &tight).expect("lift scene");
     let model = Arc::new(lift.model().clone());
-    let split = SplitStep::new(model.clone());
+    let split = SplitStep::new(model.clone(), hugs_mujoco::NoslipPass::Mujoco);
     assert!(split.splits(), "the lift-test model (noslip, implicitfast) is stepped split");
 
     let mut data = MjData::new(model.clone());
@@ -506,6 +506,60 @@ fn the_split_step_is_mj_steps_physics_with_the_solvers_own_warm_start() {
     assert!(close(s.rotation_deviation_deg, p.rotation_deviation_deg, 0.01), "{s:?} {p:?}");
 }
 
+/// Steps `row` in `lift` from its squeeze keyframe, held, and from each state takes one step with
+/// MuJoCo's noslip pass and one with the own pass: the constraint forces (in joint space) and
+/// velocities agree to rounding. Returns the largest force gap relative to the largest force, and
+/// the most constraint rows seen.
+fn own_noslip_gap(lift: &LiftScene, row: &GraspRow, steps: usize) -> (f64, usize) {
+    use std::sync::Arc;
+
+    use hugs_mujoco::mujoco_rs::prelude::MjData;
+    use hugs_mujoco::{NoslipPass, SplitStep};
+
+    let model = Arc::new(lift.model().clone());
+    let theirs = SplitStep::new(model.clone(), NoslipPass::Mujoco);
+    let own = SplitStep::new(model.clone(), NoslipPass::Own);
+    assert!(own.own_noslip() && !theirs.own_noslip());
+    let mut data = MjData::new(model.clone());
+    lift.set_phase(&mut data, row, 2).expect("squeeze phase");
+    let (mut newton_qacc, mut worst, mut rows) = (Vec::new(), 0.0f64, 0);
+    for _ in 0..steps {
+        let mut other = data.clone();
+        let mut other_qacc = newton_qacc.clone();
+        own.step(&mut other, &mut other_qacc);
+        theirs.step(&mut data, &mut newton_qacc);
+        let d = data.ffi();
+        assert_eq!(d.nefc, other.ffi().nefc);
+        rows = rows.max((d.nefc - d.ne) as usize);
+        let (a, b) = (data.qfrc_constraint(), other.qfrc_constraint());
+        let scale = a.iter().fold(1e-9f64, |m, f| m.max(f.abs()));
+        let gap = a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+        worst = worst.max(gap / scale);
+        let v = data.qvel().iter().zip(other.qvel()).fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+        assert!(v < 1e-8, "the velocities differ by {v} after one step");
+        assert_eq!(data.qpos().len(), other.qpos().len());
+    }
+    assert!(data.ffi().ncon > 0, "the grasp touches the object");
+    (worst, rows)
+}
+
+#[test]
+fn the_own_noslip_pass_is_mujocos_to_rounding() {
+    let (r, l) = shadow();
+    // Dense Jacobian (one hand, 36 dofs) and sparse (two hands, 66 dofs).
+    let (f, row) = box_grasp(&r);
+    let lift = f.lift(Hands::Single(&r));
+    let (gap, rows) = own_noslip_gap(&lift, &row, 120);
+    println!("single hand: relative force gap {gap:e} over {rows} rows");
+    assert!(gap < 1e-9, "{gap}");
+    let pair = fixture("box_120x40x40mm", 0, 0.20);
+    let both = pair.optimize(Hands::Both(&r, &l), ContactMode::BothFull, 3, 1).remove(0).0;
+    let lift = pair.lift(Hands::Both(&r, &l));
+    let (gap, rows) = own_noslip_gap(&lift, &both, 120);
+    println!("two hands: relative force gap {gap:e} over {rows} rows");
+    assert!(gap < 1e-9, "{gap}");
+}
+
 #[test]
 fn a_settings_file_without_the_warm_start_key_means_the_default() {
     assert!(SimConfig::default().solver_own_warm_start, "on by default");
@@ -513,7 +567,11 @@ fn a_settings_file_without_the_warm_start_key_means_the_default() {
     assert_eq!(partial, SimConfig::default(), "a missing key means its default");
     // A run recorded before the key existed ran with `mj_step`: that is what its recorded
     // settings are completed with when it resumes.
-    assert_eq!(SimConfig::ADDED_KEYS, &[("solver_own_warm_start", "false"), ("grasp_check", "false")]);
+    assert_eq!(
+        SimConfig::ADDED_KEYS,
+        &[("solver_own_warm_start", "false"), ("grasp_check", "false"), ("own_noslip", "false")]
+    );
+    assert!(SimConfig::default().own_noslip, "the own noslip pass is the default");
 }
 
 #[test]

@@ -261,7 +261,14 @@ impl LiftScene {
         let object_mass = model.body_mass()[object_body];
         let model = Arc::new(model);
         Ok(LiftScene {
-            split: hugs_mujoco::SplitStep::new(model.clone()),
+            split: hugs_mujoco::SplitStep::new(
+                model.clone(),
+                if config.own_noslip {
+                    hugs_mujoco::NoslipPass::Own
+                } else {
+                    hugs_mujoco::NoslipPass::Mujoco
+                },
+            ),
             model,
             scene_id: scene.scene_id.clone(),
             slots,
