@@ -509,14 +509,18 @@ fn the_split_step_is_mj_steps_physics_with_the_solvers_own_warm_start() {
 /// Steps `row` in `lift` from its squeeze keyframe, held, and from each state takes one step with
 /// MuJoCo's noslip pass and one with the own pass: the constraint forces (in joint space) and
 /// velocities agree to rounding. Returns the largest force gap relative to the largest force, and
-/// the most constraint rows seen.
-fn own_noslip_gap(lift: &LiftScene, row: &GraspRow, steps: usize) -> (f64, usize) {
+/// the most constraint rows seen. `islands`: MuJoCo's constraint islands on (its default) or off.
+fn own_noslip_gap(lift: &LiftScene, row: &GraspRow, steps: usize, islands: bool) -> (f64, usize) {
     use std::sync::Arc;
 
     use hugs_mujoco::mujoco_rs::prelude::MjData;
     use hugs_mujoco::{NoslipPass, SplitStep};
 
-    let model = Arc::new(lift.model().clone());
+    let mut model = lift.model().clone();
+    if !islands {
+        model.opt_mut().disableflags |= hugs_mujoco::mujoco_rs::mujoco_c::mjtDisableBit::mjDSBL_ISLAND as i32;
+    }
+    let model = Arc::new(model);
     let theirs = SplitStep::new(model.clone(), NoslipPass::Mujoco);
     let own = SplitStep::new(model.clone(), NoslipPass::Own);
     assert!(own.own_noslip() && !theirs.own_noslip());
@@ -540,6 +544,7 @@ fn own_noslip_gap(lift: &LiftScene, row: &GraspRow, steps: usize) -> (f64, usize
         assert_eq!(data.qpos().len(), other.qpos().len());
     }
     assert!(data.ffi().ncon > 0, "the grasp touches the object");
+    assert_eq!(data.ffi().nisland > 0, islands, "islands {islands}: {} found", data.ffi().nisland);
     (worst, rows)
 }
 
@@ -549,13 +554,15 @@ fn the_own_noslip_pass_is_mujocos_to_rounding() {
     // Dense Jacobian (one hand, 36 dofs) and sparse (two hands, 66 dofs).
     let (f, row) = box_grasp(&r);
     let lift = f.lift(Hands::Single(&r));
-    let (gap, rows) = own_noslip_gap(&lift, &row, 120);
-    println!("single hand: relative force gap {gap:e} over {rows} rows");
-    assert!(gap < 1e-9, "{gap}");
+    for islands in [true, false] {
+        let (gap, rows) = own_noslip_gap(&lift, &row, 120, islands);
+        println!("single hand, islands {islands}: relative force gap {gap:e} over {rows} rows");
+        assert!(gap < 1e-9, "{gap}");
+    }
     let pair = fixture("box_120x40x40mm", 0, 0.20);
     let both = pair.optimize(Hands::Both(&r, &l), ContactMode::BothFull, 3, 1).remove(0).0;
     let lift = pair.lift(Hands::Both(&r, &l));
-    let (gap, rows) = own_noslip_gap(&lift, &both, 120);
+    let (gap, rows) = own_noslip_gap(&lift, &both, 120, true);
     println!("two hands: relative force gap {gap:e} over {rows} rows");
     assert!(gap < 1e-9, "{gap}");
 }
