@@ -8,7 +8,11 @@
 //! `LIFT_BENCH_SIM='<SimConfig fields as TOML>'` changes the lift settings of every case and
 //! `LIFT_BENCH_ONLY=<text>` keeps the cases whose name contains it, to compare settings:
 //! `LIFT_BENCH_ONLY=full LIFT_BENCH_SIM='solver_tolerance = 1e-6' cargo bench -p hugs-sim --bench lift_bench -- quick`.
-//! Targets (issue 5): ≥ 10 lift tests/s per core single-hand, ≥ 4/s bimanual.
+//! `LIFT_BENCH_PAIR='<SimConfig fields>'` adds a paired table: every row under the bench's settings and
+//! under those, one test of each in turn, so that a noisy machine slows both alike
+//! (`LIFT_BENCH_PAIR='own_noslip = false'`: MuJoCo's noslip pass against the own).
+//! Targets (issue 5): ≥ 10 lift tests/s per core single-hand, ≥ 4/s bimanual; issue 27: ≤ 0.08 CPU-s per
+//! Shadow single-hand test (12.5 tests/s), ≤ 0.2 per Both-Full (5 tests/s).
 
 #[path = "../tests/common.rs"]
 mod common;
@@ -27,18 +31,16 @@ struct Case {
     /// The same scene with the main solver warm-started from its own last solution, for the
     /// iterations of the held steps.
     own: LiftScene,
+    /// The same scene under `LIFT_BENCH_PAIR`'s settings, when given.
+    pair: Option<LiftScene>,
     rows: Vec<GraspRow>,
 }
 
-fn case(
-    name: &'static str,
-    object: &str,
-    scale: f64,
-    mode: ContactMode,
-    right: &Hand,
-    left: Option<&Hand>,
-    config: &SimConfig,
-) -> Case {
+/// A case: its name, object, half-diagonal, mode, right and left hand, and lift settings.
+type Spec<'a> = (&'static str, &'static str, f64, ContactMode, &'a Hand, Option<&'a Hand>, &'a SimConfig);
+
+fn case(spec: Spec<'_>, pair: Option<&SimConfig>) -> Case {
+    let (name, object, scale, mode, right, left, config) = spec;
     let f = fixture(object, 0, scale);
     let (hands, sim) = match left {
         Some(l) => (Hands::Both(right, l), Hands::Both(right, l)),
@@ -56,7 +58,9 @@ fn case(
     assert!(!rows.is_empty(), "{name}: no grasp reaches the simulation");
     let own_config = SimConfig { solver_own_warm_start: true, ..config.clone() };
     let own = LiftScene::build(sim, &f.scene, &f.pieces, &own_config).expect("lift scene");
-    Case { name, lift, own, rows }
+    let pair =
+        pair.map(|p| LiftScene::build(sim, &f.scene, &f.pieces, &over(config, p)).expect("lift scene"));
+    Case { name, lift, own, pair, rows }
 }
 
 fn main() {
@@ -72,9 +76,12 @@ fn main() {
         Err(_) => SimConfig::default(),
     };
     let only = std::env::var("LIFT_BENCH_ONLY").unwrap_or_default();
+    // `LIFT_BENCH_PAIR='<toml>'`: the same rows under a second setting, alternating test by test.
+    let pair_toml = std::env::var("LIFT_BENCH_PAIR").ok();
+    let pair: Option<SimConfig> =
+        pair_toml.as_ref().map(|t| toml::from_str(t).expect("LIFT_BENCH_PAIR: SimConfig fields as TOML"));
     // The same Single-Full case without the noslip solver, to show what it costs.
     let no_slip = SimConfig { noslip_iterations: 0, ..d.clone() };
-    type Spec<'a> = (&'static str, &'static str, f64, ContactMode, &'a Hand, Option<&'a Hand>, &'a SimConfig);
     let specs: [Spec<'_>; 5] = [
         ("shadow single-three", "box_90x60x30mm", 0.06, ContactMode::SingleThree, &sr, None, &d),
         ("shadow single-full", "cylinder_r30_h100mm", 0.08, ContactMode::SingleFull, &sr, None, &d),
@@ -94,9 +101,7 @@ fn main() {
     let cases: Vec<Case> = specs
         .into_iter()
         .filter(|s| s.0.contains(only.as_str()))
-        .map(|(name, object, scale, mode, right, left, config)| {
-            case(name, object, scale, mode, right, left, config)
-        })
+        .map(|spec| case(spec, pair.as_ref()))
         .collect();
     println!("one thread; every test runs the protocol to its end or to a failure");
     println!(
@@ -154,6 +159,47 @@ fn main() {
         );
     }
     phases(&cases, rounds);
+    if let Some(t) = &pair_toml {
+        paired(&cases, t, rounds);
+    }
+}
+
+/// `pair`'s fields over `config` (a field `pair` leaves at its default keeps `config`'s).
+fn over(config: &SimConfig, pair: &SimConfig) -> SimConfig {
+    let table =
+        |c: &SimConfig| toml::Value::try_from(c).expect("settings").as_table().expect("table").clone();
+    let (mut out, default) = (table(config), table(&SimConfig::default()));
+    for (k, v) in table(pair) {
+        if default.get(&k) != Some(&v) {
+            out.insert(k, v);
+        }
+    }
+    toml::Value::Table(out).try_into().expect("settings")
+}
+
+/// Each case's rows under the bench's settings and under `other`, one test of each in turn, so
+/// that a noisy machine slows both alike: tests/s of each and the second's time over the first's.
+fn paired(cases: &[Case], name: &str, rounds: usize) {
+    println!("\npaired, alternating test by test: the settings above against `{name}`");
+    println!("| case | lift tests/s | with `{name}` | time ratio (second / first) |");
+    println!("| --- | --- | --- | --- |");
+    for c in cases {
+        let b = c.pair.as_ref().expect("paired scene");
+        let (mut data_a, mut data_b) = (c.lift.new_data(), b.new_data());
+        let (mut secs_a, mut secs_b) = (0.0, 0.0);
+        for _ in 0..rounds.max(3) {
+            for r in &c.rows {
+                let t = Instant::now();
+                c.lift.run(&mut data_a, r);
+                secs_a += t.elapsed().as_secs_f64();
+                let t = Instant::now();
+                b.run(&mut data_b, r);
+                secs_b += t.elapsed().as_secs_f64();
+            }
+        }
+        let tests = (rounds.max(3) * c.rows.len()) as f64;
+        println!("| {} | {:.1} | {:.1} | {:.2} |", c.name, tests / secs_a, tests / secs_b, secs_b / secs_a);
+    }
 }
 
 /// Where a lift test's time goes: per phase (the close with the scene's set-up and the initial
