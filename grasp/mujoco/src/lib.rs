@@ -6,14 +6,18 @@
 //! - [`route_log_to_tracing`]: MuJoCo's messages go to `tracing`, not to stdout;
 //! - [`strip_free_joints_and_keys`], [`delete_actuators`], [`delete_joint`]: model-spec edits;
 //! - [`SplitStep`]: the lift test's step, with the main solver warm-started from its own last
-//!   solution.
+//!   solution;
+//! - [`noslip`]: the lift test's noslip pass on the factor of M, without MuJoCo's dual matrix.
 //!
 //! Why unsafe is needed: `mj_version` is a raw FFI function, and deleting an element of a
 //! model specification (`SpecObject::delete`) is `unsafe` because a second deletion of the same
 //! element would be a use-after-free. Each deletion below looks the element up afresh, deletes
 //! it once and drops every handle before the next lookup, which is the documented contract.
-//! [`SplitStep`] calls MuJoCo's stepping stages (`mj_step1`, `mj_forwardSkip`, `mj_step2`) on
-//! raw pointers, with model copies whose options differ, which `mujoco-rs` does not wrap.
+//! [`SplitStep`] calls MuJoCo's stepping stages (`mj_step1`, `mj_forwardSkip`, `mj_step2`,
+//! `mj_implicit`) on raw pointers, with model copies whose options differ, which `mujoco-rs` does
+//! not wrap; [`noslip`] reads and writes `mjData`'s constraint arrays, which it exposes as raw
+//! pointers only, and calls two of MuJoCo's exported solver routines that `mujoco.h` does not
+//! declare.
 #![allow(unsafe_code)]
 
 use std::sync::Arc;
