@@ -29,6 +29,16 @@ unsafe extern "C" {
 /// MuJoCo's `mjMINVAL`.
 const MINVAL: f64 = 1e-15;
 
+/// `n` values at `p`, or none when `n` is 0 (MuJoCo leaves the pointer of an empty array null).
+///
+/// # Safety
+///
+/// With `n > 0`, `p` points to `n` initialized values that outlive `'a` and are not written
+/// through another pointer meanwhile.
+unsafe fn array<'a, T>(p: *const T, n: usize) -> &'a [T] {
+    if n == 0 || p.is_null() { &[] } else { unsafe { std::slice::from_raw_parts(p, n) } }
+}
+
 /// Scratch of the noslip pass, kept between steps so that a step allocates nothing once the
 /// buffers have grown to the scene's largest constraint set.
 #[derive(Default)]
@@ -47,8 +57,7 @@ pub struct NoSlip {
     /// Per dof: the generation in which it was last put in a pattern.
     mark: Vec<u32>,
     generation: u32,
-    /// One dense row of `J` and one `nv` vector.
-    row: Vec<f64>,
+    /// `Jᵀ f`.
     qfrc: Vec<f64>,
 }
 
@@ -58,12 +67,8 @@ pub struct NoSlip {
 pub fn supported(m: &mj::mjModel) -> bool {
     let elliptic = m.opt.cone == mj::mjtCone::mjCONE_ELLIPTIC as i32;
     // SAFETY: geom_condim and pair_dim are model arrays of ngeom and npair entries.
-    let (geoms, pairs) = unsafe {
-        (
-            std::slice::from_raw_parts(m.geom_condim, m.ngeom as usize),
-            std::slice::from_raw_parts(m.pair_dim, m.npair as usize),
-        )
-    };
+    let (geoms, pairs) =
+        unsafe { (array(m.geom_condim, m.ngeom as usize), array(m.pair_dim, m.npair as usize)) };
     elliptic && geoms.iter().chain(pairs).all(|&c| c <= 4)
 }
 
@@ -86,8 +91,8 @@ impl NoSlip {
         // SAFETY (for every slice below): MuJoCo's documented array sizes for this mjData and
         // mjModel: efc arrays nefc, dof arrays nv, qLD and the M pattern nC, contacts ncon, the
         // island maps nisland and nefc; the Jacobian nJ (sparse) or nefc × nv (dense).
-        let s = |p: *const f64, n: usize| unsafe { std::slice::from_raw_parts(p, n) };
-        let si = |p: *const i32, n: usize| unsafe { std::slice::from_raw_parts(p, n) };
+        let s = |p: *const f64, n: usize| unsafe { array(p, n) };
+        let si = |p: *const i32, n: usize| unsafe { array(p, n) };
         let n_c = m.nC as usize;
         let sparse = unsafe { mj::mj_isSparse(m) } != 0;
         let efc_type = si(d.efc_type, nefc);
@@ -95,7 +100,7 @@ impl NoSlip {
         let efc_r = s(d.efc_R, nefc);
         let efc_b = s(d.efc_b, nefc);
         let floss = s(d.efc_frictionloss, nefc);
-        let contacts = unsafe { std::slice::from_raw_parts(d.contact, d.ncon as usize) };
+        let contacts = unsafe { array(d.contact, d.ncon as usize) };
         let qld = s(d.qLD, n_c);
         let m_rownnz = si(m.M_rownnz, nv);
         let m_rowadr = si(m.M_rowadr, nv);
@@ -132,7 +137,6 @@ impl NoSlip {
         self.pattern.clear();
         self.pattern_at.clear();
         self.mark.resize(nv, 0);
-        self.row.resize(nv, 0.0);
         let qld_diag_inv = s(d.qLDiagInv, nv);
         self.sqrt_inv_d.clear();
         self.sqrt_inv_d.extend(qld_diag_inv.iter().map(|x| x.sqrt()));
