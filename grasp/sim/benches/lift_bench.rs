@@ -39,7 +39,7 @@ struct Case {
 /// A case: its name, object, half-diagonal, mode, right and left hand, and lift settings.
 type Spec<'a> = (&'static str, &'static str, f64, ContactMode, &'a Hand, Option<&'a Hand>, &'a SimConfig);
 
-fn case(spec: Spec<'_>, pair: Option<&SimConfig>) -> Case {
+fn case(spec: Spec<'_>, pair: Option<&toml::Table>) -> Case {
     let (name, object, scale, mode, right, left, config) = spec;
     let f = fixture(object, 0, scale);
     let (hands, sim) = match left {
@@ -78,8 +78,10 @@ fn main() {
     let only = std::env::var("LIFT_BENCH_ONLY").unwrap_or_default();
     // `LIFT_BENCH_PAIR='<toml>'`: the same rows under a second setting, alternating test by test.
     let pair_toml = std::env::var("LIFT_BENCH_PAIR").ok();
-    let pair: Option<SimConfig> =
-        pair_toml.as_ref().map(|t| toml::from_str(t).expect("LIFT_BENCH_PAIR: SimConfig fields as TOML"));
+    let pair: Option<toml::Table> = pair_toml.as_ref().map(|t| {
+        let _: SimConfig = toml::from_str(t).expect("LIFT_BENCH_PAIR: SimConfig fields as TOML");
+        toml::from_str(t).expect("LIFT_BENCH_PAIR: a TOML table")
+    });
     // The same Single-Full case without the noslip solver, to show what it costs.
     let no_slip = SimConfig { noslip_iterations: 0, ..d.clone() };
     let specs: [Spec<'_>; 5] = [
@@ -164,17 +166,11 @@ fn main() {
     }
 }
 
-/// `pair`'s fields over `config` (a field `pair` leaves at its default keeps `config`'s).
-fn over(config: &SimConfig, pair: &SimConfig) -> SimConfig {
-    let table =
-        |c: &SimConfig| toml::Value::try_from(c).expect("settings").as_table().expect("table").clone();
-    let (mut out, default) = (table(config), table(&SimConfig::default()));
-    for (k, v) in table(pair) {
-        if default.get(&k) != Some(&v) {
-            out.insert(k, v);
-        }
-    }
-    toml::Value::Table(out).try_into().expect("settings")
+/// The keys given in `pair` over `config`.
+fn over(config: &SimConfig, pair: &toml::Table) -> SimConfig {
+    let mut out = toml::Table::try_from(config).expect("settings");
+    out.extend(pair.clone());
+    out.try_into().expect("settings")
 }
 
 /// Each case's rows under the bench's settings and under `other`, one test of each in turn, so

@@ -455,6 +455,11 @@ fn optimized_leap_box_grasps_lift() {
     assert!(lifted >= 3, "{lifted} of 8 LEAP Single-Two grasps lift: {outcomes:?}");
 }
 
+/// The largest `|a_i − b_i|`.
+fn largest_gap(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).fold(0.0, |m, (x, y)| m.max((x - y).abs()))
+}
+
 #[test]
 fn the_split_step_is_mj_steps_physics_with_the_solvers_own_warm_start() {
     use std::sync::Arc;
@@ -486,7 +491,7 @@ fn the_split_step_is_mj_steps_physics_with_the_solvers_own_warm_start() {
         plain.step();
         split.step(&mut own, &mut newton_qacc);
     }
-    let gap = plain.qpos().iter().zip(own.qpos()).map(|(p, o)| (p - o).abs()).fold(0.0, f64::max);
+    let gap = largest_gap(plain.qpos(), own.qpos());
     // Both solve each step to 1e-10, not bitwise alike: over 250 steps of contact that leaves up
     // to about 1e-7 m (seen on grasps of this box); a missing or reordered stage moves it by far
     // more.
@@ -537,9 +542,9 @@ fn own_noslip_gap(lift: &LiftScene, row: &GraspRow, steps: usize, islands: bool)
         rows = rows.max((d.nefc - d.ne) as usize);
         let (a, b) = (data.qfrc_constraint(), other.qfrc_constraint());
         let scale = a.iter().fold(1e-9f64, |m, f| m.max(f.abs()));
-        let gap = a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+        let gap = largest_gap(a, b);
         worst = worst.max(gap / scale);
-        let v = data.qvel().iter().zip(other.qvel()).fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+        let v = largest_gap(data.qvel(), other.qvel());
         assert!(v < 1e-8, "the velocities differ by {v} after one step");
         assert_eq!(data.qpos().len(), other.qpos().len());
     }
@@ -551,7 +556,7 @@ fn own_noslip_gap(lift: &LiftScene, row: &GraspRow, steps: usize, islands: bool)
 #[test]
 fn the_own_noslip_pass_is_mujocos_to_rounding() {
     let (r, l) = shadow();
-    // Dense Jacobian (one hand, 36 dofs) and sparse (two hands, 66 dofs).
+    // Dense Jacobian (one hand, 34 dofs) and sparse (two hands, 66 dofs).
     let (f, row) = box_grasp(&r);
     let lift = f.lift(Hands::Single(&r));
     for islands in [true, false] {
